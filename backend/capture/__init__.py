@@ -1,0 +1,23 @@
+"""Capture stage: any supported recording in, validated posed RGB-D frames (+Z up) out."""
+
+from pathlib import Path
+
+from backend.capture.types import Capture, CaptureOptions, Frame
+
+__all__ = ["Capture", "CaptureOptions", "Frame", "read_capture"]
+
+
+def read_capture(path: str | Path, options: CaptureOptions | None = None, level: bool = True) -> Capture:
+    """Read, validate and (when ``up`` is unknown) level a capture.
+
+    Raises :class:`backend.errors.Fire3DError` with a message naming the offending file.
+    """
+    from backend.capture import leveling, readers, source, validate
+
+    options = options or CaptureOptions()
+    parsed = readers.parse(path, options)
+    capture = source.load(parsed, options)
+    validate.validate_capture(capture, options)
+    if level and capture.up is None and capture.has_depth and capture.has_poses:
+        capture = leveling.level_capture(capture)
+    return capture

@@ -1,0 +1,83 @@
+"""Our own capture v1 folder (DESIGN.md): ``capture.json`` + ``rgb/`` + ``depth/`` (+ ``gt/``)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from backend.capture.source import CaptureSource, FrameSource
+from backend.capture.types import CaptureOptions
+from backend.errors import Fire3DError
+
+NAME = "fire3d"
+FORMAT = "fire3d-capture"
+VERSION = 1
+
+
+def detect(path: Path) -> bool:
+    return (path / "capture.json").is_file() or (path.name == "capture.json" and path.is_file())
+
+
+def _matrix(value, shape, where: str) -> np.ndarray | None:
+    if value is None:
+        return None
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise Fire3DError(f"{where} is not a numeric matrix: write it as nested lists of numbers.") from None
+    if m.shape != shape:
+        raise Fire3DError(f"{where} has shape {m.shape}, expected {shape}.")
+    return m
+
+
+def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+    root = path.parent if path.name == "capture.json" else path
+    meta_path = root / "capture.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise Fire3DError(f"{meta_path} cannot be read ({exc}).") from None
+    except json.JSONDecodeError as exc:
+        raise Fire3DError(
+            f"{meta_path} is not valid JSON (line {exc.lineno}: {exc.msg}): fix or re-export it."
+        ) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise Fire3DError(f"{meta_path} is not a FIRE3D capture (expected \"format\": \"{FORMAT}\").")
+    if meta.get("version") != VERSION:
+        raise Fire3DError(
+            f"{meta_path} is capture version {meta.get('version')!r}; this build reads version {VERSION}. "
+            "Update FIRE3D or re-export the capture."
+        )
+    units = meta.get("units", "meters")
+    if units not in ("meters", "metres", "m"):
+        raise Fire3DError(f"{meta_path}: units {units!r} are not supported; captures are in meters.")
+    up = meta.get("up")
+    up = None if up is None else _matrix(up, (3,), f"{meta_path} \"up\"")
+    if up is not None:
+        n = np.linalg.norm(up)
+        if not np.isfinite(n) or n < 1e-9:
+            raise Fire3DError(f"{meta_path}: \"up\" must be a non-zero vector or null.")
+        up = up / n
+    depth_scale = float(meta.get("depth_scale", 1000.0))
+    if not np.isfinite(depth_scale) or depth_scale <= 0:
+        raise Fire3DError(f"{meta_path}: depth_scale must be a positive number (value per metre).")
+    frames_meta = meta.get("frames")
+    if not isinstance(frames_meta, list):
+        raise Fire3DError(f"{meta_path} has no \"frames\" list.")
+    frames = []
+    for i, fm in enumerate(frames_meta):
+        where = f"{meta_path} frame {i}"
+        if not isinstance(fm, dict) or "rgb" not in fm:
+            raise Fire3DError(f"{where} has no \"rgb\" entry.")
+        frames.append(FrameSource(
+            rgb_path=root / fm["rgb"],
+            depth_path=(root / fm["depth"]) if fm.get("depth") else None,
+            K=_matrix(fm.get("K"), (3, 3), f"{where} K"),
+            T_world_cam=_matrix(fm.get("T_world_cam"), (4, 4), f"{where} T_world_cam"),
+            timestamp=fm.get("timestamp"),
+        ))
+    leveling = meta.get("leveling_rotation")
+    leveling = np.eye(3) if leveling is None else _matrix(leveling, (3, 3), f"{meta_path} leveling_rotation")
+    gt_dir = root / "gt" if (root / "gt" / "scene_gt.json").is_file() else None
+    return CaptureSource(root=root, format=NAME, frames=frames, depth_scale=depth_scale, up=up,
+                         leveling_rotation=leveling, gt_dir=gt_dir)

@@ -1,0 +1,142 @@
+"""What a reader finds before any pixels are decoded, and the one loader that decodes them.
+
+Readers only parse their format's text files into a :class:`CaptureSource` (paths, K,
+poses). Frame selection happens on that list, so a 2,000-frame recording read with
+``--max-frames 60`` decodes 60 images; decoding, resizing and depth clipping are then the
+same for every format.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from backend.capture import image_io
+from backend.capture.types import Capture, CaptureOptions, Frame
+from backend.errors import Fire3DError
+
+
+@dataclass
+class FrameSource:
+    """Where one frame's data lives."""
+
+    rgb_path: Path
+    """Colour image, or the video holding the frame (then ``rgb_index`` is set)."""
+    depth_path: Path | None = None
+    K: np.ndarray | None = None
+    T_world_cam: np.ndarray | None = None
+    """Camera-to-world, OpenCV camera axes, in the source's world frame."""
+    timestamp: float | None = None
+    rgb_index: int | None = None
+    """Frame number inside ``rgb_path`` when that is a video."""
+    depth_scale: float | None = None
+    """Per-frame override of the capture's stored depth value per metre."""
+
+    @property
+    def name(self) -> str:
+        if self.rgb_index is not None:
+            return f"{self.rgb_path}#{self.rgb_index}"
+        return str(self.rgb_path)
+
+
+@dataclass
+class CaptureSource:
+    """A parsed capture: frame list plus world facts, nothing decoded yet."""
+
+    root: Path
+    format: str
+    frames: list[FrameSource]
+    depth_scale: float = 1000.0
+    """Stored depth value per metre for integer depth images."""
+    up: np.ndarray | None = None
+    leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    gt_dir: Path | None = None
+
+
+def select_frames(n: int, stride: int = 1, max_frames: int | None = None) -> list[int]:
+    """Indices kept by ``--stride`` then ``--max-frames`` (spread evenly, first and last kept)."""
+    if stride < 1:
+        raise Fire3DError(f"--stride must be at least 1 (got {stride}).")
+    idx = list(range(0, n, stride))
+    if max_frames is not None:
+        if max_frames < 1:
+            raise Fire3DError(f"--max-frames must be at least 1 (got {max_frames}).")
+        if len(idx) > max_frames:
+            pick = np.round(np.linspace(0, len(idx) - 1, max_frames)).astype(int)
+            idx = [idx[i] for i in pick]
+    return idx
+
+
+def _resize(frame: Frame, size: tuple[int, int] | int) -> Frame:
+    if isinstance(size, int):
+        w, h = size, max(1, round(frame.height * size / frame.width))
+    else:
+        w, h = size
+    if (frame.width, frame.height) == (w, h):
+        return frame
+    sx, sy = w / frame.width, h / frame.height
+    rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
+    depth = None
+    if frame.depth is not None:
+        # Nearest keeps depth edges sharp: no blended foreground/background "flying pixels".
+        depth = cv2.resize(frame.depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    K = None
+    if frame.K is not None:
+        K = frame.K.copy()
+        # Pixel centres: u' + 0.5 = (u + 0.5) * s
+        K[0, 0] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return Frame(rgb=rgb, depth=depth, K=K, T_world_cam=frame.T_world_cam, name=frame.name,
+                 timestamp=frame.timestamp)
+
+
+def load(source: CaptureSource, options: CaptureOptions) -> Capture:
+    """Decode the selected frames of ``source`` into a :class:`Capture`."""
+    if not source.frames:
+        raise Fire3DError(f"{source.root} holds no frames ({source.format} format): nothing to read.")
+    keep = select_frames(len(source.frames), options.stride, options.max_frames)
+    chosen = [source.frames[i] for i in keep]
+
+    videos: dict[Path, dict[int, np.ndarray]] = {}
+    for fs in chosen:
+        if fs.rgb_index is not None:
+            videos.setdefault(fs.rgb_path, {})
+    for path in videos:
+        indices = [fs.rgb_index for fs in chosen if fs.rgb_path == path]
+        videos[path] = image_io.read_video_frames(path, indices)
+
+    depth_scale = options.depth_scale or source.depth_scale
+    frames = []
+    for fs in chosen:
+        rgb = videos[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None else image_io.read_rgb(fs.rgb_path)
+        depth = None
+        if fs.depth_path is not None:
+            scale = options.depth_scale or fs.depth_scale or depth_scale
+            depth = image_io.read_depth(fs.depth_path, scale)
+            if depth.shape != rgb.shape[:2] and fs.rgb_index is None:
+                raise Fire3DError(
+                    f"{fs.depth_path} is {depth.shape[1]}x{depth.shape[0]} but its colour image "
+                    f"{fs.rgb_path} is {rgb.shape[1]}x{rgb.shape[0]}: depth and colour must be "
+                    "registered at the same size (re-export aligned depth)."
+                )
+            if depth.shape != rgb.shape[:2]:
+                # Phone exports (Stray) store low-res depth beside full-res video: bring depth up.
+                depth = cv2.resize(depth, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
+            if options.depth_min > 0:
+                depth[depth < options.depth_min] = 0.0
+            if options.depth_max is not None:
+                depth[depth > options.depth_max] = 0.0
+        frame = Frame(rgb=rgb, depth=depth,
+                      K=None if fs.K is None else np.asarray(fs.K, dtype=np.float64),
+                      T_world_cam=None if fs.T_world_cam is None else np.asarray(fs.T_world_cam, np.float64),
+                      name=fs.name, timestamp=fs.timestamp)
+        if options.resize is not None:
+            frame = _resize(frame, options.resize)
+        frames.append(frame)
+
+    return Capture(frames=frames, up=source.up, depth_scale=depth_scale, source=str(source.root),
+                   source_format=source.format, leveling_rotation=source.leveling_rotation,
+                   gt_dir=source.gt_dir)

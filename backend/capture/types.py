@@ -1,0 +1,91 @@
+"""What every capture reader produces: posed RGB-D frames in metric, +Z-up world space.
+
+Conventions (DESIGN.md): OpenCV pinhole cameras (x right, y down, z forward), ``K`` 3×3,
+``T_world_cam`` 4×4 camera-to-world, depth as metric z-depth with 0 meaning invalid.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Frame:
+    """One posed RGB-D observation."""
+
+    rgb: np.ndarray
+    """(H, W, 3) uint8, sRGB."""
+    depth: np.ndarray | None = None
+    """(H, W) float32 metric z-depth in metres; 0 = invalid. None for RGB-only frames."""
+    K: np.ndarray | None = None
+    """(3, 3) float64 pinhole intrinsics; None when unknown."""
+    T_world_cam: np.ndarray | None = None
+    """(4, 4) float64 camera-to-world pose (OpenCV camera axes); None when unknown."""
+    name: str = ""
+    """Where the frame came from (its colour file), for messages."""
+    timestamp: float | None = None
+    """Seconds, when the source format has them."""
+
+    @property
+    def width(self) -> int:
+        return int(self.rgb.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.rgb.shape[0])
+
+
+@dataclass
+class Capture:
+    """A sequence of frames of one room, plus what is known about the world frame."""
+
+    frames: list[Frame]
+    up: np.ndarray | None = None
+    """World up direction as a unit 3-vector; None when unknown (levelling estimates it)."""
+    depth_scale: float = 1000.0
+    """Stored depth value per metre, used when the capture is written as 16-bit PNG."""
+    source: str = ""
+    """Path the capture was read from."""
+    source_format: str = "fire3d"
+    """Name of the reader that produced it."""
+    leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    """Rotation applied to the source world to make +Z up (identity when already level)."""
+    gt_dir: Path | None = None
+    """The capture's ``gt/`` folder when it is a benchmark capture with ground truth."""
+
+    @property
+    def has_depth(self) -> bool:
+        return bool(self.frames) and all(f.depth is not None for f in self.frames)
+
+    @property
+    def has_poses(self) -> bool:
+        return bool(self.frames) and all(
+            f.T_world_cam is not None and f.K is not None for f in self.frames
+        )
+
+    @property
+    def name(self) -> str:
+        return Path(self.source).name if self.source else "capture"
+
+
+@dataclass
+class CaptureOptions:
+    """How to read a capture: which frames, at what size, which depth to keep."""
+
+    format: str | None = None
+    """Force a reader by name instead of detecting the format."""
+    max_frames: int | None = None
+    """Keep at most this many frames, spread evenly over the sequence (after ``stride``)."""
+    stride: int = 1
+    """Keep every n-th frame."""
+    resize: tuple[int, int] | int | None = None
+    """(width, height) to resample frames to, or a width keeping the aspect; K is scaled too."""
+    depth_min: float = 0.0
+    """Depth below this (metres) is marked invalid."""
+    depth_max: float | None = None
+    """Depth beyond this (metres) is marked invalid."""
+    depth_scale: float | None = None
+    """Override the format's stored-value-per-metre for depth images."""
+    min_frames: int = 1
+    """Refuse captures with fewer frames than this."""

@@ -1,0 +1,48 @@
+"""Write a :class:`Capture` as a capture v1 folder (DESIGN.md), atomically."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from backend.capture import image_io
+from backend.capture.types import Capture
+from backend.io_utils import atomic_output_dir
+
+
+def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -> Path:
+    """Write ``capture`` to ``out_dir`` (replacing it only once complete); return the folder."""
+    out_dir = Path(out_dir)
+    with atomic_output_dir(out_dir) as tmp:
+        (tmp / "rgb").mkdir()
+        if capture.has_depth:
+            (tmp / "depth").mkdir()
+        frames = []
+        for i, frame in enumerate(capture.frames):
+            entry = {"rgb": f"rgb/{i:06d}.png", "width": frame.width, "height": frame.height}
+            image_io.write_rgb(tmp / entry["rgb"], frame.rgb)
+            if frame.depth is not None:
+                entry["depth"] = f"depth/{i:06d}.png"
+                image_io.write_depth_png(tmp / entry["depth"], frame.depth, capture.depth_scale)
+            if frame.K is not None:
+                entry["K"] = np.asarray(frame.K).tolist()
+            if frame.T_world_cam is not None:
+                entry["T_world_cam"] = np.asarray(frame.T_world_cam).tolist()
+            if frame.timestamp is not None:
+                entry["timestamp"] = frame.timestamp
+            frames.append(entry)
+        meta = {
+            "format": "fire3d-capture",
+            "version": 1,
+            "units": "meters",
+            "up": None if capture.up is None else np.asarray(capture.up, dtype=float).tolist(),
+            "depth_scale": float(capture.depth_scale),
+            "source": {"path": capture.source, "format": capture.source_format},
+            "leveling_rotation": np.asarray(capture.leveling_rotation, dtype=float).tolist(),
+            "frames": frames,
+        }
+        (tmp / "capture.json").write_text(json.dumps(meta, indent=1))
+        if copy_gt and capture.gt_dir is not None and Path(capture.gt_dir).is_dir():
+            shutil.copytree(capture.gt_dir, tmp / "gt")
+    return out_dir
