@@ -12,12 +12,14 @@ def read_capture(path: str | Path, options: CaptureOptions | None = None, level:
 
     Raises :class:`backend.errors.Fire3DError` with a message naming the offending file.
     """
-    from backend.capture import leveling, readers, source, validate
+    from backend.capture import readers, source, validate
 
     options = options or CaptureOptions()
     parsed = readers.parse(path, options)
     capture = source.load(parsed, options)
     validate.validate_capture(capture, options)
     if level and capture.up is None and capture.has_depth and capture.has_poses:
+        from backend.capture import leveling
+
         capture = leveling.level_capture(capture)
     return capture

@@ -35,11 +35,12 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
+def read_depth(path: str | os.PathLike, depth_scale: float, invalid_value: int | None = None) -> np.ndarray:
     """Metric z-depth as (H, W) float32; 0 where invalid.
 
     Integer images are divided by ``depth_scale`` (stored value per metre); float images
-    (.npy, .exr, float TIFF) are taken as metres already.
+    (.npy, .exr, float TIFF) are taken as metres already. ``invalid_value`` is a stored value
+    that means "no reading" (e.g. 65535 in 7-Scenes).
     """
     path = Path(path)
     if not path.is_file():
@@ -59,6 +60,8 @@ def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
         raise Fire3DError(f"{path} is not a single-channel depth image (shape {raw.shape}).")
     if np.issubdtype(raw.dtype, np.integer):
         depth = raw.astype(np.float32) / np.float32(depth_scale)
+        if invalid_value is not None:
+            depth[raw == invalid_value] = 0.0
     elif np.issubdtype(raw.dtype, np.floating):
         depth = raw.astype(np.float32)
     else:
@@ -66,6 +69,19 @@ def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
     depth[~np.isfinite(depth)] = 0.0
     depth[depth < 0] = 0.0
     return depth
+
+
+def read_confidence(path: str | os.PathLike) -> np.ndarray:
+    """A per-pixel depth confidence map (Stray/ARKit: 0 low, 1 medium, 2 high) as (H, W) uint8."""
+    path = Path(path)
+    if not path.is_file():
+        raise Fire3DError(f"{path} is missing: the depth confidence map of this frame is expected there.")
+    conf = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if conf is None or conf.size == 0:
+        raise Fire3DError(f"{path} cannot be read as a confidence image (truncated or corrupt?): re-export it.")
+    if conf.ndim == 3:
+        conf = conf[..., 0]
+    return conf.astype(np.uint8)
 
 
 def write_rgb(path: str | os.PathLike, rgb: np.ndarray) -> None:
@@ -126,3 +142,25 @@ def video_frame_count(path: str | os.PathLike) -> int:
     finally:
         cap.release()
     return n
+
+
+def video_thumbnails(path: str | os.PathLike, make_thumbnail) -> dict[int, np.ndarray]:
+    """``make_thumbnail(rgb)`` of every frame of a video, decoding one frame at a time."""
+    path = Path(path)
+    if not path.is_file():
+        raise Fire3DError(f"{path} is missing.")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise Fire3DError(f"{path} cannot be opened as a video: convert it to H.264 MP4 and try again.")
+    out: dict[int, np.ndarray] = {}
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            out[len(out)] = make_thumbnail(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+    finally:
+        cap.release()
+    if not out:
+        raise Fire3DError(f"{path} has no decodable frames (truncated?): re-export the video.")
+    return out

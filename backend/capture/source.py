@@ -32,6 +32,15 @@ class FrameSource:
     """Frame number inside ``rgb_path`` when that is a video."""
     depth_scale: float | None = None
     """Per-frame override of the capture's stored depth value per metre."""
+    depth_invalid_value: int | None = None
+    """A stored depth value that means "no reading" (7-Scenes writes 65535)."""
+    confidence_path: Path | None = None
+    """Per-pixel depth confidence (Stray/ARKit: 0 low, 1 medium, 2 high); low pixels are dropped."""
+    resize_rgb_to_depth: bool = False
+    """Colour is stored larger than depth (ScanNet, Stray): resample it to the depth image's size."""
+    K_scales_with_rgb: bool = True
+    """When colour is resampled to depth size: True if ``K`` describes the stored colour image (and is
+    scaled with it), False if it already describes the depth-sized image."""
 
     @property
     def name(self) -> str:
@@ -52,6 +61,8 @@ class CaptureSource:
     up: np.ndarray | None = None
     leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     gt_dir: Path | None = None
+    keyframes: bool = False
+    """RGB-only image folder or video: pick sharp, distinct keyframes before decoding them."""
 
 
 def select_frames(n: int, stride: int = 1, max_frames: int | None = None) -> list[int]:
@@ -68,6 +79,16 @@ def select_frames(n: int, stride: int = 1, max_frames: int | None = None) -> lis
     return idx
 
 
+def scale_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """K for an image resampled by (sx, sy), keeping pixel centres: u' + 0.5 = (u + 0.5) * s."""
+    K = np.array(K, dtype=np.float64)
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K
+
+
 def _resize(frame: Frame, size: tuple[int, int] | int) -> Frame:
     if isinstance(size, int):
         w, h = size, max(1, round(frame.height * size / frame.width))
@@ -81,24 +102,84 @@ def _resize(frame: Frame, size: tuple[int, int] | int) -> Frame:
     if frame.depth is not None:
         # Nearest keeps depth edges sharp: no blended foreground/background "flying pixels".
         depth = cv2.resize(frame.depth, (w, h), interpolation=cv2.INTER_NEAREST)
-    K = None
-    if frame.K is not None:
-        K = frame.K.copy()
-        # Pixel centres: u' + 0.5 = (u + 0.5) * s
-        K[0, 0] *= sx
-        K[1, 1] *= sy
-        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    K = None if frame.K is None else scale_intrinsics(frame.K, sx, sy)
     return Frame(rgb=rgb, depth=depth, K=K, T_world_cam=frame.T_world_cam, name=frame.name,
                  timestamp=frame.timestamp)
+
+
+THUMB_WIDTH = 160
+
+
+def _thumbnail(rgb: np.ndarray) -> np.ndarray:
+    h = max(1, round(rgb.shape[0] * THUMB_WIDTH / rgb.shape[1]))
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    return cv2.resize(grey, (THUMB_WIDTH, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+
+
+def select_keyframes(thumbnails: list[np.ndarray], max_frames: int | None = None,
+                     blur_ratio: float = 0.5, min_change: float = 3.0) -> list[int]:
+    """Keyframes of an RGB-only sequence from small grey thumbnails.
+
+    A frame is *blurry* when its sharpness (variance of the Laplacian) is below ``blur_ratio`` × the
+    sequence median; it is a *near-duplicate* when its mean absolute grey difference to the last kept
+    frame is below ``min_change`` grey levels. Both are dropped (the first sharp frame is always kept),
+    then at most ``max_frames`` are kept, spread evenly.
+    """
+    if not thumbnails:
+        return []
+    thumbnails = [np.asarray(t, dtype=np.float32) for t in thumbnails]
+    sharpness = np.array([cv2.Laplacian(t, cv2.CV_32F).var() for t in thumbnails])
+    sharp = sharpness >= blur_ratio * np.median(sharpness)
+    keep: list[int] = []
+    for i in np.flatnonzero(sharp):
+        last = thumbnails[keep[-1]] if keep else None
+        if last is None or last.shape != thumbnails[i].shape or np.abs(thumbnails[i] - last).mean() >= min_change:
+            keep.append(int(i))
+    return [keep[i] for i in select_frames(len(keep), 1, max_frames)]
+
+
+def _keyframe_sources(source: CaptureSource, options: CaptureOptions) -> list[FrameSource]:
+    """Stride, then keyframe selection on thumbnails, then the ``--max-frames`` cap."""
+    candidates = [source.frames[i] for i in select_frames(len(source.frames), options.stride)]
+    thumbs = []
+    videos = {fs.rgb_path for fs in candidates if fs.rgb_index is not None}
+    by_video = {p: image_io.video_thumbnails(p, _thumbnail) for p in videos}
+    # A video's header frame count can overstate what decodes; keep the frames that do.
+    candidates = [fs for fs in candidates if fs.rgb_index is None or fs.rgb_index in by_video[fs.rgb_path]]
+    for fs in candidates:
+        thumbs.append(by_video[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None
+                      else _thumbnail(image_io.read_rgb(fs.rgb_path)))
+    return [candidates[i] for i in select_keyframes(thumbs, options.max_frames)]
+
+
+def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, options: CaptureOptions) -> np.ndarray:
+    depth = image_io.read_depth(fs.depth_path, scale, invalid_value=fs.depth_invalid_value)
+    if depth.shape != rgb_shape and not fs.resize_rgb_to_depth:
+        raise Fire3DError(
+            f"{fs.depth_path} is {depth.shape[1]}x{depth.shape[0]} but its colour image "
+            f"{fs.rgb_path} is {rgb_shape[1]}x{rgb_shape[0]}: depth and colour must be "
+            "registered at the same size (re-export aligned depth)."
+        )
+    if fs.confidence_path is not None:
+        confidence = image_io.read_confidence(fs.confidence_path)
+        if confidence.shape != depth.shape:
+            confidence = cv2.resize(confidence, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_NEAREST)
+        depth[confidence < options.min_confidence] = 0.0
+    if options.depth_min > 0:
+        depth[depth < options.depth_min] = 0.0
+    if options.depth_max is not None:
+        depth[depth > options.depth_max] = 0.0
+    return depth
 
 
 def load(source: CaptureSource, options: CaptureOptions) -> Capture:
     """Decode the selected frames of ``source`` into a :class:`Capture`."""
     if not source.frames:
         raise Fire3DError(f"{source.root} holds no frames ({source.format} format): nothing to read.")
-    keep = select_frames(len(source.frames), options.stride, options.max_frames)
-    chosen = [source.frames[i] for i in keep]
+    if source.keyframes:
+        chosen = _keyframe_sources(source, options)
+    else:
+        chosen = [source.frames[i] for i in select_frames(len(source.frames), options.stride, options.max_frames)]
 
     videos: dict[Path, dict[int, np.ndarray]] = {}
     for fs in chosen:
@@ -112,25 +193,17 @@ def load(source: CaptureSource, options: CaptureOptions) -> Capture:
     frames = []
     for fs in chosen:
         rgb = videos[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None else image_io.read_rgb(fs.rgb_path)
+        K = None if fs.K is None else np.asarray(fs.K, dtype=np.float64)
         depth = None
         if fs.depth_path is not None:
-            scale = options.depth_scale or fs.depth_scale or depth_scale
-            depth = image_io.read_depth(fs.depth_path, scale)
-            if depth.shape != rgb.shape[:2] and fs.rgb_index is None:
-                raise Fire3DError(
-                    f"{fs.depth_path} is {depth.shape[1]}x{depth.shape[0]} but its colour image "
-                    f"{fs.rgb_path} is {rgb.shape[1]}x{rgb.shape[0]}: depth and colour must be "
-                    "registered at the same size (re-export aligned depth)."
-                )
-            if depth.shape != rgb.shape[:2]:
-                # Phone exports (Stray) store low-res depth beside full-res video: bring depth up.
-                depth = cv2.resize(depth, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
-            if options.depth_min > 0:
-                depth[depth < options.depth_min] = 0.0
-            if options.depth_max is not None:
-                depth[depth > options.depth_max] = 0.0
-        frame = Frame(rgb=rgb, depth=depth,
-                      K=None if fs.K is None else np.asarray(fs.K, dtype=np.float64),
+            depth = _load_depth(fs, rgb.shape[:2], options.depth_scale or fs.depth_scale or depth_scale, options)
+            if depth.shape != rgb.shape[:2]:  # only when fs.resize_rgb_to_depth (checked on loading)
+                h, w = depth.shape
+                sx, sy = w / rgb.shape[1], h / rgb.shape[0]
+                if K is not None and fs.K_scales_with_rgb:
+                    K = scale_intrinsics(K, sx, sy)
+                rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
+        frame = Frame(rgb=rgb, depth=depth, K=K,
                       T_world_cam=None if fs.T_world_cam is None else np.asarray(fs.T_world_cam, np.float64),
                       name=fs.name, timestamp=fs.timestamp)
         if options.resize is not None:

@@ -51,6 +51,9 @@ class Capture:
     """Name of the reader that produced it."""
     leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     """Rotation applied to the source world to make +Z up (identity when already level)."""
+    leveling_translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Translation applied after ``leveling_rotation`` (puts the floor at z = 0):
+    ``p_level = leveling_rotation @ p_source + leveling_translation``."""
     gt_dir: Path | None = None
     """The capture's ``gt/`` folder when it is a benchmark capture with ground truth."""
 
@@ -89,3 +92,5 @@ class CaptureOptions:
     """Override the format's stored-value-per-metre for depth images."""
     min_frames: int = 1
     """Refuse captures with fewer frames than this."""
+    min_confidence: int = 2
+    """Depth pixels whose confidence map value (Stray/ARKit: 0 low, 1 medium, 2 high) is below this are dropped."""

@@ -11,9 +11,19 @@ from backend.capture.types import Capture
 from backend.io_utils import atomic_output_dir
 
 
+def _png_depth_scale(capture: Capture) -> float:
+    """The capture's own depth scale (so its depth round-trips exactly), unless the farthest depth would
+    overflow 16 bits at that scale: then millimetres (up to 65 m)."""
+    farthest = max((float(np.nanmax(f.depth)) for f in capture.frames if f.depth is not None and f.depth.size),
+                   default=0.0)
+    scale = float(capture.depth_scale)
+    return scale if farthest * scale <= 65535 else 1000.0
+
+
 def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -> Path:
     """Write ``capture`` to ``out_dir`` (replacing it only once complete); return the folder."""
     out_dir = Path(out_dir)
+    depth_scale = _png_depth_scale(capture)
     with atomic_output_dir(out_dir) as tmp:
         (tmp / "rgb").mkdir()
         if capture.has_depth:
@@ -24,7 +34,7 @@ def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -
             image_io.write_rgb(tmp / entry["rgb"], frame.rgb)
             if frame.depth is not None:
                 entry["depth"] = f"depth/{i:06d}.png"
-                image_io.write_depth_png(tmp / entry["depth"], frame.depth, capture.depth_scale)
+                image_io.write_depth_png(tmp / entry["depth"], frame.depth, depth_scale)
             if frame.K is not None:
                 entry["K"] = np.asarray(frame.K).tolist()
             if frame.T_world_cam is not None:
@@ -37,9 +47,10 @@ def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -
             "version": 1,
             "units": "meters",
             "up": None if capture.up is None else np.asarray(capture.up, dtype=float).tolist(),
-            "depth_scale": float(capture.depth_scale),
+            "depth_scale": depth_scale,
             "source": {"path": capture.source, "format": capture.source_format},
             "leveling_rotation": np.asarray(capture.leveling_rotation, dtype=float).tolist(),
+            "leveling_translation": np.asarray(capture.leveling_translation, dtype=float).tolist(),
             "frames": frames,
         }
         (tmp / "capture.json").write_text(json.dumps(meta, indent=1))

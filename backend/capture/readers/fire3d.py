@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.capture.readers.common import number
 from backend.capture.source import CaptureSource, FrameSource
 from backend.capture.types import CaptureOptions
 from backend.errors import Fire3DError
@@ -58,8 +59,8 @@ def parse(path: Path, options: CaptureOptions) -> CaptureSource:
         if not np.isfinite(n) or n < 1e-9:
             raise Fire3DError(f"{meta_path}: \"up\" must be a non-zero vector or null.")
         up = up / n
-    depth_scale = float(meta.get("depth_scale", 1000.0))
-    if not np.isfinite(depth_scale) or depth_scale <= 0:
+    depth_scale = number(meta.get("depth_scale", 1000.0), f"{meta_path} depth_scale")
+    if depth_scale <= 0:
         raise Fire3DError(f"{meta_path}: depth_scale must be a positive number (value per metre).")
     frames_meta = meta.get("frames")
     if not isinstance(frames_meta, list):
@@ -67,14 +68,18 @@ def parse(path: Path, options: CaptureOptions) -> CaptureSource:
     frames = []
     for i, fm in enumerate(frames_meta):
         where = f"{meta_path} frame {i}"
-        if not isinstance(fm, dict) or "rgb" not in fm:
-            raise Fire3DError(f"{where} has no \"rgb\" entry.")
+        if not isinstance(fm, dict) or not isinstance(fm.get("rgb"), str):
+            raise Fire3DError(f"{where} has no \"rgb\" file name.")
+        depth = fm.get("depth")
+        if depth is not None and not isinstance(depth, str):
+            raise Fire3DError(f"{where}: \"depth\" must be a file name.")
+        timestamp = fm.get("timestamp")
         frames.append(FrameSource(
             rgb_path=root / fm["rgb"],
-            depth_path=(root / fm["depth"]) if fm.get("depth") else None,
+            depth_path=(root / depth) if depth else None,
             K=_matrix(fm.get("K"), (3, 3), f"{where} K"),
             T_world_cam=_matrix(fm.get("T_world_cam"), (4, 4), f"{where} T_world_cam"),
-            timestamp=fm.get("timestamp"),
+            timestamp=None if timestamp is None else number(timestamp, f"{where} timestamp"),
         ))
     leveling = meta.get("leveling_rotation")
     leveling = np.eye(3) if leveling is None else _matrix(leveling, (3, 3), f"{meta_path} leveling_rotation")

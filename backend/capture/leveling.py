@@ -1,0 +1,146 @@
+"""Levelling: rotate a capture whose up direction is unknown so +Z is up and the floor is z = 0.
+
+Gravity comes from the floor: the large plane that the cameras stand above, roughly facing
+the cameras' own up axis, and the lowest such plane (a table top also qualifies but lies
+higher). Without such a plane the mean camera up axis (−y of OpenCV cameras; people hold
+phones roughly upright) is used and the lowest observed points are put at z = 0. Yaw is
+left as it was: the rotation is the smallest one taking the estimated up to +Z.
+"""
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from backend.capture.observations import fuse_point_cloud
+from backend.capture.types import Capture, Frame
+
+
+@dataclass
+class LevelingOptions:
+    """How the floor is searched for."""
+
+    voxel_size: float = 0.04
+    """Metres; the cloud the planes are fitted to is downsampled to this."""
+    stride: int = 4
+    """Use every n-th pixel of each frame (planes need few points)."""
+    plane_distance: float = 0.03
+    """RANSAC inlier distance to a plane, metres."""
+    max_planes: int = 8
+    """Stop after extracting this many planes."""
+    max_tilt_deg: float = 40.0
+    """A floor normal lies within this angle of the mean camera up axis."""
+    min_plane_fraction: float = 0.05
+    """A floor candidate holds at least this fraction of the cloud's points; the lowest candidate wins."""
+    cameras_above_fraction: float = 0.8
+    """At least this fraction of camera centres lies above a floor candidate."""
+
+
+@dataclass
+class FloorEstimate:
+    """Where levelling found up, in the capture's current world frame."""
+
+    up: np.ndarray
+    """(3,) unit up vector."""
+    height: float
+    """Floor offset: floor points satisfy ``up · p == height``."""
+    from_floor_plane: bool
+    """False when no floor qualified and the mean camera up axis was used."""
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking unit vector ``a`` to unit vector ``b`` (Rodrigues)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(np.dot(a, b))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # Opposite: half turn about any axis perpendicular to a.
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        perp /= np.linalg.norm(perp)
+        return 2 * np.outer(perp, perp) - np.eye(3)
+    k = axis / s
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * Kx + (1 - c) * Kx @ Kx
+
+
+def mean_camera_up(capture: Capture) -> np.ndarray:
+    """Mean of the cameras' up axes (−y in OpenCV camera axes), unit length."""
+    ups = np.stack([-f.T_world_cam[:3, 1] for f in capture.frames])
+    mean = ups.sum(axis=0)
+    norm = np.linalg.norm(mean)
+    return mean / norm if norm > 1e-9 else ups[0] / np.linalg.norm(ups[0])
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane (unit normal, offset) through points: n · p = offset."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    normal = vt[2]
+    return normal, float(normal @ centre)
+
+
+def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> FloorEstimate:
+    """Find the floor plane of a posed RGB-D capture (see the module docstring)."""
+    import open3d as o3d
+
+    options = options or LevelingOptions()
+    camera_up = mean_camera_up(capture)
+    centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
+    cloud = fuse_point_cloud(capture, voxel_size=options.voxel_size, stride=options.stride).points
+    cos_tilt = np.cos(np.radians(options.max_tilt_deg))
+    min_points = max(int(options.min_plane_fraction * len(cloud)), 10)
+
+    candidates = []
+    remaining = cloud
+    rng_seed = 0
+    for _ in range(options.max_planes):
+        if len(remaining) < max(min_points, 3):
+            break
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(remaining))
+        o3d.utility.random.seed(rng_seed)
+        _, inliers = pcd.segment_plane(options.plane_distance, 3, 500)
+        inliers = np.asarray(inliers)
+        if len(inliers) < min_points:
+            break
+        plane_points = remaining[inliers]
+        remaining = np.delete(remaining, inliers, axis=0)
+        normal, offset = _fit_plane(plane_points)
+        above = centres @ normal - offset
+        if np.mean(above > 0) < 0.5:
+            normal, offset, above = -normal, -offset, -above
+        if (normal @ camera_up >= cos_tilt and np.mean(above > options.plane_distance)
+                >= options.cameras_above_fraction):
+            # Height of the plane below the cameras along its own normal: the floor is lowest.
+            depth_below = float(np.median(above))
+            candidates.append((len(plane_points), depth_below, normal, offset))
+
+    if candidates:
+        # The lowest: a big table top can out-size the floor seen around it, but lies above it.
+        _, _, normal, offset = max(candidates, key=lambda c: c[1])
+        return FloorEstimate(normal, offset, True)
+    heights = cloud @ camera_up if len(cloud) else np.zeros(1)
+    return FloorEstimate(camera_up, float(np.percentile(heights, 1)), False)
+
+
+def level_capture(capture: Capture, options: LevelingOptions | None = None) -> Capture:
+    """A copy of ``capture`` rotated so +Z is up and translated so the floor is at z = 0.
+
+    ``leveling_rotation`` and ``leveling_translation`` record the applied map from the source
+    world (composed with any earlier one): ``p_level = R @ p_source + t``.
+    """
+    floor = estimate_floor(capture, options)
+    R = rotation_between(floor.up, np.array([0.0, 0.0, 1.0]))
+    t = np.array([0.0, 0.0, -floor.height])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    frames = [
+        Frame(rgb=f.rgb, depth=f.depth, K=f.K, T_world_cam=T @ f.T_world_cam, name=f.name, timestamp=f.timestamp)
+        for f in capture.frames
+    ]
+    previous_R = np.asarray(capture.leveling_rotation, dtype=np.float64)
+    previous_t = np.asarray(capture.leveling_translation, dtype=np.float64)
+    return replace(capture, frames=frames, up=np.array([0.0, 0.0, 1.0]), leveling_rotation=R @ previous_R,
+                   leveling_translation=R @ previous_t + t)
