@@ -1,0 +1,91 @@
+"""Is an exported scene simulation-ready? Drop it into pybullet and see what moves.
+
+Objects become dynamic convex hulls of their GLB meshes with scene.json's mass, friction and
+restitution; the background a static concave triangle mesh. Gravity −Z, 240 Hz.
+"""
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet
+import trimesh
+
+from backend.export.scene_writer import load_object_glb, read_scene
+from backend.geometry import transform_points
+
+TIME_STEP_S = 1.0 / 240.0
+
+
+@dataclass
+class ObjectMotion:
+    """How far one object went during the simulation."""
+
+    displacement_m: float
+    """Largest distance any of its vertices travelled (translation and rotation together)."""
+    start_min_z_m: float
+    """Lowest world z of its mesh at the start."""
+    end_min_z_m: float
+    """Lowest world z of its mesh at the end."""
+
+
+def _welded(path: Path) -> trimesh.Trimesh:
+    mesh = load_object_glb(path)
+    welded = trimesh.Trimesh(mesh.vertices.astype(np.float64), mesh.faces, process=True)
+    welded.merge_vertices(merge_tex=True, merge_norm=True)
+    return welded
+
+
+def _quaternion_matrix(quaternion_xyzw) -> np.ndarray:
+    return np.asarray(pybullet.getMatrixFromQuaternion(quaternion_xyzw)).reshape(3, 3)
+
+
+def simulate_scene(scene_dir: str | os.PathLike, seconds: float = 2.0) -> dict[str, ObjectMotion]:
+    """Simulate the scene folder (or its scene.json) for ``seconds``; per dynamic object id, how it moved."""
+    scene_dir = Path(scene_dir)
+    if scene_dir.is_file():
+        scene_dir = scene_dir.parent
+    manifest = read_scene(scene_dir)
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        pybullet.setGravity(0, 0, -9.81, physicsClientId=client)
+        pybullet.setTimeStep(TIME_STEP_S, physicsClientId=client)
+        bodies = {}
+        for entry in manifest.objects:
+            mesh = _welded(scene_dir / entry.mesh)
+            if entry.physics.dynamic:
+                # the body's frame sits at the centre of mass, so pybullet's inertia is the mesh's
+                com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
+                shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
+                                                      physicsClientId=client)
+                position = transform_points(entry.pose, com[None])[0]
+                mass = entry.physics.mass_kg
+            else:
+                com = np.zeros(3)
+                shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=mesh.vertices.tolist(),
+                                                      indices=mesh.faces.reshape(-1).tolist(),
+                                                      flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
+                                                      physicsClientId=client)
+                position = entry.pose[:3, 3]
+                mass = 0.0
+            rotation = trimesh.transformations.quaternion_from_matrix(entry.pose)  # w, x, y, z
+            body = pybullet.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape,
+                                            basePosition=position.tolist(),
+                                            baseOrientation=[*rotation[1:], rotation[0]], physicsClientId=client)
+            pybullet.changeDynamics(body, -1, lateralFriction=entry.physics.friction,
+                                    restitution=entry.physics.restitution, physicsClientId=client)
+            if entry.physics.dynamic:
+                bodies[entry.id] = (body, mesh.vertices - com, transform_points(entry.pose, mesh.vertices))
+        for _ in range(int(round(seconds / TIME_STEP_S))):
+            pybullet.stepSimulation(physicsClientId=client)
+        motions = {}
+        for object_id, (body, local_vertices, start_vertices) in bodies.items():
+            position, orientation = pybullet.getBasePositionAndOrientation(body, physicsClientId=client)
+            end_vertices = local_vertices @ _quaternion_matrix(orientation).T + np.asarray(position)
+            motions[object_id] = ObjectMotion(
+                displacement_m=float(np.linalg.norm(end_vertices - start_vertices, axis=1).max()),
+                start_min_z_m=float(start_vertices[:, 2].min()), end_min_z_m=float(end_vertices[:, 2].min()))
+        return motions
+    finally:
+        pybullet.disconnect(physicsClientId=client)

@@ -1,0 +1,81 @@
+"""Rigid-body settings for exported objects: mass from mesh volume × an effective density.
+
+Reconstructed meshes are solid: a chair or a sofa comes back as a closed volume, its seat
+and the space under it often filled by amodal completion, while the real thing is mostly
+air (frames, cushions, hollow carcasses). So the densities here are *effective* densities
+of the solid envelope, not material densities, and they fall with size: small things
+(books, vases, boxes; solid-ish, 300–1000 kg/m³) keep a high one, furniture-sized envelopes
+(chairs, side tables) a medium one, and large ones (sofas, beds, wardrobes) a low one.
+With the defaults a 0.45 × 0.45 × 0.9 m chair envelope weighs ~27 kg and a 2 × 0.9 × 0.8 m
+sofa ~115 kg: heavier than real, but with realistic ratios, which is what keeps stacks
+and contacts stable in a rigid-body solver.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from backend.export.manifest import Physics
+
+
+@dataclass
+class PhysicsConfig:
+    """Defaults for the physics block of scene.json; every field is overridable."""
+
+    small_max_m3: float = 0.02
+    """Box volume below which an object is "small" (a shoebox is ~0.01 m³)."""
+    medium_max_m3: float = 0.3
+    """Box volume below which an object is "medium" (a chair's box is ~0.2 m³)."""
+    density_small_kg_m3: float = 400.0
+    """Effective density of small objects' solid meshes."""
+    density_medium_kg_m3: float = 150.0
+    """Effective density of medium (chair-sized) objects' solid meshes."""
+    density_large_kg_m3: float = 80.0
+    """Effective density of large (sofa-, bed-sized) objects' solid meshes."""
+    min_mass_kg: float = 0.05
+    """Floor on any mass, so slivers do not become weightless in the solver."""
+    friction: float = 0.6
+    """Coulomb friction coefficient (wood or fabric on wood)."""
+    restitution: float = 0.1
+    """Bounciness; furniture barely bounces."""
+
+    @classmethod
+    def from_dict(cls, overrides: dict | None) -> "PhysicsConfig":
+        """A config with ``overrides`` (field name → value) applied; unknown names are an error."""
+        overrides = dict(overrides or {})
+        unknown = set(overrides) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown physics settings {sorted(unknown)}; known: {sorted(cls.__dataclass_fields__)}")
+        return cls(**overrides)
+
+    def density_for(self, box_volume_m3: float) -> float:
+        if box_volume_m3 < self.small_max_m3:
+            return self.density_small_kg_m3
+        if box_volume_m3 < self.medium_max_m3:
+            return self.density_medium_kg_m3
+        return self.density_large_kg_m3
+
+
+def solid_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Enclosed volume in m³. Vertices split at UV seams are welded first; a mesh that is still
+    not watertight falls back to its convex hull's volume."""
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=True)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    if mesh.is_watertight and mesh.volume > 0:
+        return float(mesh.volume)
+    return float(mesh.convex_hull.volume)
+
+
+def object_physics(vertices: np.ndarray, faces: np.ndarray, box_extents: np.ndarray, config: PhysicsConfig) -> Physics:
+    """Dynamic rigid body with a convex-hull collision shape and mass = volume × class density."""
+    density = config.density_for(float(np.prod(box_extents)))
+    mass = max(solid_volume(vertices, faces) * density, config.min_mass_kg)
+    return Physics(dynamic=True, mass_kg=float(mass), density_kg_m3=float(density), friction=config.friction,
+                   restitution=config.restitution, collision="convex_hull")
+
+
+def background_physics(config: PhysicsConfig) -> Physics:
+    """Static, collides with its exact (concave) mesh."""
+    return Physics(dynamic=False, mass_kg=0.0, density_kg_m3=0.0, friction=config.friction,
+                   restitution=config.restitution, collision="mesh")

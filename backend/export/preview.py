@@ -1,0 +1,88 @@
+"""A quick look at a scene folder without Blender: ray-cast its textured meshes into a PNG.
+
+The camera stands in a corner of the room, above head height, looking at the room's centre
+(or takes an explicit pose). Each pixel shows the hit triangle's base-colour texel with a
+little headlight shading so shapes read; objects get a thin outline against the background.
+"""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from backend.export.scene_writer import load_object_glb, read_scene
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera-to-world (OpenCV axes) at ``eye`` looking at ``target``, +Z world up."""
+    forward = target - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= max(np.linalg.norm(right), 1e-9)
+    down = np.cross(forward, right)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([right, down, forward], axis=1)
+    T[:3, 3] = eye
+    return T
+
+
+def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800, height: int = 600,
+                   T_world_cam: np.ndarray | None = None, fov_deg: float = 70.0) -> Path:
+    import open3d as o3d
+
+    scene_dir = Path(scene_dir)
+    manifest = read_scene(scene_dir)
+    rc = o3d.t.geometry.RaycastingScene()
+    meshes = {}
+    room = None
+    for entry in manifest.objects:
+        tm = load_object_glb(scene_dir / entry.mesh)
+        pose = np.asarray(entry.pose)
+        v = (np.asarray(tm.vertices, np.float64) @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
+        gid = rc.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(np.asarray(tm.faces, np.uint32)))
+        meshes[gid] = (tm, entry.kind)
+        if entry.kind == "background":
+            room = entry.obb
+    if T_world_cam is None:
+        if room is not None:
+            corner = room.corners()[0]  # a bottom corner of the room
+            eye = room.center + 0.85 * (np.r_[corner[:2], 0] - np.r_[room.center[:2], 0])
+            eye[2] = room.center[2] - room.extents[2] / 2 + min(2.2, room.extents[2] * 0.9)
+            target = room.center.copy()
+            target[2] = room.center[2] - room.extents[2] / 2 + 0.4
+        else:
+            eye, target = np.array([3.0, 3.0, 2.0]), np.zeros(3)
+        T_world_cam = look_at(eye, target)
+    f = 0.5 * width / np.tan(np.deg2rad(fov_deg) / 2)
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(K), o3d.core.Tensor(np.linalg.inv(T_world_cam)), width, height)
+    hit = rc.cast_rays(rays)
+    geom = hit["geometry_ids"].numpy()
+    prim = hit["primitive_ids"].numpy()
+    bary = hit["primitive_uvs"].numpy()
+    normal = hit["primitive_normals"].numpy()
+    ray_dir = rays.numpy()[..., 3:]
+    image = np.full((height, width, 3), 40, np.uint8)
+    for gid, (tm, _kind) in meshes.items():
+        mask = geom == gid
+        if not mask.any():
+            continue
+        f3 = np.asarray(tm.faces)[prim[mask]]
+        w1, w2 = bary[mask, 0], bary[mask, 1]
+        uv = tm.uvs[f3[:, 0]] * (1 - w1 - w2)[:, None] + tm.uvs[f3[:, 1]] * w1[:, None] + tm.uvs[f3[:, 2]] * w2[:, None]
+        size = tm.base_color.shape[0]
+        col = tm.base_color[np.clip((uv[:, 1] * size).astype(int), 0, size - 1),
+                            np.clip((uv[:, 0] * size).astype(int), 0, size - 1)].astype(np.float32)
+        d = ray_dir[mask] / np.linalg.norm(ray_dir[mask], axis=1, keepdims=True)
+        shade = 0.55 + 0.45 * np.abs(np.einsum("ij,ij->i", normal[mask], d))
+        image[mask] = np.clip(col * shade[:, None], 0, 255).astype(np.uint8)
+    # Outline objects so separate instances are visible at a glance.
+    objects = np.isin(geom, [g for g, (_, k) in meshes.items() if k == "object"])
+    edges = cv2.morphologyEx((geom.astype(np.int64) % 65536).astype(np.uint16), cv2.MORPH_GRADIENT,
+                             np.ones((3, 3), np.uint8)) > 0
+    image[edges & cv2.dilate(objects.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)] = (255, 220, 60)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out_png), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return out_png

@@ -1,0 +1,149 @@
+"""Write and read the scene folder (DESIGN.md, "Scene folder (output), version 1").
+
+```
+scene.json
+objects/obj_000.glb ...   one GLB per object, in its object frame
+objects/background.glb
+scene.glb                 (optional) everything assembled in world space
+```
+
+The folder is built in a temporary sibling and renamed into place when complete, so a
+failure or Ctrl-C leaves nothing half-written. Entries streamed through ``on_object`` while
+writing carry paths relative to the scene folder (``objects/obj_000.glb``); the folder
+exists under its final name only once ``write_scene`` returns the path of its scene.json
+(the server's ``done`` event). A caller that already writes into a temporary folder of its
+own (the server's job folder) passes ``atomic=False``: then each streamed entry's GLB is
+already on disk under ``out_dir`` when ``on_object`` sees it, so it can be imported live.
+"""
+
+import contextlib
+import os
+import re
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from backend.errors import Fire3DError
+from backend.export.gltf import TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
+from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
+from backend.export.physics import PhysicsConfig, background_physics, object_physics
+from backend.export.settle import settle_offsets
+from backend.geometry import OBB, is_rigid
+from backend.io_utils import atomic_output_dir
+from backend.meshing.types import ObjectAsset
+
+_SAFE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def _check_assets(assets: list[ObjectAsset]) -> None:
+    backgrounds = [a for a in assets if a.kind == "background"]
+    if len(backgrounds) != 1:
+        raise ValueError(f"a scene needs exactly one background asset, got {len(backgrounds)}")
+    ids = [a.id for a in assets]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"asset ids repeat: {ids}")
+    for a in assets:
+        if not _SAFE_ID.match(a.id):
+            raise ValueError(f"asset id {a.id!r} is not usable as a file name")
+        if a.kind not in ("object", "background"):
+            raise ValueError(f"asset {a.id} has kind {a.kind!r}")
+        if not is_rigid(a.pose):
+            raise ValueError(f"asset {a.id} has a pose that is not a rigid 4×4 transform")
+
+
+def _stage_timings(timings: dict[str, float], export_s: float) -> dict[str, float]:
+    """All of TIMING_KEYS: missing stages are 0; ``total`` is the caller's total so far (or the
+    sum of the stages) plus the export time measured here."""
+    unknown = set(timings) - set(TIMING_KEYS)
+    if unknown:
+        raise ValueError(f"unknown timing keys {sorted(unknown)}; known: {TIMING_KEYS}")
+    out = {k: float(timings.get(k, 0.0)) for k in TIMING_KEYS}
+    out["export"] = export_s
+    before = timings.get("total", sum(v for k, v in out.items() if k not in ("export", "total")))
+    out["total"] = float(before) + export_s
+    return out
+
+
+def _display_name(asset: ObjectAsset) -> str:
+    if asset.name:
+        return asset.name
+    return "background" if asset.kind == "background" else asset.id.replace("obj_", "object_", 1)
+
+
+@contextlib.contextmanager
+def _plain_output_dir(out_dir: str | os.PathLike):
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if any(out_dir.iterdir()):
+        raise ValueError(f"{out_dir} is not empty; write_scene(atomic=False) needs an empty folder")
+    yield out_dir
+
+
+def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
+                timings: dict[str, float], physics_config: PhysicsConfig | dict | None = None, settle: bool = True,
+                write_scene_glb: bool = True, on_object: Callable[[dict], None] | None = None,
+                atomic: bool = True) -> Path:
+    """Write the scene folder ``out_dir`` and return the path of its ``scene.json``.
+
+    ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
+    ``timings``: seconds per stage so far (keys of ``TIMING_KEYS``; export is measured here).
+    ``on_object(entry)`` receives each scene.json entry as soon as its GLB is written.
+    ``atomic=False`` writes straight into ``out_dir`` (which must be empty or absent), for callers
+    that rename a temporary folder themselves.
+    """
+    start = time.perf_counter()
+    _check_assets(assets)
+    config = physics_config if isinstance(physics_config, PhysicsConfig) else PhysicsConfig.from_dict(physics_config)
+    capture = {"path": str(capture_info["path"]), "frames": int(capture_info["frames"]),
+               "leveling_rotation": np.asarray(capture_info.get("leveling_rotation", np.eye(3)), dtype=np.float64)}
+    offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+
+    with atomic_output_dir(out_dir) if atomic else _plain_output_dir(out_dir) as tmp:
+        (tmp / "objects").mkdir()
+        entries, meshes = [], []
+        for asset in assets:
+            offset = offsets[asset.id]
+            pose = np.asarray(asset.pose, dtype=np.float64).copy()
+            pose[:3, 3] += offset
+            name = _display_name(asset)
+            mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
+            mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
+                                asset.metallic_roughness)
+            write_mesh_glb(tmp / mesh_path, mesh, extras={"fire3d_id": asset.id})
+            physics = (background_physics(config) if asset.kind == "background"
+                       else object_physics(asset.vertices, asset.faces, asset.obb.extents, config))
+            entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
+                                obb=OBB(asset.obb.center + offset, asset.obb.rotation, asset.obb.extents),
+                                confidence=float(asset.confidence), physics=physics, settle_offset_m=offset)
+            entries.append(entry)
+            meshes.append(mesh)
+            if on_object is not None:
+                on_object(entry.to_json())
+        if write_scene_glb:
+            write_assembled_glb(tmp / "scene.glb", meshes, [e.pose for e in entries])
+        manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
+                                 timings_s=_stage_timings(timings, time.perf_counter() - start))
+        write_manifest(manifest, tmp / "scene.json")
+    return Path(out_dir).absolute() / "scene.json"
+
+
+def read_scene(path: str | os.PathLike) -> SceneManifest:
+    """The manifest of a scene folder (or its scene.json), checking every mesh it names exists."""
+    path = Path(path)
+    scene_json = path / "scene.json" if path.is_dir() else path
+    manifest = read_manifest(scene_json)
+    for entry in manifest.objects:
+        if not (scene_json.parent / entry.mesh).is_file():
+            raise Fire3DError(f"{scene_json.parent / entry.mesh} is missing (listed for {entry.id} in {scene_json}): "
+                              "the scene folder is incomplete; re-export it.")
+    return manifest
+
+
+def load_object_glb(path: str | os.PathLike) -> TexturedMesh:
+    """The mesh of an object (or background) GLB, in its object frame (+Z up), with its textures."""
+    meshes = read_glb(path)
+    if len(meshes) != 1:
+        raise Fire3DError(f"{path} holds {len(meshes)} meshes; an object GLB holds exactly one: re-export the scene.")
+    return meshes[0]
