@@ -1,0 +1,180 @@
+"""Voxel fields → textured object assets: meshing, decimation, UV atlases, texture baking.
+
+Meshing and baking are single native calls over every object of the scene (packed batches);
+decimation and unwrapping run per object on the already small meshes.
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.capture.types import Capture
+from backend.errors import Fire3DError
+from backend.meshing.types import ObjectAsset
+from backend.meshing.uv import box_charts, xatlas_charts
+from backend.reconstruction.room import RoomShell
+from backend.reconstruction.types import ObjectFields
+
+
+@dataclass
+class MeshingConfig:
+    """How meshes are simplified, unwrapped and textured."""
+
+    max_faces: int = 5000
+    """Face budget per object after decimation."""
+    background_max_faces: int = 20000
+    """Face budget of the room shell."""
+    texture_size: int = 1024
+    """Atlas edge in texels for every object (512, 1024 or 2048)."""
+    background_texture_size: int = 2048
+    """Atlas edge of the room shell, which covers far more surface than any object."""
+    uv_method: str = "box"
+    """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
+    uv_padding: int = 3
+    """Texels between charts."""
+    device: str = "auto"
+    """``auto``, ``cpu`` or ``cuda`` for the native kernels."""
+    depth_tolerance: float = 0.02
+    """Metres a texel may differ from a frame's depth and still count as seen by it."""
+    depth_tolerance_rel: float = 0.01
+    """Extra tolerance per metre of depth."""
+
+
+def _native():
+    try:
+        import fire3d_native
+    except ImportError:
+        raise Fire3DError("the native module fire3d_native is not installed in the backend environment: "
+                          "run scripts/setup.sh to build it.", code="setup") from None
+    return fire3d_native
+
+
+def _closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+
+
+def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation to at most ``max_faces`` faces, keeping the mesh closed and manifold.
+
+    Open3D's quadric decimation kept every reconstructed mesh we measured closed, where
+    fast-simplification often left a pinched edge; the latter is the fallback.
+    """
+    if len(faces) <= max_faces:
+        return vertices, faces
+    import fast_simplification
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
+                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+    mesh = mesh.simplify_quadric_decimation(max_faces)
+    mesh.remove_unreferenced_vertices()
+    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.triangles, np.int32)
+    if len(f) <= max_faces and _closed(v, f):
+        return v, f
+    v, f = fast_simplification.simplify(np.asarray(vertices, np.float32), np.asarray(faces, np.int64),
+                                        target_reduction=1.0 - max_faces / len(faces), agg=3)
+    if _closed(v, f):
+        return v.astype(np.float32), f.astype(np.int32)
+    # Rare: both pinched the surface. A closed mesh over budget beats a broken one.
+    return vertices, faces
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (outward for counter-clockwise faces)."""
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros_like(vertices, dtype=np.float64)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.maximum(length, 1e-12)).astype(np.float32)
+
+
+def _sample_attributes(fields: ObjectFields, b: int, points: np.ndarray) -> np.ndarray:
+    """Attributes of object ``b``'s grid at its nearest sample to each object-frame point."""
+    _, attrs = fields.grid(b)
+    idx = np.round((points - fields.origin[b]) / fields.voxel_size[b]).astype(np.int64)
+    idx = np.clip(idx, 0, fields.dims[b] - 1)
+    return attrs[idx[:, 0], idx[:, 1], idx[:, 2]]
+
+
+@dataclass
+class _Mesh:
+    id: str
+    kind: str
+    name: str
+    pose: np.ndarray
+    obb: object
+    confidence: float
+    vertices: np.ndarray
+    faces: np.ndarray
+    attributes: np.ndarray
+    texture_size: int
+    uvs: np.ndarray | None = None
+    normals: np.ndarray | None = None
+
+
+def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None, config: MeshingConfig | None = None,
+                 room_attributes: np.ndarray | None = None, progress=None) -> tuple[list[ObjectAsset], dict]:
+    """Textured assets for every object of ``fields`` (plus the room shell) and stage timings."""
+    cfg = config or MeshingConfig()
+    native = _native()
+    timings: dict[str, float] = {}
+
+    t = time.perf_counter()
+    meshes = native.mesh_sdf([fields.grid(b)[0] for b in range(len(fields))], fields.origin, fields.voxel_size,
+                             device=cfg.device) if len(fields) else []
+    items: list[_Mesh] = []
+    for b, (v, f) in enumerate(meshes):
+        if len(f) == 0:
+            continue  # nothing solid survived carving: no object to export
+        v, f = decimate(v, f, cfg.max_faces)
+        items.append(_Mesh(fields.ids[b], fields.kinds[b], fields.names[b], fields.poses[b], fields.obbs[b],
+                           float(fields.confidences[b]), v, f, _sample_attributes(fields, b, v), cfg.texture_size))
+    if room is not None:
+        attrs = room_attributes if room_attributes is not None else np.tile(
+            np.array([0.6, 0.6, 0.6, 0.8, 0.0], np.float32), (len(room.vertices), 1))
+        items.append(_Mesh("background", "background", "background", room.obb.pose, room.obb, 1.0,
+                           room.vertices, room.faces, attrs, cfg.background_texture_size))
+    timings["meshing"] = time.perf_counter() - t
+    if progress:
+        progress("uv", 0.0, f"unwrapping {len(items)} meshes")
+
+    t = time.perf_counter()
+    unwrap = box_charts if cfg.uv_method == "box" else xatlas_charts
+    for m in items:
+        # Normals of the closed mesh, before chart seams split its vertices, so shading stays smooth.
+        normals = vertex_normals(m.vertices, m.faces)
+        vmap, faces, uvs = unwrap(m.vertices, m.faces, m.texture_size, cfg.uv_padding)
+        m.vertices, m.faces, m.attributes, m.normals = m.vertices[vmap], faces, m.attributes[vmap], normals[vmap]
+        m.uvs = uvs
+    timings["uv"] = time.perf_counter() - t
+    if progress:
+        progress("baking", 0.0, f"baking {len(items)} textures")
+
+    t = time.perf_counter()
+    textures = []
+    if items:
+        frames = capture.frames
+        rgb = np.stack([f.rgb for f in frames])
+        depth = np.stack([f.depth for f in frames]).astype(np.float32)
+        K = np.stack([f.K for f in frames]).astype(np.float32)
+        T = np.stack([f.T_world_cam for f in frames]).astype(np.float32)
+        textures = native.bake_textures(
+            [(m.vertices, m.faces, m.uvs) for m in items], [m.attributes for m in items],
+            np.stack([m.pose for m in items]), [m.texture_size for m in items],
+            rgb, depth, K, T, normals=[m.normals for m in items],
+            depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel, device=cfg.device)
+    timings["baking"] = time.perf_counter() - t
+
+    assets = [
+        ObjectAsset(id=m.id, kind=m.kind, vertices=m.vertices.astype(np.float32), faces=m.faces.astype(np.int32),
+                    uvs=m.uvs, base_color=tex[0], metallic_roughness=tex[1], pose=np.asarray(m.pose, np.float64),
+                    obb=m.obb, confidence=m.confidence, name=m.name)
+        for m, tex in zip(items, textures)
+    ]
+    return assets, timings

@@ -1,0 +1,115 @@
+"""UV atlases for reconstructed meshes.
+
+``box_charts`` is our own unwrapper: faces are grouped by their dominant axis direction (six
+projection directions), each edge-connected group becomes a chart projected onto its axis
+plane (no distortion beyond the projection angle, never more than 55°), and charts are shelf-
+packed into the square atlas at one texel density with padding between them. On the 5,000-face
+meshes of a scene it takes milliseconds per object, where xatlas takes seconds (the paper's
+single largest per-object cost); ``xatlas_charts`` is kept for comparison and for meshes that
+want fewer seams (``MeshingConfig.uv_method``).
+"""
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+
+def _face_charts(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Chart id per face and the projection axis (0, 1, 2) of each chart."""
+    tri = vertices[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    axis = np.argmax(np.abs(normal), axis=1)
+    label = axis * 2 + (normal[np.arange(len(faces)), axis] < 0)
+
+    # Faces sharing an edge and a label belong to one chart.
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    face_of_edge = np.repeat(np.arange(len(faces)), 3)
+    key = edges[:, 0].astype(np.int64) * len(vertices) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    same = np.flatnonzero(k[1:] == k[:-1])
+    a, b = face_of_edge[order[same]], face_of_edge[order[same + 1]]
+    keep = label[a] == label[b]
+    graph = coo_matrix((np.ones(keep.sum()), (a[keep], b[keep])), shape=(len(faces), len(faces)))
+    _, chart = connected_components(graph, directed=False)
+    chart_axis = np.zeros(chart.max() + 1 if len(chart) else 0, np.int64)
+    chart_axis[chart] = axis
+    return chart, chart_axis
+
+
+def _shelf_pack(sizes: np.ndarray, atlas: int, padding: int) -> np.ndarray | None:
+    """Top-left texel of each (w, h) box, shelf-packed into ``atlas``², or None if they do not fit."""
+    order = np.argsort(-sizes[:, 1], kind="stable")
+    pos = np.zeros_like(sizes)
+    x = y = shelf = 0
+    for i in order:
+        w, h = sizes[i] + 2 * padding
+        if x + w > atlas:
+            x, y = 0, y + shelf
+            shelf = 0
+        if w > atlas or y + h > atlas:
+            return None
+        pos[i] = (x + padding, y + padding)
+        x += w
+        shelf = max(shelf, h)
+    return pos
+
+
+def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unwrap a mesh into axis-projected charts.
+
+    Returns ``(vertex_map (V',), faces (F, 3), uvs (V', 2))``: new vertex ``i`` is a copy of
+    input vertex ``vertex_map[i]`` (vertices on chart borders are split), UVs follow glTF (0, 0
+    top-left, v down).
+    """
+    vertices = np.asarray(vertices, np.float64)
+    faces = np.asarray(faces, np.int64)
+    chart, chart_axis = _face_charts(vertices, faces)
+    n_charts = len(chart_axis)
+
+    # One vertex per (chart, input vertex) pair.
+    corner_chart = np.repeat(chart, 3)
+    corner_key = corner_chart * len(vertices) + faces.reshape(-1)
+    keys, new_index = np.unique(corner_key, return_inverse=True)
+    vertex_map = keys % len(vertices)
+    vertex_chart = keys // len(vertices)
+    new_faces = new_index.reshape(-1, 3)
+
+    # Project onto the chart's axis plane (the two other axes).
+    other = np.array([[1, 2], [0, 2], [0, 1]])[chart_axis[vertex_chart]]
+    p = vertices[vertex_map]
+    coords = np.take_along_axis(p, other, axis=1)
+    lo = np.full((n_charts, 2), np.inf)
+    hi = np.full((n_charts, 2), -np.inf)
+    np.minimum.at(lo, vertex_chart, coords)
+    np.maximum.at(hi, vertex_chart, coords)
+    extent = hi - lo
+
+    # Largest texel density at which all charts fit.
+    usable = atlas_size - 2 * padding
+    density = np.sqrt(0.8 * atlas_size**2 / max(np.sum((extent + 1e-9).prod(axis=1)), 1e-12))
+    density = min(density, usable / max(extent.max(), 1e-9))
+    while True:
+        sizes = np.ceil(extent * density).astype(np.int64) + 1
+        pos = _shelf_pack(sizes, atlas_size, padding)
+        if pos is not None:
+            break
+        density *= 0.93
+    uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * density + 0.5) / atlas_size
+    return vertex_map.astype(np.int64), new_faces.astype(np.int32), uv.astype(np.float32)
+
+
+def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams)."""
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = atlas_size
+    pack.padding = padding
+    atlas.generate(xatlas.ChartOptions(), pack)
+    vmapping, indices, uvs = atlas[0]
+    return vmapping.astype(np.int64), indices.astype(np.int32), uvs.astype(np.float32)

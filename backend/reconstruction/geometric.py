@@ -1,0 +1,239 @@
+"""Geometric engine: amodal voxel fields by visibility carving, weight-free.
+
+For every object at once (all grids packed into one array of sample points):
+
+1. **Carve.** A sample inside the object's support-extended box is *empty* when some camera
+   looked through it (it lies in front of the observed depth); *solid* when it holds the
+   object's own observed surface; and, when no camera saw it, *solid* if it is closer to this
+   object's observed points than to any other instance's (the unseen back and inside of the
+   object, but not its neighbour's).
+2. **Shape prior.** Mirror symmetry about the box's vertical mid-planes: when the observed
+   surface agrees with its mirror image, unseen samples whose mirror was seen empty are carved
+   too, and observed surface is mirrored into unseen space.
+3. **Field.** Near observed points the signed distance is the point-to-plane distance to the
+   nearest observed point (sub-voxel accurate); elsewhere it comes from the smoothed occupancy.
+   Attributes (base colour, roughness, metallic) are those of the nearest observed point.
+
+The background is the room's closed shell (see :mod:`backend.reconstruction.room`).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from backend.capture.observations import DepthMargin, count_visibility
+from backend.capture.types import Capture
+from backend.geometry import transform_points
+from backend.perception.types import Instances
+from backend.reconstruction.types import ObjectFields
+
+
+@dataclass
+class GeometricConfig:
+    """Settings of the geometric (visibility-carving) engine."""
+
+    resolution: int = 64
+    """Samples along the longest side of each object's grid (other sides keep the voxel size)."""
+    min_voxel_size: float = 0.005
+    """Metres; small objects get coarser grids than ``resolution`` would give (finer than the
+    fused cloud adds samples, not detail)."""
+    padding_voxels: int = 2
+    """Empty samples kept around each box so every surface closes inside its grid."""
+    depth_margin: float = 0.015
+    """Metres of depth tolerance before a sample counts as seen through."""
+    depth_margin_per_m2: float = 0.004
+    """Extra tolerance per square metre of depth (sensor noise grows with z²)."""
+    free_fraction: float = 0.0
+    """A sample is empty when more than this share of the frames that saw it looked through it
+    (0: any one frame; raise it for captures with badly registered frames)."""
+    surface_band_voxels: float = 1.5
+    """Within this many voxels of an observed point the field is the point-to-plane distance."""
+    symmetry_agreement: float = 0.9
+    """Share of observed points whose mirror image must be uncarved to accept a symmetry plane."""
+    default_roughness: float = 0.6
+    """Roughness given to observed surfaces (no material estimate without a learned model)."""
+    default_metallic: float = 0.0
+    """Metallic given to observed surfaces."""
+    frame_stride: int = 1
+    """Use every n-th frame for carving (all frames by default)."""
+
+
+@dataclass
+class _Grid:
+    """One object's grid in its object frame."""
+
+    dims: np.ndarray
+    origin: np.ndarray
+    voxel: float
+    pose: np.ndarray
+
+
+def _object_grid(obb, cfg: GeometricConfig) -> _Grid:
+    ext = np.maximum(obb.extents, 1e-3)
+    voxel = max(float(ext.max() / max(cfg.resolution - 2 * cfg.padding_voxels - 1, 4)), cfg.min_voxel_size)
+    pad = cfg.padding_voxels * voxel
+    lo = np.array([-ext[0] / 2 - pad, -ext[1] / 2 - pad, -pad])
+    dims = np.ceil((ext + 2 * pad) / voxel).astype(np.int32) + 1
+    # Symmetric about x = 0 and y = 0 so mirroring is an index flip.
+    lo[:2] = -(dims[:2] - 1) * voxel / 2
+    return _Grid(dims=dims, origin=lo.astype(np.float32), voxel=voxel, pose=obb.pose)
+
+
+def _positions(g: _Grid) -> np.ndarray:
+    axes = [g.origin[a] + np.arange(g.dims[a], dtype=np.float32) * np.float32(g.voxel) for a in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _box_sdf(points: np.ndarray, extents: np.ndarray) -> np.ndarray:
+    """Signed distance to the object-frame box [−x/2, x/2] × [−y/2, y/2] × [0, z] (negative inside)."""
+    centre = np.array([0.0, 0.0, extents[2] / 2])
+    q = np.abs(points - centre) - extents / 2
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    inside = np.minimum(q.max(axis=1), 0.0)
+    return (outside + inside).astype(np.float32)
+
+
+def _mirror_agreement(occ: np.ndarray, surf: np.ndarray, axis: int) -> float:
+    """Share of observed-surface samples whose mirror image across ``axis`` is not carved."""
+    n = surf.sum()
+    if n == 0:
+        return 0.0
+    return float((surf & np.flip(occ, axis=axis)).sum() / n)
+
+
+def reconstruct_objects(capture: Capture, instances: Instances, config: GeometricConfig | None = None,
+                        progress=None) -> ObjectFields:
+    """Voxel fields for every object instance of ``instances`` (background excluded), batched."""
+    cfg = config or GeometricConfig()
+    objects = instances.objects
+    grids = [_object_grid(inst.obb, cfg) for inst in objects]
+    counts = [int(np.prod(g.dims)) for g in grids]
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    total = int(offsets[-1])
+
+    local = np.concatenate([_positions(g) for g in grids]) if grids else np.zeros((0, 3), np.float32)
+    owner = np.repeat(np.arange(len(grids)), counts)
+    world = np.empty_like(local)
+    for b, g in enumerate(grids):
+        s = slice(offsets[b], offsets[b + 1])
+        world[s] = transform_points(g.pose, local[s]).astype(np.float32)
+
+    # Inside the support-extended box (not the padding).
+    ext = np.stack([inst.obb.extents for inst in objects]) if objects else np.zeros((0, 3))
+    half = ext[owner, :2] / 2
+    in_box = (np.all(np.abs(local[:, :2]) <= half + 1e-6, axis=1)
+              & (local[:, 2] >= -1e-6) & (local[:, 2] <= ext[owner, 2] + 1e-6))
+
+    # 1. Carving evidence from every frame, for every object's samples in one pass.
+    if progress:
+        progress("reconstruction", 0.05, f"carving {len(objects)} objects")
+    candidates = np.flatnonzero(in_box)
+    frames = list(range(0, len(capture.frames), max(cfg.frame_stride, 1)))
+    margin = DepthMargin(base=cfg.depth_margin, per_m2=cfg.depth_margin_per_m2)
+    vis = count_visibility(capture, world[candidates], margin, frames=frames)
+    seen = vis.observed
+    free = (vis.free > 0) & (vis.free > cfg.free_fraction * np.maximum(seen, 1))
+    not_free = np.zeros(total, bool)
+    not_free[candidates[~free]] = True
+
+    # Which instance owns each remaining sample: the nearest observed point's.
+    labels = np.full(len(instances.points), -1, np.int64)  # -1 = background / unlabelled
+    for b, inst in enumerate(objects):
+        labels[inst.point_indices] = b
+    # Samples still solid after carving need their nearest point however far (deep insides);
+    # the rest only near the surface, for the field and colours: a bounded query is far cheaper.
+    tree = cKDTree(instances.points)
+    voxel_of = np.array([g.voxel for g in grids], np.float32)[owner] if grids else np.zeros(0, np.float32)
+    band = cfg.surface_band_voxels * float(voxel_of.max(initial=0.0)) * 2
+    dist_all = np.full(total, np.inf)
+    nn_all = np.full(total, len(instances.points), np.int64)
+    solid_idx = np.flatnonzero(not_free)
+    dist_all[solid_idx], nn_all[solid_idx] = tree.query(world[solid_idx], k=1, workers=-1)
+    rest_idx = np.flatnonzero(~not_free)
+    dist_all[rest_idx], nn_all[rest_idx] = tree.query(world[rest_idx], k=1, distance_upper_bound=band, workers=-1)
+    found = nn_all < len(instances.points)
+    labels = np.append(labels, -1)  # index len(points) = no point within the band
+    solid = not_free & (labels[nn_all] == owner)
+
+    # Own observed surface is always solid (thin parts: legs, shelf boards).
+    own_pts = [instances.points[inst.point_indices] for inst in objects]
+    surf = np.zeros(total, bool)
+    for b, g in enumerate(grids):
+        if len(own_pts[b]) == 0:
+            continue
+        p_local = transform_points(np.linalg.inv(g.pose), own_pts[b])
+        idx = np.round((p_local - g.origin) / g.voxel).astype(np.int64)
+        ok = np.all((idx >= 0) & (idx < g.dims), axis=1)
+        idx = idx[ok]
+        flat = (idx[:, 0] * g.dims[1] + idx[:, 1]) * g.dims[2] + idx[:, 2]
+        surf[offsets[b] + flat] = True
+    surf &= in_box
+    solid |= surf
+
+    if progress:
+        progress("reconstruction", 0.5, "shape prior and fields")
+    # 2. Mirror symmetry, per object on its small grid (cheap array flips).
+    seen_free = np.zeros(total, bool)
+    seen_free[candidates[free]] = True
+    unseen = np.ones(total, bool)
+    unseen[candidates[seen > 0]] = False
+    for b, g in enumerate(grids):
+        s = slice(offsets[b], offsets[b + 1])
+        shape = tuple(g.dims)
+        occ, sf, fr, un = (a[s].reshape(shape) for a in (solid, surf, seen_free, unseen))
+        for axis in (0, 1):
+            if _mirror_agreement(occ, sf, axis) >= cfg.symmetry_agreement:
+                occ &= ~(un & np.flip(fr, axis=axis))
+                occ |= un & np.flip(sf, axis=axis) & in_box[s].reshape(shape)
+        solid[s] = occ.reshape(-1)
+
+    # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.
+    sdf = np.empty(total, np.float32)
+    attributes = np.empty((total, 5), np.float32)
+    attributes[:, 3] = cfg.default_roughness
+    attributes[:, 4] = cfg.default_metallic
+    colors = np.asarray(instances.colors, np.float32)
+    attributes[:, :3] = 0.5
+    attributes[found, :3] = colors[nn_all[found]]
+    normals = np.asarray(instances.normals, np.float32)
+    for b, g in enumerate(grids):
+        s = slice(offsets[b], offsets[b + 1])
+        shape = tuple(g.dims)
+        occ = solid[s].reshape(shape)
+        # Occupancy beyond the box repeats the nearest in-box sample, so smoothing does not pull
+        # the surface inwards at the box faces; the box itself cuts the shape afterwards.
+        half_ext = np.array([ext[b, 0] / 2, ext[b, 1] / 2, ext[b, 2]])
+        axes = [g.origin[a] + np.arange(g.dims[a]) * g.voxel for a in range(3)]
+        lo_hi = [(np.searchsorted(axes[a], (-half_ext[a] if a < 2 else 0.0) - 1e-6),
+                  np.searchsorted(axes[a], half_ext[a] + 1e-6) - 1) for a in range(3)]
+        clamp = [np.clip(np.arange(g.dims[a]), lo, max(lo, hi)) for a, (lo, hi) in enumerate(lo_hi)]
+        extended = occ[np.ix_(*clamp)]
+        blurred = ndimage.gaussian_filter(extended.astype(np.float32), sigma=0.6, mode="nearest")
+        field = ((0.5 - blurred) * (2.0 * g.voxel)).reshape(-1)
+        near = (dist_all[s] < cfg.surface_band_voxels * g.voxel) & (labels[nn_all[s]] == b)
+        if near.any():
+            p = instances.points[nn_all[s][near]]
+            n = normals[nn_all[s][near]]
+            plane = np.einsum("ij,ij->i", world[s][near] - p, n).astype(np.float32)
+            # Keep the carved topology: the plane distance only refines where signs agree.
+            agree = np.sign(plane) == np.sign(field[near])
+            idx = np.flatnonzero(near)[agree]
+            field[idx] = plane[agree]
+        # Intersect with the box: the zero crossing lands exactly on its faces (flat base on the support).
+        sdf[s] = np.maximum(field, _box_sdf(local[s], ext[b]))
+    return ObjectFields(
+        ids=[inst.id for inst in objects],
+        kinds=["object"] * len(objects),
+        names=[inst.id.replace("obj_", "object_") for inst in objects],
+        poses=np.stack([g.pose for g in grids]) if grids else np.zeros((0, 4, 4)),
+        obbs=[inst.obb for inst in objects],
+        confidences=np.array([inst.score for inst in objects], np.float32),
+        dims=np.stack([g.dims for g in grids]).astype(np.int32) if grids else np.zeros((0, 3), np.int32),
+        origin=np.stack([g.origin for g in grids]).astype(np.float32) if grids else np.zeros((0, 3), np.float32),
+        voxel_size=np.array([g.voxel for g in grids], np.float32),
+        offsets=offsets,
+        sdf=sdf,
+        attributes=attributes,
+    )

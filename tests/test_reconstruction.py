@@ -1,0 +1,135 @@
+"""Complete textured objects from a benchmark capture: geometry, textures, batching, atomicity."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from backend.errors import Cancelled
+from backend.pipeline import reconstruct_scene
+
+
+@pytest.fixture(scope="module")
+def small_capture(tmp_path_factory) -> Path:
+    from backend.eval.synth import generate_scene
+
+    return generate_scene("sparse", 3, tmp_path_factory.mktemp("cap") / "sparse3", width=160, height=120,
+                          n_frames=24, n_objects=4)
+
+
+@pytest.fixture(scope="module")
+def scene_dir(small_capture, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("scene") / "scene"
+    reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512, "max_frames": None})
+    return out
+
+
+@pytest.fixture(scope="module")
+def perceived(small_capture):
+    """Capture and ground-truth instances, the input of the reconstruction stage."""
+    from backend.capture import read_capture
+    from backend.eval.gt import load_ground_truth
+    from backend.eval.gt_perception import instances_from_ground_truth
+    from backend.perception import PerceptionConfig
+    from backend.perception.pipeline import fuse
+
+    capture = read_capture(small_capture)
+    return capture, instances_from_ground_truth(capture, fuse(capture, PerceptionConfig()),
+                                                load_ground_truth(small_capture))
+
+
+def _objects(scene_dir):
+    from backend.export.scene_writer import load_object_glb, read_scene
+
+    manifest = read_scene(scene_dir)
+    return [(e, load_object_glb(scene_dir / e.mesh)) for e in manifest.objects]
+
+
+def test_meshes_are_closed_solids_inside_their_boxes(scene_dir):
+    objects = _objects(scene_dir)
+    assert sum(e.kind == "object" for e, _ in objects) == 4
+    for entry, tm in objects:
+        mesh = trimesh.Trimesh(tm.vertices, tm.faces, process=False)
+        assert mesh.is_watertight, entry.id
+        assert mesh.is_winding_consistent, entry.id
+        assert mesh.volume > 0, entry.id
+        if entry.kind == "object":
+            assert len(tm.faces) <= 5000
+            ext = np.asarray(entry.obb.extents)
+            v = np.asarray(tm.vertices)
+            # Object frame: origin at the bottom centre of the box.
+            assert np.all(np.abs(v[:, :2]) <= ext[:2] / 2 + 0.02), entry.id
+            assert v[:, 2].min() >= -0.02 and v[:, 2].max() <= ext[2] + 0.02, entry.id
+
+
+def test_textures_have_no_unfilled_texels(scene_dir):
+    for entry, tm in _objects(scene_dir):
+        assert tm.base_color.shape[0] == (512 if entry.kind == "object" else 2048)
+        # Unfilled texels would be pure black; no capture colour in the synthetic rooms is.
+        assert not np.any(np.all(tm.base_color == 0, axis=-1)), entry.id
+        assert np.all(tm.metallic_roughness[..., 1] > 0), entry.id
+
+
+def test_objects_match_ground_truth_shape(small_capture, scene_dir):
+    from backend.eval.reconstruction import evaluate_scene, summarise
+
+    summary = summarise([evaluate_scene(small_capture, scene_dir)])
+    assert summary["objects matched"] == 4
+    # A tiny 160×120, 24-frame capture: looser than the benchmark's 1.5 cm at 320×240.
+    assert summary["chamfer_cm"] < 2.5
+    assert summary["F1@5cm"] > 0.8
+    assert summary["psnr_db"] > 20
+
+
+def test_batched_and_one_at_a_time_fields_are_identical(perceived):
+    from backend.reconstruction.geometric import reconstruct_objects
+
+    capture, instances = perceived
+    batched = reconstruct_objects(capture, instances)
+    for b, inst in enumerate(instances.objects):
+        single = reconstruct_objects(capture, replace(instances, instances=[inst]))
+        sdf_b, attr_b = batched.grid(b)
+        sdf_s, attr_s = single.grid(0)
+        np.testing.assert_array_equal(sdf_b, sdf_s)
+        np.testing.assert_array_equal(attr_b, attr_s)
+
+
+def test_batched_and_one_at_a_time_meshes_and_textures_are_identical(perceived):
+    from backend.meshing.assets import MeshingConfig, build_assets
+    from backend.reconstruction.geometric import reconstruct_objects
+
+    capture, instances = perceived
+    cfg = MeshingConfig(texture_size=256)
+    batched, _ = build_assets(capture, reconstruct_objects(capture, instances), None, cfg)
+    for inst, asset in zip(instances.objects, batched):
+        [single], _ = build_assets(capture, reconstruct_objects(capture, replace(instances, instances=[inst])),
+                                   None, cfg)
+        np.testing.assert_array_equal(asset.vertices, single.vertices)
+        np.testing.assert_array_equal(asset.faces, single.faces)
+        np.testing.assert_array_equal(asset.base_color, single.base_color)
+        np.testing.assert_array_equal(asset.metallic_roughness, single.metallic_roughness)
+
+
+def test_cancelled_job_leaves_nothing(small_capture, tmp_path):
+    out = tmp_path / "scene"
+    calls = []
+
+    def cancel_during_baking():
+        calls.append(1)
+        return len(calls) > 6
+
+    with pytest.raises(Cancelled):
+        reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512}, cancelled=cancel_during_baking)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_exported_scene_stays_put_under_gravity(scene_dir):
+    from backend.eval.physics_check import simulate_scene
+
+    motion = simulate_scene(scene_dir, seconds=2.0)
+    assert motion
+    still = [m.displacement_m < 0.02 for m in motion.values()]
+    assert np.mean(still) >= 0.9, {k: round(m.displacement_m, 3) for k, m in motion.items()}
