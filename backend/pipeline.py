@@ -83,8 +83,12 @@ def resolve_engine(options: ReconstructOptions) -> str:
 
 def reconstruct_scene(input_path: str | Path, output_dir: str | Path, options: dict | ReconstructOptions | None = None,
                       progress: Progress | None = None, on_object: Callable[[dict], None] | None = None,
-                      cancelled: Callable[[], bool] | None = None) -> Path:
-    """Reconstruct ``input_path`` into the scene folder ``output_dir``; return its scene.json path."""
+                      cancelled: Callable[[], bool] | None = None, atomic: bool = True) -> Path:
+    """Reconstruct ``input_path`` into the scene folder ``output_dir``; return its scene.json path.
+
+    ``atomic=False`` writes straight into ``output_dir`` (empty or absent), for a caller that
+    already works in a temporary folder it renames itself (the server).
+    """
     from backend.capture import read_capture
     from backend.capture.types import CaptureOptions
 
@@ -150,7 +154,7 @@ def reconstruct_scene(input_path: str | Path, output_dir: str | Path, options: d
             on_object(entry)
 
     scene_json = write_scene(assets, output_dir, engine=engine, capture_info=capture_info, timings=timings,
-                             settle=opts.settle, write_scene_glb=opts.scene_glb, on_object=streamed)
+                             settle=opts.settle, write_scene_glb=opts.scene_glb, on_object=streamed, atomic=atomic)
     if progress is not None:
         progress("export", 1.0, "done")
     return scene_json

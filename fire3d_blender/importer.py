@@ -1,0 +1,152 @@
+"""Build Blender data from a scene folder: one object per scene.json entry.
+
+The same ``SceneImport`` serves a live job (objects added as each ``object`` event arrives)
+and ``fire3d.import_scene`` on an existing folder. Everything lands in a new collection
+"FIRE3D <clip name>" with children "Objects" and "Background"; Blender suffixes names that
+are taken, and nothing the user already had is renamed or removed. ``discard`` removes
+exactly the datablocks this import created, which is how a failed or cancelled job leaves
+the user's scene as it was.
+"""
+
+from pathlib import Path
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from . import glb, materials, physics
+from .scene_format import SceneManifest, SceneObject, read_scene
+
+
+def build_mesh(name: str, data: glb.MeshData) -> bpy.types.Mesh:
+    """A Blender mesh from triangles through ``foreach_set`` (no per-vertex Python)."""
+    mesh = bpy.data.meshes.new(name)
+    n_vertices, n_faces = len(data.vertices), len(data.triangles)
+    mesh.vertices.add(n_vertices)
+    mesh.loops.add(3 * n_faces)
+    mesh.polygons.add(n_faces)
+    mesh.vertices.foreach_set("co", data.vertices.ravel())
+    corner_vertices = data.triangles.ravel()
+    mesh.loops.foreach_set("vertex_index", corner_vertices)
+    mesh.polygons.foreach_set("loop_start", np.arange(0, 3 * n_faces, 3, dtype=np.int32))
+    mesh.polygons.foreach_set("material_index", data.material_indices)
+    if data.uvs is not None:
+        uv = data.uvs[corner_vertices].copy()
+        uv[:, 1] = 1.0 - uv[:, 1]  # glTF v runs down the image, Blender's up
+        mesh.uv_layers.new(name="UVMap").data.foreach_set("uv", uv.ravel())
+    mesh.update(calc_edges=True)
+    mesh.validate(clean_customdata=False)
+    if data.normals is not None and len(mesh.vertices) == n_vertices:
+        mesh.normals_split_custom_set_from_vertices(data.normals)
+    else:
+        mesh.shade_smooth()
+    return mesh
+
+
+class SceneImport:
+    """One import into ``scene``: its collections and every datablock it created."""
+
+    def __init__(self, scene: bpy.types.Scene, clip_name: str, source_job: str = ""):
+        self.scene = scene
+        self.source_job = source_job
+        self.created: list = []
+        self.objects: dict[str, bpy.types.Object] = {}
+        self.collection = self._new_collection(f"FIRE3D {clip_name}", scene.collection)
+        self.objects_collection = self._new_collection("Objects", self.collection)
+        self.background_collection = self._new_collection("Background", self.collection)
+        self._created_world = False
+
+    def _new_collection(self, name: str, parent: bpy.types.Collection) -> bpy.types.Collection:
+        collection = bpy.data.collections.new(name)
+        self.created.append(collection)
+        parent.children.link(collection)
+        return collection
+
+    def _mesh_object(self, name: str, path: Path, collection) -> bpy.types.Object:
+        data = glb.read_glb(path)
+        mesh = build_mesh(name, data)
+        self.created.append(mesh)
+        for index, source in enumerate(data.materials):
+            mesh.materials.append(materials.build_material(source, f"{name}_{index}" if index else name, self.created))
+        obj = bpy.data.objects.new(name, mesh)
+        self.created.append(obj)
+        collection.objects.link(obj)
+        return obj
+
+    def add_object(self, entry: SceneObject, folders: list[Path]) -> bpy.types.Object:
+        """Import one scene.json entry; paths resolve against the first of ``folders`` that has them."""
+
+        def resolve(relative: str) -> Path:
+            for folder in folders:
+                if (Path(folder) / relative).is_file():
+                    return Path(folder) / relative
+            raise FileNotFoundError(f"{relative} of object {entry.id} is not in {', '.join(map(str, folders))}")
+
+        if not self._created_world and self.scene.rigidbody_world is None:
+            self._created_world = physics.ensure_rigidbody_world(self.scene)
+        collection = self.background_collection if entry.kind == "background" else self.objects_collection
+        obj = self._mesh_object(entry.name, resolve(entry.mesh), collection)
+        obj.matrix_world = Matrix(entry.pose.tolist())
+        obj["fire3d_id"] = entry.id
+        obj["fire3d_kind"] = entry.kind
+        obj["fire3d_confidence"] = entry.confidence
+        obj["fire3d_job"] = self.source_job
+        if entry.obb:
+            obj["fire3d_obb_center"] = [float(v) for v in entry.obb.get("center", ())]
+            obj["fire3d_obb_rotation"] = [float(v) for row in entry.obb.get("rotation", ()) for v in row]
+            obj["fire3d_obb_extents"] = [float(v) for v in entry.obb.get("extents", ())]
+        parts = []
+        for index, relative in enumerate(entry.physics.collision_parts):
+            parts.append(self._mesh_object(f"{entry.name}_collision_{index:02d}", resolve(relative), collection))
+        if entry.physics.collision == "box" and entry.physics.dynamic:
+            mesh, centre = physics.box_collision_mesh(f"{entry.name}_collision_box", obj)
+            self.created.append(mesh)
+            box = bpy.data.objects.new(mesh.name, mesh)
+            self.created.append(box)
+            collection.objects.link(box)
+            box.location = centre
+            parts.append(box)
+        for part in parts:
+            part.parent = obj  # pieces are expressed in the object frame
+            part.matrix_parent_inverse = Matrix.Identity(4)
+            part.display_type = "WIRE"
+            part.hide_render = True
+            part["fire3d_collision_part_of"] = entry.id
+        physics.apply_physics(obj, entry.physics, parts)
+        self.objects[entry.id] = obj
+        return obj
+
+    def discard(self) -> None:
+        """Remove everything this import created (objects first, then their data)."""
+        for kind in (bpy.types.Object, bpy.types.Collection, bpy.types.Mesh, bpy.types.Material, bpy.types.Image):
+            for block in [b for b in self.created if isinstance(b, kind)]:
+                collection = {
+                    bpy.types.Object: bpy.data.objects,
+                    bpy.types.Collection: bpy.data.collections,
+                    bpy.types.Mesh: bpy.data.meshes,
+                    bpy.types.Material: bpy.data.materials,
+                    bpy.types.Image: bpy.data.images,
+                }[kind]
+                collection.remove(block)
+        self.created.clear()
+        self.objects.clear()
+        if self._created_world and self.scene.rigidbody_world is not None:
+            world_collection = self.scene.rigidbody_world.collection
+            with bpy.context.temp_override(scene=self.scene):
+                bpy.ops.rigidbody.world_remove()
+            if world_collection is not None and not world_collection.all_objects:
+                bpy.data.collections.remove(world_collection)
+            self._created_world = False
+
+
+def import_scene_folder(scene: bpy.types.Scene, folder: str | Path) -> tuple[SceneImport, SceneManifest]:
+    """Import a whole scene folder; on any failure nothing is left in ``scene``."""
+    manifest = read_scene(folder)
+    job = SceneImport(scene, manifest.clip_name, source_job=str(Path(folder).absolute()))
+    try:
+        for entry in manifest.objects:
+            job.add_object(entry, [manifest.folder])
+    except BaseException:
+        job.discard()
+        raise
+    return job, manifest

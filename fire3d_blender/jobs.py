@@ -1,0 +1,159 @@
+"""A reconstruction seen from Blender: backend events turned into imported objects.
+
+``SceneJob.step`` is the one place events are handled; the modal operator calls it from its
+timer (Blender stays responsive) and background mode calls it in a blocking loop. All
+Blender data is written here, on the main thread. A job that fails or is cancelled removes
+what it imported, so the user's scene is as it was before.
+"""
+
+import re
+import time
+from datetime import datetime
+from pathlib import Path
+
+import bpy
+
+from . import backend_client, importer, preferences
+from .scene_format import parse_object, read_scene
+
+_backend: backend_client.BackendProcess | None = None
+_active: "SceneJob | None" = None
+
+
+def backend(python: str) -> backend_client.BackendProcess:
+    """The running backend for ``python``, started on first use and kept for later jobs."""
+    global _backend
+    if not python:
+        raise backend_client.BackendError(
+            "no backend environment is configured: press Set up backend in the FIRE3D preferences, "
+            "or choose a backend Python there"
+        )
+    if _backend is None or _backend.python != python or not _backend.running:
+        if _backend is not None:
+            _backend.kill()
+        _backend = backend_client.BackendProcess(python)
+    _backend.start()
+    return _backend
+
+
+def stop_backend() -> None:
+    """Stop the backend; a running job is cancelled and what it imported removed."""
+    global _backend
+    job = active_job()
+    if job is not None:
+        job.cancel()
+    if _backend is not None:
+        _backend.stop()
+        _backend = None
+    while job is not None and not job.step(timeout_s=0.5):
+        pass  # the process has exited: its exit event ends the job
+
+
+def active_job() -> "SceneJob | None":
+    return _active if _active is not None and not _active.finished else None
+
+
+def job_folder_for(clip: str, root: str) -> Path:
+    stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(clip.rstrip("/\\")).stem) or "clip"
+    return Path(root) / f"{stem}_{datetime.now():%Y%m%d-%H%M%S-%f}"
+
+
+class SceneJob:
+    def __init__(self, scene: bpy.types.Scene, clip: str, settings: preferences.Settings | None = None):
+        self.scene = scene
+        self.clip = clip
+        self.settings = settings or preferences.settings()
+        self.output = job_folder_for(clip, self.settings.job_folder)
+        self.client: backend_client.ReconstructionJob | None = None
+        self.scene_import: importer.SceneImport | None = None
+        self.finished = False
+        self.error = ""
+        self.error_code = ""
+        self.started_at = 0.0
+
+    def start(self) -> None:
+        """Send the request; raises BackendError (nothing changed) when the backend cannot start."""
+        global _active
+        if active_job() is not None:
+            raise backend_client.BackendError("a reconstruction is already running; cancel it first")
+        if not self.clip:
+            raise backend_client.BackendError("choose a clip first (a file, a folder or a Movie Clip)")
+        process = backend(self.settings.backend_python)
+        self.client = backend_client.ReconstructionJob(
+            process, self.clip, self.output, self.settings.backend_options(),
+            hang_timeout_s=self.settings.hang_timeout_s,
+        )
+        self.client.start()
+        self.started_at = time.monotonic()
+        _active = self
+        props = self.scene.fire3d
+        props.running, props.stage, props.progress, props.error = True, "starting", 0.0, ""
+
+    def cancel(self) -> None:
+        if self.client is not None and not self.finished:
+            self.client.cancel()
+            self.scene.fire3d.stage = "cancelling"
+
+    def step(self, timeout_s: float = 0.0) -> bool:
+        """Handle what the backend sent (waiting up to ``timeout_s``); True once the job has ended."""
+        if self.finished:
+            return True
+        events = self.client.wait(timeout_s) if timeout_s > 0 else self.client.poll()
+        for event in events:
+            try:
+                self._handle(event)
+            except (ValueError, OSError, RuntimeError) as exc:  # bad GLB / scene.json, or Blender refused data
+                self.client.cancel()
+                self._fail("bad_scene", f"the backend's result could not be imported: {exc}")
+            if self.finished:
+                break
+        return self.finished
+
+    def run_blocking(self, poll_s: float = 0.5) -> None:
+        """Background mode: the same event handling, without an event loop."""
+        while not self.step(timeout_s=poll_s):
+            pass
+
+    def _ensure_import(self) -> importer.SceneImport:
+        if self.scene_import is None:
+            name = Path(self.clip.rstrip("/\\")).stem or "scene"
+            self.scene_import = importer.SceneImport(self.scene, name, source_job=str(self.output))
+        return self.scene_import
+
+    def _handle(self, event: dict) -> None:
+        kind = event["event"]
+        props = self.scene.fire3d
+        if kind == "progress":
+            props.stage = f"{event.get('stage', '')}: {event.get('message', '')}".strip(": ")
+            props.progress = min(max(float(event.get("fraction", 0.0)), 0.0), 1.0)
+        elif kind == "object" and not self.client.cancelling:
+            entry = parse_object(event["object"], "object event")
+            folders = [Path(event["folder"])] if event.get("folder") else []
+            folders += [*backend_client.partial_folders(self.output), self.output]
+            if any((folder / entry.mesh).is_file() for folder in folders):
+                self._ensure_import().add_object(entry, folders)
+            # otherwise the file is not there yet: it is imported from the finished folder at "done"
+        elif kind == "done":
+            manifest = read_scene(Path(event["scene"]).parent)
+            scene_import = self._ensure_import()
+            for entry in manifest.objects:
+                if entry.id not in scene_import.objects:
+                    scene_import.add_object(entry, [manifest.folder])
+            self.finished = True
+            props.running, props.progress, props.stage = False, 1.0, "done"
+            props.last_objects = sum(entry.kind == "object" for entry in manifest.objects)
+            props.last_scene = str(manifest.folder)
+            props.last_timings = ", ".join(f"{k}={v:.2f}" for k, v in manifest.timings_s.items())
+        elif kind == "error":
+            self._fail(event.get("code", "error"), event.get("message", "the backend failed"))
+
+    def _fail(self, code: str, message: str) -> None:
+        if self.scene_import is not None:
+            self.scene_import.discard()
+            self.scene_import = None
+        self.finished = True
+        self.error_code, self.error = code, message
+        props = self.scene.fire3d
+        props.running, props.progress = False, 0.0
+        props.stage = "cancelled" if code == "cancelled" else "failed"
+        props.error = "" if code == "cancelled" else message

@@ -1,0 +1,67 @@
+"""Rigid-body settings from scene.json ``physics`` (DESIGN.md).
+
+Objects are ACTIVE with their mass, friction and restitution; the collision shape is a
+convex hull, a box, the mesh itself, or a COMPOUND of convex pieces (``collision_parts``,
+child objects). The background is PASSIVE with a MESH shape. A small explicit collision
+margin keeps resting contacts where the geometry is: Blender's default 4 cm margin on a
+mesh shape would lift every object off the floor.
+"""
+
+import bpy
+import numpy as np
+
+from .scene_format import Physics
+
+COLLISION_MARGIN_M = 0.001
+# Blender centres primitive shapes on the object origin, but ours sits at the bottom of the
+# object: a "box" is therefore a compound parent with one box-shaped child at the box centre.
+_SHAPES = {"convex_hull": "CONVEX_HULL", "mesh": "MESH", "box": "COMPOUND", "convex_decomposition": "COMPOUND"}
+
+
+def ensure_rigidbody_world(scene: bpy.types.Scene) -> bool:
+    """Make sure ``scene`` simulates rigid bodies; True when this call created the world."""
+    if scene.rigidbody_world is not None:
+        return False
+    with bpy.context.temp_override(scene=scene):
+        bpy.ops.rigidbody.world_add()
+    world = scene.rigidbody_world
+    world.point_cache.frame_start = scene.frame_start
+    world.point_cache.frame_end = max(scene.frame_end, world.point_cache.frame_end)
+    return True
+
+
+def add_rigid_body(obj: bpy.types.Object, body_type: str, shape: str, physics: Physics | None = None) -> None:
+    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj], scene=bpy.context.scene):
+        bpy.ops.rigidbody.object_add(type=body_type)
+    body = obj.rigid_body
+    body.collision_shape = shape
+    body.use_margin = True
+    body.collision_margin = COLLISION_MARGIN_M
+    if physics is not None:
+        body.mass = max(physics.mass_kg, 1e-3)
+        body.friction = physics.friction
+        body.restitution = physics.restitution
+
+
+def apply_physics(obj: bpy.types.Object, physics: Physics, collision_parts: list[bpy.types.Object]) -> None:
+    """Rigid body for an imported object; ``collision_parts`` are its convex pieces (children)."""
+    shape = _SHAPES[physics.collision]
+    if not physics.dynamic:
+        add_rigid_body(obj, "PASSIVE", "MESH" if shape == "COMPOUND" else shape, physics)
+        return
+    add_rigid_body(obj, "ACTIVE", shape, physics)
+    for part in collision_parts:
+        add_rigid_body(part, "ACTIVE", "BOX" if physics.collision == "box" else "CONVEX_HULL")
+
+
+def box_collision_mesh(name: str, obj: bpy.types.Object) -> tuple[bpy.types.Mesh, np.ndarray]:
+    """A box spanning ``obj``'s object-frame bounds, centred on its origin, and where that centre is."""
+    corners = np.array([corner[:] for corner in obj.bound_box])
+    low, high = corners.min(axis=0), corners.max(axis=0)
+    half = (high - low) / 2
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float32)
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata((signs * half).tolist(), [], [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1],
+                                                   [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
+    mesh.update()
+    return mesh, (low + high) / 2

@@ -1,0 +1,208 @@
+"""Helpers the Blender tests run in the *backend* environment (trimesh lives there, not in bpy's).
+
+    python tests/blender/backend_helpers.py make-scene OUT [--objects N] [--texture T] [--detailed]
+        A settled scene folder per DESIGN.md: a floor slab (background, top at z = 0) and
+        textured boxes and cylinders resting on it, plus one L-shaped object with convex
+        collision parts. GLBs are written with trimesh, per DESIGN.md (+Y up on disk).
+    python tests/blender/backend_helpers.py make-exported-scene OUT [--objects N] [--texture T]
+        The same kind of room written by the real exporter (backend.export.write_scene, which
+        settles the objects); exits 3 when that module is not available.
+    python tests/blender/backend_helpers.py world-vertices SCENE OUT.npz
+        Every object's GLB read by trimesh, mapped to the object frame and placed by its pose:
+        an independent reference for the Blender importer.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository, for backend.export
+GLTF_FROM_OBJECT = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=np.float64)
+
+
+def _texture(rng, size: int, roughness: float, metallic: float):
+    base = (rng.random((size // 16, size // 16, 3)) * 200 + 30).astype(np.uint8)
+    base = np.kron(base, np.ones((16, 16, 1), dtype=np.uint8))
+    mr = np.zeros((size, size, 3), dtype=np.uint8)
+    mr[..., 1] = int(roughness * 255)
+    mr[..., 2] = int(metallic * 255)
+    return base, mr
+
+
+def _object_mesh(kind: str, extents) -> trimesh.Trimesh:
+    """Mesh in the object frame: origin at the bottom centre, +Z up."""
+    if kind == "ellipsoid":  # 20 480 faces: the size of a reconstructed object at its face budget
+        mesh = trimesh.creation.icosphere(subdivisions=5)
+        mesh.apply_scale(np.asarray(extents) / 2)
+    elif kind == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=extents[0] / 2, height=extents[2], sections=24)
+    else:
+        mesh = trimesh.creation.box(extents=extents)
+    mesh.apply_translation([0, 0, extents[2] / 2])
+    return mesh
+
+
+def _planar_uv(vertices: np.ndarray) -> np.ndarray:
+    span = np.maximum(np.ptp(vertices, axis=0), 1e-6)
+    uv = (vertices - vertices.min(axis=0)) / span
+    return np.stack([uv[:, 0] * 0.7 + uv[:, 2] * 0.3, uv[:, 1] * 0.7 + uv[:, 2] * 0.3], axis=1).clip(0, 1)
+
+
+def _write_glb(path: Path, mesh: trimesh.Trimesh, base, mr) -> None:
+    from PIL import Image
+
+    gltf_mesh = mesh.copy()
+    gltf_mesh.apply_transform(GLTF_FROM_OBJECT)
+    material = trimesh.visual.material.PBRMaterial(
+        name=path.stem,
+        baseColorTexture=Image.fromarray(base),
+        metallicRoughnessTexture=Image.fromarray(mr),
+        metallicFactor=1.0,
+        roughnessFactor=1.0,
+    )
+    gltf_mesh.visual = trimesh.visual.TextureVisuals(uv=_planar_uv(mesh.vertices), material=material)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(gltf_mesh.export(file_type="glb"))
+
+
+def _yaw_pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    pose = np.eye(4)
+    pose[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    pose[:3, 3] = [x, y, z]
+    return pose
+
+
+def make_scene(out: Path, n_objects: int, texture: int, detailed: bool = False) -> None:
+    rng = np.random.default_rng(7)
+    out.mkdir(parents=True, exist_ok=True)
+    entries = []
+
+    def add(obj_id, kind, name, mesh, pose, physics, parts=()):
+        base, mr = _texture(rng, texture, roughness=float(rng.uniform(0.3, 0.9)), metallic=0.0)
+        rel = f"objects/{obj_id}.glb"
+        _write_glb(out / rel, mesh, base, mr)
+        part_paths = []
+        for k, part in enumerate(parts):
+            part_rel = f"objects/{obj_id}_part{k}.glb"
+            _write_glb(out / part_rel, part, base[:16, :16], mr[:16, :16])
+            part_paths.append(part_rel)
+        if part_paths:
+            physics = dict(physics, collision_parts=part_paths)
+        extents = mesh.extents
+        entries.append(
+            {
+                "id": obj_id, "kind": kind, "name": name, "mesh": rel, "pose": pose.tolist(),
+                "obb": {"center": (pose[:3, 3] + pose[:3, :3] @ [0, 0, extents[2] / 2]).tolist(),
+                        "rotation": pose[:3, :3].tolist(), "extents": extents.tolist()},
+                "confidence": float(rng.uniform(0.6, 1.0)),
+                "physics": physics,
+            }
+        )
+
+    floor = trimesh.creation.box(extents=[6.0, 6.0, 0.1])
+    floor.apply_translation([0, 0, 0.05])
+    add("background", "background", "background", floor, _yaw_pose(0, 0, -0.1, 0),
+        {"dynamic": False, "mass_kg": 0.0, "friction": 0.8, "restitution": 0.0, "collision": "mesh"})
+    side = int(np.ceil(np.sqrt(n_objects)))
+    for i in range(n_objects):
+        x, y = (i % side - (side - 1) / 2) * 1.0, (i // side - (side - 1) / 2) * 1.0
+        pose = _yaw_pose(x, y, 0.0, float(rng.uniform(-np.pi, np.pi)))
+        obj_id, name = f"obj_{i:03d}", f"object_{i:03d}"
+        physics = {"dynamic": True, "density_kg_m3": 500.0, "friction": 0.6, "restitution": 0.1}
+        if i == 0:  # an L-shaped object with a compound collision of two convex boxes
+            low = _object_mesh("box", [0.6, 0.3, 0.2])
+            high = _object_mesh("box", [0.2, 0.3, 0.3])
+            high.apply_translation([0.2, 0, 0.2])
+            mesh = trimesh.util.concatenate([low, high])
+            add(obj_id, "object", name, mesh, pose,
+                dict(physics, mass_kg=8.0, collision="convex_decomposition"), parts=(low, high))
+            continue
+        kind = "ellipsoid" if detailed else "cylinder" if i % 3 == 2 else "box"
+        extents = rng.uniform([0.2, 0.2, 0.1], [0.5, 0.4, 0.4])
+        if kind == "cylinder":
+            extents[1] = extents[0]
+        mesh = _object_mesh(kind, extents)
+        mass = float(500.0 * mesh.volume)
+        add(obj_id, "object", name, mesh, pose,
+            dict(physics, mass_kg=mass, collision="box" if i % 5 == 4 else "convex_hull"))
+    scene = {
+        "format": "fire3d-scene", "version": 1, "units": "meters", "up": "+Z", "engine": "geometric",
+        "capture": {"path": "/captures/test_room", "frames": 0, "leveling_rotation": np.eye(3).tolist()},
+        "timings_s": {"capture": 0.1, "perception": 0.2, "reconstruction": 0.3, "export": 0.05, "total": 0.65},
+        "objects": entries,
+    }
+    (out / "scene.json").write_text(json.dumps(scene, indent=1))
+
+
+def make_exported_scene(out: Path, n_objects: int, texture: int) -> int:
+    try:
+        from backend.export.plain_asset import asset_from_mesh
+        from backend.export.scene_writer import write_scene
+    except ImportError as exc:
+        print(f"backend.export is not available: {exc}", file=sys.stderr)
+        return 3
+    rng = np.random.default_rng(11)
+    floor = trimesh.creation.box(extents=[6.0, 6.0, 0.1])
+    floor.apply_translation([0, 0, 0.05])
+    assets = [asset_from_mesh(floor, _yaw_pose(0, 0, -0.1, 0), "background", kind="background",
+                              color=(150, 150, 150), texture_size=texture)]
+    side = int(np.ceil(np.sqrt(n_objects)))
+    for i in range(n_objects):
+        kind = "cylinder" if i % 3 == 2 else "box"
+        extents = rng.uniform([0.2, 0.15, 0.1], [0.5, 0.4, 0.4])
+        if kind == "cylinder":
+            extents[1] = extents[0]
+        pose = _yaw_pose((i % side - (side - 1) / 2) * 1.0, (i // side - (side - 1) / 2) * 1.0, 0.0,
+                         float(rng.uniform(-np.pi, np.pi)))
+        assets.append(asset_from_mesh(_object_mesh(kind, extents), pose, f"obj_{i:03d}",
+                                      color=tuple(int(c) for c in rng.integers(40, 220, 3)), texture_size=texture,
+                                      confidence=float(rng.uniform(0.6, 1.0))))
+    write_scene(assets, out, engine="geometric", capture_info={"path": "/captures/exported_room", "frames": 0},
+                timings={"capture": 0.1, "perception": 0.2, "reconstruction": 0.3, "meshing": 0.1, "uv": 0.1,
+                         "baking": 0.1})
+    return 0
+
+
+def world_vertices(scene_dir: Path, out: Path) -> None:
+    scene = json.loads((scene_dir / "scene.json").read_text())
+    arrays = {}
+    for entry in scene["objects"]:
+        loaded = trimesh.load(scene_dir / entry["mesh"], force="mesh", process=False)
+        object_frame = np.asarray(loaded.vertices) @ np.linalg.inv(GLTF_FROM_OBJECT)[:3, :3].T
+        pose = np.asarray(entry["pose"])
+        arrays[entry["id"]] = object_frame @ pose[:3, :3].T + pose[:3, 3]
+    np.savez(out, **arrays)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("make-scene")
+    p.add_argument("out", type=Path)
+    p.add_argument("--objects", type=int, default=6)
+    p.add_argument("--texture", type=int, default=64)
+    p.add_argument("--detailed", action="store_true", help="20k-face objects (import benchmark)")
+    p = sub.add_parser("make-exported-scene")
+    p.add_argument("out", type=Path)
+    p.add_argument("--objects", type=int, default=6)
+    p.add_argument("--texture", type=int, default=64)
+    p = sub.add_parser("world-vertices")
+    p.add_argument("scene", type=Path)
+    p.add_argument("out", type=Path)
+    args = parser.parse_args()
+    if args.command == "make-scene":
+        make_scene(args.out, args.objects, args.texture, args.detailed)
+    elif args.command == "make-exported-scene":
+        return make_exported_scene(args.out, args.objects, args.texture)
+    else:
+        world_vertices(args.scene, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""The shipped forms: the extension zip (Blender's extension CLI) and the headless batch script.
+
+Each runs in a fresh Python process with its own Blender user resources, as a user would.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import BACKEND_PYTHON, REPO, reference_world_vertices
+
+BLEND_REPORT = """
+import bpy, json, sys
+bpy.ops.wm.open_mainfile(filepath=sys.argv[-1])
+objects = []
+for obj in bpy.data.objects:
+    if "fire3d_id" not in obj:
+        continue
+    co = [v.co[:] for v in obj.data.vertices]
+    bsdf = obj.active_material.node_tree.nodes["Principled BSDF"]
+    links = bsdf.inputs["Base Color"].links
+    body = obj.rigid_body
+    objects.append({"id": obj["fire3d_id"], "name": obj.name, "kind": obj["fire3d_kind"],
+                    "matrix": [list(row) for row in obj.matrix_world], "co": co,
+                    "base_color_image": bool(links) and links[0].from_node.type == "TEX_IMAGE"
+                                        and links[0].from_node.image.packed_file is not None,
+                    "body": [body.type, body.collision_shape, body.mass] if body else None})
+print("REPORT " + json.dumps(objects))
+"""
+
+
+def fresh_env(tmp_path: Path) -> dict:
+    return dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
+
+
+def blend_report(blend: Path, tmp_path: Path) -> dict:
+    result = subprocess.run([sys.executable, "-c", BLEND_REPORT, str(blend)], capture_output=True, text=True,
+                            env=fresh_env(tmp_path))
+    assert result.returncode == 0, result.stderr
+    line = next(line for line in result.stdout.splitlines() if line.startswith("REPORT "))
+    return {entry["id"]: entry for entry in json.loads(line.removeprefix("REPORT "))}
+
+
+def check_blend_matches_scene(blend: Path, scene_dir: Path, tmp_path: Path) -> None:
+    report = blend_report(blend, tmp_path)
+    scene = json.loads((scene_dir / "scene.json").read_text())
+    reference = reference_world_vertices(scene_dir)
+    assert sorted(report) == sorted(entry["id"] for entry in scene["objects"])
+    for entry in scene["objects"]:
+        obj = report[entry["id"]]
+        assert obj["name"] == entry["name"]
+        matrix = np.array(obj["matrix"])
+        world = np.array(obj["co"]) @ matrix[:3, :3].T + matrix[:3, 3]
+        np.testing.assert_allclose(world, reference[entry["id"]], atol=1e-3)
+        assert obj["base_color_image"]
+        body_type, shape, mass = obj["body"]
+        if entry["kind"] == "background":
+            assert (body_type, shape) == ("PASSIVE", "MESH")
+        else:
+            assert body_type == "ACTIVE" and mass == pytest.approx(entry["physics"]["mass_kg"], rel=1e-5)
+
+
+@pytest.mark.slow
+def test_built_zip_validates_installs_and_its_operator_runs(tmp_path, handmade_scene):
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "build_extension.py"), "--output-dir",
+                             str(tmp_path)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr + result.stdout  # build + validate by blender_ext.py
+    zip_path = Path(result.stdout.strip().splitlines()[-1])
+    names = zipfile.ZipFile(zip_path).namelist()
+    assert "blender_manifest.toml" in names and "backend/server.py" in names
+    assert not [n for n in names if n.startswith(("tests/", "build/", ".git", ".ci/")) or "__pycache__" in n]
+    install = f"""
+import bpy, sys
+bpy.ops.extensions.package_install_files(filepath={str(zip_path)!r}, repo="user_default", enable_on_install=True)
+assert "bl_ext.user_default.fire3d" in bpy.context.preferences.addons.keys()
+print("RESULT", bpy.ops.fire3d.import_scene(directory={str(handmade_scene)!r}),
+      sum(1 for o in bpy.data.objects if "fire3d_id" in o))
+"""
+    result = subprocess.run([sys.executable, "-c", install], capture_output=True, text=True, env=fresh_env(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "RESULT {'FINISHED'} 7" in result.stdout
+    installed = tmp_path / "user" / "extensions" / "user_default" / "fire3d"
+    assert (installed / "backend" / "server.py").is_file() and not (installed / "tests").exists()
+
+
+def run_batch(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(REPO / "fire3d_blender" / "batch.py"), "--", *args],
+                          capture_output=True, text=True, env=fresh_env(tmp_path), cwd=tmp_path)
+
+
+@pytest.mark.slow
+def test_batch_imports_a_scene_folder_into_a_blend_with_a_preview(tmp_path, handmade_scene):
+    blend, preview = tmp_path / "out" / "room.blend", tmp_path / "out" / "room.png"
+    result = run_batch(tmp_path, "--scene", str(handmade_scene), "--output", str(blend), "--preview", str(preview))
+    assert result.returncode == 0, result.stderr
+    check_blend_matches_scene(blend, handmade_scene, tmp_path)
+    assert preview.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_batch_fails_with_the_backends_message(tmp_path):
+    if not BACKEND_PYTHON.is_file():
+        pytest.skip("backend environment missing; run scripts/setup.sh")
+    result = run_batch(tmp_path, "--input", str(tmp_path / "missing_clip.mp4"), "--output", str(tmp_path / "x.blend"),
+                       "--backend-python", str(BACKEND_PYTHON), "--job-folder", str(tmp_path / "jobs"))
+    assert result.returncode == 1
+    assert "missing_clip.mp4 does not exist" in result.stderr
+    assert not (tmp_path / "x.blend").exists()
+
+
+@pytest.mark.slow
+def test_batch_end_to_end_on_a_generated_benchmark_capture(tmp_path, synth_capture):
+    blend, jobs = tmp_path / "room.blend", tmp_path / "jobs"
+    result = run_batch(tmp_path, "--input", str(synth_capture), "--output", str(blend), "--engine", "geometric",
+                       "--texture-size", "512", "--max-faces", "2000", "--job-folder", str(jobs),
+                       "--backend-python", str(BACKEND_PYTHON))
+    assert result.returncode == 0, result.stderr[-3000:]
+    (scene_dir,) = [p for p in jobs.iterdir() if not p.name.startswith(".")]
+    check_blend_matches_scene(blend, scene_dir, tmp_path)
