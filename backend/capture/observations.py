@@ -129,8 +129,9 @@ def _frame_observations(frame: Frame, stride: int, depth_max: float | None, max_
 
     Normals come straight from the depth gradient: for p = z·(x̂, ŷ, 1) with x̂ = (u−cx)/fx,
     ŷ = (v−cy)/fy, the cross product ∂p/∂v × ∂p/∂u is proportional to
-    (fx·z_u, fy·z_v, −(z + fx·z_u·x̂ + fy·z_v·ŷ)), facing the camera; no 3D neighbour search. A pixel whose four neighbours are not valid and on the
-    same surface (relative depth jump below ``max_jump``) gets the normal facing its camera.
+    (fx·z_u, fy·z_v, −(z + fx·z_u·x̂ + fy·z_v·ŷ)), facing the camera; no 3D neighbour search.
+    A pixel whose four neighbours are not all valid and on its surface (relative depth jump
+    below ``max_jump``) gets the normal facing its camera instead.
     """
     K = frame.K
     fx, fy = K[0, 0] / stride, K[1, 1] / stride
@@ -218,7 +219,9 @@ def fuse_point_cloud(
     """Fuse the depth of ``frames`` (default all) into one voxel-downsampled cloud.
 
     Every ``stride``-th pixel of every frame is back-projected; observations are averaged per
-    ``voxel_size`` voxel. Depth beyond ``depth_max`` metres is ignored. ``max_depth_jump`` is
+    ``voxel_size`` voxel. Cost grows with the number of observations (about 1 µs each on one
+    core), so for 60 frames at 320×240 ``stride=2`` is ~4× faster and loses little: the
+    frames overlap many times over. Depth beyond ``depth_max`` metres is ignored. ``max_depth_jump`` is
     the relative depth change between neighbouring pixels treated as an occlusion edge.
     """
     indices = list(range(len(capture.frames))) if frames is None else list(frames)
@@ -398,7 +401,7 @@ class SurfaceMesh:
     vertices: np.ndarray
     """(V, 3) float64."""
     faces: np.ndarray
-    """(F, 3) int32, counter-clockwise seen from outside."""
+    """(F, 3) int32, counter-clockwise seen from the free (camera) side."""
     colors: np.ndarray
     """(V, 3) float32 in [0, 1]."""
 
@@ -410,35 +413,29 @@ def tsdf_mesh(
     depth_max: float = 6.0,
     frames: list[int] | None = None,
 ) -> SurfaceMesh:
-    """Fuse the frames into a truncated signed distance volume and extract its coloured mesh.
+    """Fuse the frames into a truncated signed distance volume (Open3D) and extract its mesh.
 
-    Uses Open3D's tensor ``VoxelBlockGrid`` (about 8× less CPU than the legacy
-    ``ScalableTSDFVolume`` here; its surface sits ~0.15 voxel behind the legacy one's).
-    ``sdf_trunc`` (metres) defaults to 4 voxels; depth beyond ``depth_max`` is not integrated.
+    ``sdf_trunc`` defaults to 4 voxels; depth beyond ``depth_max`` metres is not integrated.
+    Open3D's legacy ``ScalableTSDFVolume``: its surface lies within a millimetre of the truth
+    here, where the tensor ``VoxelBlockGrid`` (8× less CPU) sat 3–10 mm behind it.
     """
     import open3d as o3d
-    import open3d.core as o3c
 
-    trunc_voxels = 4.0 if sdf_trunc is None else float(sdf_trunc) / voxel_length
-    grid = o3d.t.geometry.VoxelBlockGrid(
-        attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)), voxel_size=voxel_length, block_resolution=8, block_count=40_000,
-        device=o3c.Device("CPU:0"))
+    sdf_trunc = 4 * voxel_length if sdf_trunc is None else sdf_trunc
+    volume = o3d.pipelines.integration.ScalableTSDFVolume(
+        voxel_length=voxel_length, sdf_trunc=sdf_trunc,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8)
     indices = range(len(capture.frames)) if frames is None else frames
     for i in indices:
         frame = capture.frames[i]
         _require_posed_depth(frame)
-        depth = o3d.t.geometry.Image(np.ascontiguousarray(frame.depth, dtype=np.float32))
-        color = o3d.t.geometry.Image(np.ascontiguousarray(frame.rgb, dtype=np.float32) / 255.0)
-        K = o3c.Tensor(np.asarray(frame.K, dtype=np.float64))
-        extrinsic = o3c.Tensor(np.linalg.inv(frame.T_world_cam))
-        blocks = grid.compute_unique_block_coordinates(depth, K, extrinsic, 1.0, float(depth_max), trunc_voxels)
-        grid.integrate(blocks, depth, color, K, K, extrinsic, 1.0, float(depth_max), trunc_voxels)
-    mesh = grid.extract_triangle_mesh()
-    if "positions" not in mesh.vertex:
-        return SurfaceMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float32))
-    vertices = mesh.vertex.positions.numpy().astype(np.float64)
-    colors = np.clip(mesh.vertex.colors.numpy(), 0, 1).astype(np.float32)
-    # Open3D's marching cubes winds faces clockwise seen from outside; flip to counter-clockwise.
-    faces = mesh.triangle.indices.numpy().astype(np.int32)[:, ::-1].copy()
-    return SurfaceMesh(vertices, faces, colors)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(frame.rgb)),
+            o3d.geometry.Image(np.ascontiguousarray(frame.depth, dtype=np.float32)),
+            depth_scale=1.0, depth_trunc=depth_max, convert_rgb_to_intensity=False)
+        K = frame.K
+        intrinsic = o3d.camera.PinholeCameraIntrinsic(frame.width, frame.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        volume.integrate(rgbd, intrinsic, np.linalg.inv(frame.T_world_cam))
+    mesh = volume.extract_triangle_mesh()
+    return SurfaceMesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int32),
+                       np.asarray(mesh.vertex_colors, dtype=np.float32))

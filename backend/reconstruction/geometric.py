@@ -174,19 +174,31 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Geometri
 
     if progress:
         progress("reconstruction", 0.5, "shape prior and fields")
-    # 2. Mirror symmetry, per object on its small grid (cheap array flips).
+    # 2. Shape priors, per object on its small grid.
     seen_free = np.zeros(total, bool)
     seen_free[candidates[free]] = True
-    unseen = np.ones(total, bool)
-    unseen[candidates[seen > 0]] = False
+    seen_surface = np.zeros(total, bool)
+    seen_surface[candidates[vis.surface > 0]] = True
+    slice_4_z = np.zeros((3, 3, 3), bool)  # 4-connected within one height slice (axes X, Y, Z)
+    slice_4_z[1, 1, 1] = slice_4_z[0, 1, 1] = slice_4_z[2, 1, 1] = slice_4_z[1, 0, 1] = slice_4_z[1, 2, 1] = True
     for b, g in enumerate(grids):
         s = slice(offsets[b], offsets[b + 1])
         shape = tuple(g.dims)
-        occ, sf, fr, un = (a[s].reshape(shape) for a in (solid, surf, seen_free, unseen))
+        occ, sf, fr, box, ss = (a[s].reshape(shape) for a in (solid, surf, seen_free, in_box, seen_surface))
+        hidden = box & ~fr & ~sf
+        # Overhangs: hidden space under a table top or seat that, within its height slice, opens
+        # onto space a camera saw through is empty too. Samples any depth image passes through
+        # (a dense shell as thick as the depth margin) wall off real insides.
+        barrier = ss | sf
+        labels_open, _ = ndimage.label((hidden | fr) & ~barrier, structure=slice_4_z)
+        touching_free = np.unique(labels_open[fr & ~barrier])
+        touching_free = touching_free[touching_free > 0]
+        occ &= ~(hidden & ~barrier & np.isin(labels_open, touching_free))
+        # Mirror symmetry about the box's vertical mid-planes (index flips: grids are symmetric).
         for axis in (0, 1):
             if _mirror_agreement(occ, sf, axis) >= cfg.symmetry_agreement:
-                occ &= ~(un & np.flip(fr, axis=axis))
-                occ |= un & np.flip(sf, axis=axis) & in_box[s].reshape(shape)
+                occ &= ~(hidden & np.flip(fr, axis=axis))
+                occ |= hidden & np.flip(sf, axis=axis) & box
         solid[s] = occ.reshape(-1)
 
     # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.

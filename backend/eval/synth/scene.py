@@ -1,0 +1,335 @@
+"""Procedural rooms and object layouts for the benchmark tiers.
+
+A room is a floor, four walls and sometimes a ceiling (each a closed slab, instance value 1).
+Objects are placed one by one with rejection: their footprints (the yaw box seen from above)
+must not overlap, with a tier-dependent gap, and items on a table or box stay inside its top.
+Every object rests exactly on its support: its bottom z equals the floor (0) or the holder's top.
+"""
+
+import os
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from backend.eval.synth import furniture
+from backend.eval.synth.furniture import Model
+from backend.eval.synth.textures import Material, random_object_material, random_room_materials
+from backend.geometry import OBB, yaw_rotation
+
+TIERS = ("sparse", "cluttered", "noisy")
+WALL_THICKNESS = 0.1
+DEFAULT_MESH_ROOT = Path(os.environ.get(
+    "FIRE3D_SHARED_DATA", Path(__file__).resolve().parents[3].parent / "shared" / "data")) / "object_meshes"
+
+
+@dataclass(frozen=True)
+class TierLayout:
+    """How densely a tier packs its room."""
+
+    floor_gap: float
+    """Least gap between footprints of objects on the floor (m)."""
+    item_gap: float
+    """Least gap between items sharing a table or box top (m)."""
+    wall_gap: float
+    p_item: float
+    """Chance that a new object goes on a table or box instead of the floor."""
+    p_touch: float
+    """Chance that a new floor object is pushed against an existing one (0–1 cm gap)."""
+    area_per_object: float
+    """Floor area (m²) the room offers per object; rooms grow (up to 7 m a side) to give it."""
+
+
+LAYOUTS = {
+    "sparse": TierLayout(0.35, 0.08, 0.10, 0.15, 0.0, 1.8),
+    "cluttered": TierLayout(0.05, 0.01, 0.02, 0.35, 0.40, 0.8),
+    "noisy": TierLayout(0.15, 0.04, 0.05, 0.25, 0.10, 1.2),
+}
+
+FLOOR_WEIGHTS = {"table": 0.2, "coffee_table": 0.07, "chair": 0.2, "cabinet": 0.12, "shelf": 0.1,
+                 "box": 0.18, "lamp": 0.06, "real_chair": 0.07}
+
+
+@dataclass
+class SceneObject:
+    """One placed object: closed parts in its object frame, and the pose placing that frame."""
+
+    id: str
+    category: str
+    parts: list[trimesh.Trimesh]
+    material: Material
+    pose: np.ndarray
+    """4×4 object-to-world; the object frame's origin is the bottom centre of its box."""
+    support: str
+    """``floor`` or the id of the object it stands on."""
+    source: str = "procedural"
+    can_hold_items: bool = False
+
+    @cached_property
+    def extents(self) -> np.ndarray:
+        """Size of the parts' bounding box in the object frame (parts never change after placement)."""
+        lo, hi = np.min([p.bounds[0] for p in self.parts], axis=0), np.max([p.bounds[1] for p in self.parts], axis=0)
+        return hi - lo
+
+    @property
+    def yaw(self) -> float:
+        return float(np.arctan2(self.pose[1, 0], self.pose[0, 0]))
+
+    @property
+    def top_z(self) -> float:
+        return float(self.pose[2, 3] + self.extents[2])
+
+    @property
+    def obb(self) -> OBB:
+        center = self.pose[:3, 3] + np.array([0.0, 0.0, self.extents[2] / 2])
+        return OBB.from_yaw(center, self.yaw, self.extents)
+
+    def world_mesh(self) -> trimesh.Trimesh:
+        mesh = trimesh.util.concatenate(self.parts)
+        mesh.apply_transform(self.pose)
+        return mesh
+
+
+@dataclass
+class Room:
+    size: tuple[float, float]
+    """Inner floor size (x, y) in metres; the floor is centred on the origin at z = 0."""
+    height: float
+    has_ceiling: bool
+    materials: dict[str, Material]
+
+    def structure(self) -> dict[str, trimesh.Trimesh]:
+        """Closed slabs named by what they are: floor, walls, ceiling."""
+        lx, ly = self.size
+        t, h = WALL_THICKNESS, self.height
+        slabs = {"floor": ([lx + 2 * t, ly + 2 * t, t], [0, 0, -t / 2]),
+                 "wall_x0": ([t, ly + 2 * t, h + 2 * t], [-lx / 2 - t / 2, 0, h / 2]),
+                 "wall_x1": ([t, ly + 2 * t, h + 2 * t], [lx / 2 + t / 2, 0, h / 2]),
+                 "wall_y0": ([lx, t, h + 2 * t], [0, -ly / 2 - t / 2, h / 2]),
+                 "wall_y1": ([lx, t, h + 2 * t], [0, ly / 2 + t / 2, h / 2])}
+        if self.has_ceiling:
+            slabs["ceiling"] = ([lx + 2 * t, ly + 2 * t, t], [0, 0, h + t / 2])
+        return {name: trimesh.creation.box(extents=e, transform=trimesh.transformations.translation_matrix(c))
+                for name, (e, c) in slabs.items()}
+
+    def material_of(self, name: str) -> Material:
+        return self.materials["wall" if name.startswith("wall") else name]
+
+
+@dataclass
+class Scene:
+    tier: str
+    seed: int
+    room: Room
+    objects: list[SceneObject]
+    light: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 2.4]))
+    """Point light position (m) used by both renderers."""
+
+
+@dataclass
+class _Rect:
+    """A footprint: centre (2,), axes (2, 2) as columns, half sizes (2,)."""
+
+    center: np.ndarray
+    axes: np.ndarray
+    half: np.ndarray
+
+    def corners(self) -> np.ndarray:
+        s = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)
+        return self.center + (s * self.half) @ self.axes.T
+
+
+def _footprint(obj: SceneObject) -> _Rect:
+    obb = obj.obb
+    return _Rect(obb.center[:2], obb.rotation[:2, :2], obb.extents[:2] / 2)
+
+
+def _overlap(a: _Rect, b: _Rect, gap: float) -> bool:
+    """Separating-axis test: True when the rectangles come closer than ``gap``."""
+    d = b.center - a.center
+    for axis in np.concatenate([a.axes.T, b.axes.T]):
+        ra = np.sum(a.half * np.abs(a.axes.T @ axis))
+        rb = np.sum(b.half * np.abs(b.axes.T @ axis))
+        if abs(d @ axis) > ra + rb + gap:
+            return False
+    return True
+
+
+def _inside(inner: _Rect, outer: _Rect, margin: float) -> bool:
+    local = (inner.corners() - outer.center) @ outer.axes
+    return bool(np.all(np.abs(local) <= outer.half - margin))
+
+
+def _pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = yaw_rotation(yaw)
+    T[:3, 3] = [x, y, z]
+    return T
+
+
+class _Layout:
+    """Rejection placement of objects in one room."""
+
+    def __init__(self, rng: np.random.Generator, tier: str, room: Room, mesh_root: Path | None):
+        self.rng, self.cfg, self.room, self.mesh_root = rng, LAYOUTS[tier], room, mesh_root
+        self.objects: list[SceneObject] = []
+        self.counts: dict[str, int] = {}
+        half = np.array(room.size) / 2
+        self.room_rect = _Rect(np.zeros(2), np.eye(2), half)
+
+    def _random_yaw(self) -> float:
+        if self.rng.random() < 0.5:  # furniture is often aligned with the walls
+            return float(self.rng.integers(4) * np.pi / 2 + self.rng.normal(0, np.radians(3)))
+        return float(self.rng.uniform(-np.pi, np.pi))
+
+    def _new_object(self, model: Model, pose: np.ndarray, support: str) -> SceneObject:
+        model = furniture.centered(model)
+        n = self.counts.get(model.category, 0)
+        return SceneObject(f"{model.category}_{n}", model.category, model.parts,
+                           random_object_material(self.rng, model.category), pose, support, model.source,
+                           model.can_hold_items)
+
+    def _accept(self, obj: SceneObject) -> None:
+        self.counts[obj.category] = self.counts.get(obj.category, 0) + 1
+        self.objects.append(obj)
+
+    def _floor_ok(self, candidate: SceneObject, gap: float) -> bool:
+        rect = _footprint(candidate)
+        if not _inside(rect, self.room_rect, self.cfg.wall_gap):
+            return False
+        return not any(_overlap(rect, _footprint(o), gap) for o in self.objects if o.support == "floor")
+
+    def _floor_model(self) -> Model:
+        names = list(FLOOR_WEIGHTS)
+        weights = np.array([FLOOR_WEIGHTS[n] for n in names])
+        name = names[int(self.rng.choice(len(names), p=weights / weights.sum()))]
+        if name == "real_chair":
+            real = furniture.real_mesh(self.rng, self.mesh_root, on_table=False) if self.mesh_root else None
+            return real or furniture.chair(self.rng)
+        return furniture.FLOOR_MAKERS[name](self.rng)
+
+    def place_on_floor(self, gap: float, model: Model | None = None) -> bool:
+        model = model or self._floor_model()
+        for _ in range(30):
+            yaw = self._random_yaw()
+            x, y = self.rng.uniform(-1, 1, 2) * np.array(self.room.size) / 2
+            cand = self._new_object(model, _pose(x, y, 0.0, yaw), "floor")
+            if self._floor_ok(cand, gap):
+                self._accept(cand)
+                return True
+        return False
+
+    def _item_model(self) -> Model:
+        r = self.rng.random()
+        if r < 0.3 and self.mesh_root is not None:
+            real = furniture.real_mesh(self.rng, self.mesh_root, on_table=True)
+            if real is not None:
+                return real
+        if r < 0.6:
+            return furniture.box(self.rng, small=True)
+        if r < 0.85:
+            return furniture.mug(self.rng)
+        return furniture.lamp(self.rng, on_table=True)
+
+    def place_on_holder(self) -> bool:
+        holders = [o for o in self.objects if o.can_hold_items and o.support == "floor"]
+        if not holders:
+            return False
+        holder = holders[int(self.rng.integers(len(holders)))]
+        top = _footprint(holder)
+        stacking = holder.category == "box"
+        model = furniture.box(self.rng) if stacking else self._item_model()
+        for _ in range(20):
+            yaw = holder.yaw + self.rng.normal(0, 0.1) if stacking else self._random_yaw()
+            xy = top.center + top.axes @ (self.rng.uniform(-1, 1, 2) * top.half * 0.8)
+            cand = self._new_object(model, _pose(xy[0], xy[1], holder.top_z, yaw), holder.id)
+            rect = _footprint(cand)
+            if not _inside(rect, top, 0.01):
+                continue
+            if any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects if o.support == holder.id):
+                continue
+            self._accept(cand)
+            return True
+        return False
+
+    def place_touching(self, anchor: SceneObject | None = None) -> bool:
+        """A chair pushed against a table, or a box against another object, 0–1 cm apart."""
+        anchors = [anchor] if anchor else [o for o in self.objects if o.support == "floor"]
+        if not anchors:
+            return False
+        anchor = anchors[int(self.rng.integers(len(anchors)))]
+        rect = _footprint(anchor)
+        model = furniture.chair(self.rng) if anchor.category == "table" else furniture.box(self.rng)
+        model = furniture.centered(model)
+        for _ in range(10):
+            side = int(self.rng.integers(4))
+            axis, sign = side % 2, (1.0 if side < 2 else -1.0)
+            normal = rect.axes[:, axis] * sign
+            # Chairs face the table (their local +Y is forward); boxes keep the anchor's yaw.
+            if model.category == "chair":
+                yaw = float(np.arctan2(-normal[1], -normal[0]) - np.pi / 2)
+            else:
+                yaw = float(np.arctan2(rect.axes[1, 0], rect.axes[0, 0]))
+            probe = _footprint(self._new_object(model, _pose(0, 0, 0, yaw), "floor"))
+            tangent = rect.axes[:, 1 - axis]
+            half_new = np.abs(probe.axes.T @ normal) @ probe.half  # its half size along the anchor's axes
+            half_new_t = np.abs(probe.axes.T @ tangent) @ probe.half
+            slide = max(rect.half[1 - axis] - half_new_t, 0.0) * self.rng.uniform(-1, 1)
+            offset = rect.half[axis] + half_new + self.rng.uniform(0.002, 0.01)
+            xy = rect.center + normal * offset + tangent * slide
+            cand = self._new_object(model, _pose(xy[0], xy[1], 0.0, yaw), "floor")
+            if self._floor_ok(cand, 0.001):
+                self._accept(cand)
+                return True
+        return False
+
+
+def build_scene(tier: str, seed: int, n_objects: int | None = None,
+                mesh_root: Path | None = DEFAULT_MESH_ROOT) -> Scene:
+    """Lay out one benchmark room; the same (tier, seed, n_objects) always gives the same scene."""
+    if tier not in TIERS:
+        raise ValueError(f"unknown tier {tier!r}: choose one of {', '.join(TIERS)}")
+    rng = np.random.default_rng([seed, TIERS.index(tier), n_objects or 0])
+    n = int(rng.integers(6, 17)) if n_objects is None else int(n_objects)
+    cfg = LAYOUTS[tier]
+    size = rng.uniform(3.5, 7.0, 2)
+    need = n * cfg.area_per_object * (1 - cfg.p_item)
+    if size.prod() < need:
+        size = np.minimum(size * np.sqrt(need / size.prod()), 7.0)
+    height = float(rng.uniform(2.5, 3.0))
+    room = Room((float(size[0]), float(size[1])), height, bool(rng.random() < 0.5), random_room_materials(rng))
+    if mesh_root is not None and not Path(mesh_root).is_dir():
+        mesh_root = None
+    layout = _Layout(rng, tier, room, Path(mesh_root) if mesh_root else None)
+
+    gap = cfg.floor_gap
+    if tier == "cluttered" and n >= 2:
+        # Every cluttered room has the hard cases: a table with an item on it and a chair pushed against it.
+        while not layout.place_on_floor(gap, furniture.table(rng)):
+            gap *= 0.5
+        table = layout.objects[-1]
+        for _ in range(50):
+            if layout.place_on_holder():
+                break
+        if n >= 3:
+            for _ in range(50):
+                if layout.place_touching(table):
+                    break
+    failures = 0
+    while len(layout.objects) < n:
+        r = rng.random()
+        if r < cfg.p_item:
+            ok = layout.place_on_holder() or layout.place_on_floor(gap)
+        elif r < cfg.p_item + cfg.p_touch * (1 - cfg.p_item):
+            ok = layout.place_touching() or layout.place_on_floor(gap)
+        else:
+            ok = layout.place_on_floor(gap)
+        failures = 0 if ok else failures + 1
+        if failures >= 20:  # room full at this gap: pack tighter rather than give up
+            gap, failures = gap * 0.5, 0
+            if gap < 1e-3:
+                raise RuntimeError(f"cannot fit {n} objects in a {size[0]:.1f}×{size[1]:.1f} m room (seed {seed})")
+    light = np.array([rng.uniform(-0.3, 0.3) * size[0], rng.uniform(-0.3, 0.3) * size[1], height - 0.3])
+    return Scene(tier, seed, room, layout.objects, light)

@@ -1,0 +1,119 @@
+"""Levelling turns a capture in an arbitrary world frame back to +Z up with the floor at z = 0."""
+
+import numpy as np
+import pytest
+from raycast_room import RaycastRoom, intrinsics, look_at, room_capture
+from scipy.spatial.transform import Rotation
+
+from backend.capture.leveling import estimate_floor, level_capture, rotation_between
+from backend.capture.types import Capture
+
+
+def _disturbed(capture: Capture, seed: int) -> tuple[Capture, np.ndarray]:
+    """The capture expressed in a randomly rotated and shifted world with unknown up."""
+    rng = np.random.default_rng(seed)
+    G = np.eye(4)
+    G[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+    G[:3, 3] = rng.uniform(-3, 3, 3)
+    for frame in capture.frames:
+        frame.T_world_cam = G @ frame.T_world_cam
+    capture.up = None
+    return capture, G
+
+
+def _tilt_deg(levelled: Capture, G: np.ndarray) -> float:
+    """Angle between the true up (the room's +Z carried through both maps) and +Z after levelling."""
+    true_up = levelled.leveling_rotation @ G[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    return float(np.degrees(np.arccos(np.clip(true_up[2], -1, 1))))
+
+
+def _to_level(levelled: Capture, G: np.ndarray, room_points: np.ndarray) -> np.ndarray:
+    source = room_points @ G[:3, :3].T + G[:3, 3]
+    return source @ levelled.leveling_rotation.T + levelled.leveling_translation
+
+
+def _walk_poses(n: int, seed: int):
+    """A person walking a circle at 1.2–1.7 m, looking inward and down at varying points."""
+    rng = np.random.default_rng(seed)
+    angles = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 0.3, n)
+    poses = []
+    for a in angles:
+        eye = (1.4 * np.cos(a), 1.6 * np.sin(a), rng.uniform(1.2, 1.7))
+        target = (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(0.0, 0.8))
+        poses.append(look_at(eye, target))
+    return poses
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_levelling_a_randomly_rotated_room_brings_back_z_up_and_the_floor_to_zero(seed):
+    capture, _ = room_capture(_walk_poses(10, seed), width=128, height=96, ceiling=seed == 2)
+    capture, G = _disturbed(capture, seed)
+    levelled = level_capture(capture)
+
+    assert _tilt_deg(levelled, G) < 2.0
+    np.testing.assert_array_equal(levelled.up, [0, 0, 1])
+    floor = np.array([[x, y, 0.0] for x in (-1.5, 0, 1.5) for y in (-2.0, 0, 2.0)])
+    assert np.all(np.abs(_to_level(levelled, G, floor)[:, 2]) < 0.02)
+    # Poses moved with the world: camera heights above the floor are as rendered.
+    original, _ = room_capture(_walk_poses(10, seed), width=8, height=6)
+    heights = np.array([f.T_world_cam[2, 3] for f in levelled.frames])
+    np.testing.assert_allclose(heights, [f.T_world_cam[2, 3] for f in original.frames], atol=0.02)
+    # Yaw untouched: a rotation about Z only separates the true and the levelled frames.
+    residual = levelled.leveling_rotation @ G[:3, :3]
+    assert np.degrees(np.arccos(np.clip(residual[2, 2], -1, 1))) < 2.0
+
+
+def test_floor_below_a_large_table_top_is_chosen():
+    # The table top fills most views; the floor shows only as a rim around it.
+    boxes = [((-2.0, -2.5, -0.1), (2.0, 2.5, 0.0)), ((-1.4, -1.8, 0.7), (1.4, 1.8, 0.75))]
+    scene = RaycastRoom(boxes)
+    K = intrinsics(128, 96)
+    poses = [look_at((2.3 * np.cos(a), 2.3 * np.sin(a), 1.5), (0, 0, 0.3))
+             for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+    capture = Capture(frames=[scene.render(T, K, 128, 96) for T in poses])
+    capture, G = _disturbed(capture, 5)
+    floor = estimate_floor(capture)
+    assert floor.from_floor_plane
+    assert abs(floor.height - (G[:3, :3] @ [0, 0, 1]) @ G[:3, 3]) < 0.02  # the floor, not the table top
+    levelled = level_capture(capture)
+    assert _tilt_deg(levelled, G) < 2.0
+    assert abs(_to_level(levelled, G, np.array([[1.8, 2.2, 0.0]]))[0, 2]) < 0.02
+
+
+def test_without_a_floor_the_mean_camera_up_is_used():
+    # Cameras held upright facing one wall: the only plane is vertical, so no floor qualifies.
+    scene = RaycastRoom([((-3.0, 2.0, 0.3), (3.0, 2.1, 2.7))])
+    K = intrinsics(96, 72)
+    poses = [look_at((x, 0.5, h), (x + dx, 2.0, h)) for x, h, dx in
+             [(-0.8, 1.3, 0.2), (-0.3, 1.6, -0.1), (0.2, 1.4, 0.3), (0.7, 1.5, -0.2)]]
+    capture = Capture(frames=[scene.render(T, K, 96, 72) for T in poses])
+    capture, G = _disturbed(capture, 9)
+    assert not estimate_floor(capture).from_floor_plane
+    levelled = level_capture(capture)
+    assert _tilt_deg(levelled, G) < 2.0
+
+
+def test_rotation_between_handles_opposite_and_equal_vectors():
+    z = np.array([0.0, 0.0, 1.0])
+    for a in (z, -z, np.array([0.3, -0.5, 0.8])):
+        R = rotation_between(a, z)
+        np.testing.assert_allclose(R @ (a / np.linalg.norm(a)), z, atol=1e-12)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(R), 1.0)
+
+
+@pytest.mark.parametrize("tier", ["cluttered", "noisy"])
+def test_levelling_a_rotated_benchmark_scene(tier, tmp_path):
+    from backend.capture import readers, source
+    from backend.capture.types import CaptureOptions
+    from backend.eval.synth import generate_scene
+
+    folder = generate_scene(tier, 4, tmp_path / "scene", width=128, height=96, n_frames=16)
+    capture = source.load(readers.parse(folder, CaptureOptions()), CaptureOptions())
+    floor_xy = np.array([f.T_world_cam[:2, 3] for f in capture.frames])
+    capture, G = _disturbed(capture, 11)
+    levelled = level_capture(capture)
+    assert _tilt_deg(levelled, G) < 2.0
+    # The floor under the camera path is at z = 0 (the benchmark's floor is its z = 0 plane).
+    under_cameras = np.c_[floor_xy, np.zeros(len(floor_xy))]
+    assert np.all(np.abs(_to_level(levelled, G, under_cameras)[:, 2]) < 0.02)
