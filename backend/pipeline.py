@@ -146,7 +146,8 @@ def reconstruct_scene(input_path: str | Path, output_dir: str | Path, options: d
 
     timings["total"] = time.perf_counter() - start
     capture_info = {"path": str(Path(input_path).absolute()), "frames": len(capture.frames),
-                    "leveling_rotation": capture.leveling_rotation}
+                    "leveling_rotation": capture.leveling_rotation,
+                    "leveling_translation": capture.leveling_translation}
 
     def streamed(entry: dict) -> None:
         report("export", 0.5, entry.get("name", ""))

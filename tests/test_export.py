@@ -156,7 +156,8 @@ def test_scene_json_follows_design(small_scene):
     assert set(doc) == {"format", "version", "units", "up", "engine", "capture", "timings_s", "objects"}
     assert (doc["format"], doc["version"], doc["units"], doc["up"], doc["engine"]) == (
         "fire3d-scene", 1, "meters", "+Z", "geometric")
-    assert doc["capture"] == {"path": "/captures/room", "frames": 60, "leveling_rotation": np.eye(3).tolist()}
+    assert doc["capture"] == {"path": "/captures/room", "frames": 60, "leveling_rotation": np.eye(3).tolist(),
+                              "leveling_translation": [0.0, 0.0, 0.0]}
     timings = doc["timings_s"]
     assert list(timings) == ["capture", "perception", "reconstruction", "meshing", "uv", "baking", "export", "total"]
     assert timings["perception"] == 1.5 and timings["export"] > 0

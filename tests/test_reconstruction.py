@@ -51,7 +51,8 @@ def test_meshes_are_closed_solids_inside_their_boxes(scene_dir):
     objects = _objects(scene_dir)
     assert sum(e.kind == "object" for e, _ in objects) == 4
     for entry, tm in objects:
-        mesh = trimesh.Trimesh(tm.vertices, tm.faces, process=False)
+        # Welding undoes the vertex copies made along UV seams; the surface itself must be closed.
+        mesh = trimesh.Trimesh(tm.vertices, tm.faces, process=True)
         assert mesh.is_watertight, entry.id
         assert mesh.is_winding_consistent, entry.id
         assert mesh.volume > 0, entry.id
@@ -133,3 +134,23 @@ def test_exported_scene_stays_put_under_gravity(scene_dir):
     assert motion
     still = [m.displacement_m < 0.02 for m in motion.values()]
     assert np.mean(still) >= 0.9, {k: round(m.displacement_m, 3) for k, m in motion.items()}
+
+
+def test_ctrl_c_leaves_no_partial_output(small_capture, tmp_path, repo_root):
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "scene"
+    proc = subprocess.Popen([sys.executable, "-m", "backend", "reconstruct", str(small_capture), "-o", str(out),
+                             "--gt-perception", "--texture-size", "512"],
+                            cwd=repo_root, stderr=subprocess.PIPE, text=True)
+    # Interrupt once the job is past perception and working on the objects.
+    for line in proc.stderr:
+        if "reconstruction:" in line or "meshing:" in line:
+            break
+    proc.send_signal(signal.SIGINT)
+    proc.stderr.read()
+    assert proc.wait(timeout=120) == 130
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []

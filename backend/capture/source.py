@@ -60,6 +60,7 @@ class CaptureSource:
     """Stored depth value per metre for integer depth images."""
     up: np.ndarray | None = None
     leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    leveling_translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gt_dir: Path | None = None
     keyframes: bool = False
     """RGB-only image folder or video: pick sharp, distinct keyframes before decoding them."""
@@ -212,4 +213,5 @@ def load(source: CaptureSource, options: CaptureOptions) -> Capture:
 
     return Capture(frames=frames, up=source.up, depth_scale=depth_scale, source=str(source.root),
                    source_format=source.format, leveling_rotation=source.leveling_rotation,
+                   leveling_translation=source.leveling_translation,
                    gt_dir=source.gt_dir)

@@ -65,7 +65,9 @@ def _encode_png(image: np.ndarray, what: str) -> bytes:
     image = np.asarray(image)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"{what} must be an (H, W, 3) uint8 image, got {image.dtype} {image.shape}")
-    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+    # Level 1: several times faster than the default 3 for atlases, files only slightly larger.
+    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError(f"cannot encode {what} as PNG")
     return data.tobytes()

@@ -126,7 +126,10 @@ class SceneManifest:
                 "engine": self.engine,
                 "capture": {"path": str(self.capture["path"]), "frames": int(self.capture["frames"]),
                             "leveling_rotation": np.asarray(self.capture["leveling_rotation"],
-                                                            dtype=np.float64).reshape(3, 3).tolist()},
+                                                            dtype=np.float64).reshape(3, 3).tolist(),
+                            # Beyond DESIGN's keys: the shift that put the floor at z = 0.
+                            "leveling_translation": np.asarray(self.capture.get("leveling_translation", np.zeros(3)),
+                                                               dtype=np.float64).reshape(3).tolist()},
                 "timings_s": {k: float(self.timings_s[k]) for k in TIMING_KEYS},
                 "objects": [o.to_json() for o in self.objects]}
 

@@ -26,8 +26,24 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+def _overview_pose(room, boxes) -> np.ndarray:
+    """Above head height in the room corner farthest from any object, looking at the room centre."""
+    if room is None:
+        return look_at(np.array([3.0, 3.0, 2.0]), np.zeros(3))
+    floor = room.center[2] - room.extents[2] / 2
+    target = np.r_[room.center[:2], floor + 0.5]
+    best, best_clearance = None, -np.inf
+    for corner in room.corners()[room.corners()[:, 2] < room.center[2]]:
+        eye = np.r_[room.center[:2] + 0.75 * (corner[:2] - room.center[:2]), floor + min(2.0, 0.9 * room.extents[2])]
+        clearance = min((np.linalg.norm(eye - b.center) - np.linalg.norm(b.extents) / 2 for b in boxes),
+                        default=np.inf)
+        if clearance > best_clearance:
+            best, best_clearance = eye, clearance
+    return look_at(best, target)
+
+
 def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800, height: int = 600,
-                   T_world_cam: np.ndarray | None = None, fov_deg: float = 70.0) -> Path:
+                   T_world_cam: np.ndarray | None = None, fov_deg: float = 85.0) -> Path:
     import open3d as o3d
 
     scene_dir = Path(scene_dir)
@@ -44,15 +60,7 @@ def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800,
         if entry.kind == "background":
             room = entry.obb
     if T_world_cam is None:
-        if room is not None:
-            corner = room.corners()[0]  # a bottom corner of the room
-            eye = room.center + 0.85 * (np.r_[corner[:2], 0] - np.r_[room.center[:2], 0])
-            eye[2] = room.center[2] - room.extents[2] / 2 + min(2.2, room.extents[2] * 0.9)
-            target = room.center.copy()
-            target[2] = room.center[2] - room.extents[2] / 2 + 0.4
-        else:
-            eye, target = np.array([3.0, 3.0, 2.0]), np.zeros(3)
-        T_world_cam = look_at(eye, target)
+        T_world_cam = _overview_pose(room, [e.obb for e in manifest.objects if e.kind == "object"])
     f = 0.5 * width / np.tan(np.deg2rad(fov_deg) / 2)
     K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
     rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(

@@ -97,7 +97,9 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     _check_assets(assets)
     config = physics_config if isinstance(physics_config, PhysicsConfig) else PhysicsConfig.from_dict(physics_config)
     capture = {"path": str(capture_info["path"]), "frames": int(capture_info["frames"]),
-               "leveling_rotation": np.asarray(capture_info.get("leveling_rotation", np.eye(3)), dtype=np.float64)}
+               "leveling_rotation": np.asarray(capture_info.get("leveling_rotation", np.eye(3)), dtype=np.float64),
+               "leveling_translation": np.asarray(capture_info.get("leveling_translation", np.zeros(3)),
+                                                  dtype=np.float64)}
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
 
     with atomic_output_dir(out_dir) if atomic else _plain_output_dir(out_dir) as tmp:

@@ -83,6 +83,8 @@ def parse(path: Path, options: CaptureOptions) -> CaptureSource:
         ))
     leveling = meta.get("leveling_rotation")
     leveling = np.eye(3) if leveling is None else _matrix(leveling, (3, 3), f"{meta_path} leveling_rotation")
+    shift = meta.get("leveling_translation")
+    shift = np.zeros(3) if shift is None else _matrix(shift, (3,), f"{meta_path} leveling_translation")
     gt_dir = root / "gt" if (root / "gt" / "scene_gt.json").is_file() else None
     return CaptureSource(root=root, format=NAME, frames=frames, depth_scale=depth_scale, up=up,
-                         leveling_rotation=leveling, gt_dir=gt_dir)
+                         leveling_rotation=leveling, leveling_translation=shift, gt_dir=gt_dir)
