@@ -38,12 +38,22 @@ make_env() {
 make_env backend "$ROOT/requirements/dev.txt"
 "$BUILD/venv-backend/bin/python" -m pip install --quiet --disable-pip-version-check -r "$ROOT/requirements/dev.txt"
 
-# The native module is rebuilt only when its sources change.
-native_hash="$(find "$ROOT/native" -type f \( -name '*.cpp' -o -name '*.h' -o -name '*.cu' -o -name '*.txt' -o -name '*.toml' -o -name '*.py' \) -not -path '*/build/*' | sort | xargs cat | sha256sum | cut -d' ' -f1)"
+# The native module is rebuilt only when its sources or FIRE3D_CUDA change. FIRE3D_CUDA=OFF: CPU
+# kernels only; AUTO: also the CUDA kernels when nvcc works; ON: require them (they take minutes
+# to compile). Default: AUTO where a GPU is visible (the only place they can run), else OFF.
+if [[ -z "${FIRE3D_CUDA:-}" ]]; then
+    if command -v nvidia-smi >/dev/null 2>&1 && nvidia-smi -L >/dev/null 2>&1; then
+        FIRE3D_CUDA=AUTO
+    else
+        FIRE3D_CUDA=OFF
+    fi
+fi
+export FIRE3D_CUDA
+native_hash="$( (echo "FIRE3D_CUDA=$FIRE3D_CUDA"; find "$ROOT/native" -type f \( -name '*.cpp' -o -name '*.h' -o -name '*.cu' -o -name '*.txt' -o -name '*.toml' -o -name '*.py' \) -not -path '*/build/*' | sort | xargs cat) | sha256sum | cut -d' ' -f1)"
 native_stamp="$BUILD/venv-backend/.fire3d-native-stamp"
 if [[ -f "$ROOT/native/pyproject.toml" ]]; then
     if [[ ! -f "$native_stamp" || "$(cat "$native_stamp")" != "$native_hash" ]]; then
-        echo "setup: building the native module (C++/OpenMP; CUDA where nvcc exists) ..."
+        echo "setup: building the native module (C++/OpenMP; CUDA kernels: FIRE3D_CUDA=$FIRE3D_CUDA) ..."
         "$BUILD/venv-backend/bin/python" -m pip install --quiet --disable-pip-version-check \
             --no-build-isolation --config-settings=build-dir="$BUILD/native" "$ROOT/native"
         echo "$native_hash" > "$native_stamp"

@@ -1,0 +1,268 @@
+// CPU (OpenMP) texture baking: objects one after another, the faces / texels of each in parallel.
+#include <omp.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <climits>
+#include <cstring>
+
+#include "baking/bake.h"
+
+namespace fire3d {
+namespace baking {
+
+void prepare_cameras(const FrameBatch& frames, std::vector<float>& cameras) {
+    cameras.assign((size_t)frames.count * kCameraFloats, 0.0f);
+    for (int64_t n = 0; n < frames.count; ++n) {
+        const float* T = frames.T_world_cam + 16 * n;
+        const float* K = frames.K + 9 * n;
+        float* cam = cameras.data() + n * kCameraFloats;
+        // world-to-camera = [R^T | -R^T t] of the (rigid) camera-to-world pose
+        for (int r = 0; r < 3; ++r) {
+            double tr = 0;
+            for (int c = 0; c < 3; ++c) {
+                cam[4 * r + c] = T[4 * c + r];
+                tr += (double)T[4 * c + r] * T[4 * c + 3];
+            }
+            cam[4 * r + 3] = (float)(-tr);
+        }
+        cam[12] = K[0];
+        cam[13] = K[4];
+        cam[14] = K[2];
+        cam[15] = K[5];
+        cam[16] = T[3];
+        cam[17] = T[7];
+        cam[18] = T[11];
+    }
+}
+
+std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
+                                          const std::vector<float>& cameras, const BakeParams& params) {
+    std::vector<int32_t> ids;
+    const int64_t v0 = meshes.vertex_offsets[b], v1 = meshes.vertex_offsets[b + 1];
+    if (v1 <= v0) return ids;
+    float lo[3] = {meshes.vertices[3 * v0], meshes.vertices[3 * v0 + 1], meshes.vertices[3 * v0 + 2]};
+    float hi[3] = {lo[0], lo[1], lo[2]};
+    for (int64_t v = v0; v < v1; ++v)
+        for (int c = 0; c < 3; ++c) {
+            lo[c] = std::min(lo[c], meshes.vertices[3 * v + c]);
+            hi[c] = std::max(hi[c], meshes.vertices[3 * v + c]);
+        }
+    const float* pose = meshes.poses + 16 * b;
+    double centre[3];
+    for (int r = 0; r < 3; ++r) {
+        double po[3] = {0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])};
+        centre[r] = pose[4 * r] * po[0] + pose[4 * r + 1] * po[1] + pose[4 * r + 2] * po[2] + pose[4 * r + 3];
+    }
+    std::vector<double> score;
+    for (int64_t n = 0; n < frames.count; ++n) {
+        const float* cam = cameras.data() + n * kCameraFloats;
+        double umin = 1e30, umax = -1e30, vmin = 1e30, vmax = -1e30;
+        bool behind = false, all_behind = true;
+        for (int corner = 0; corner < 8; ++corner) {
+            double po[3] = {(corner & 1) ? hi[0] : lo[0], (corner & 2) ? hi[1] : lo[1], (corner & 4) ? hi[2] : lo[2]};
+            double pw[3], pc[3];
+            for (int r = 0; r < 3; ++r) pw[r] = pose[4 * r] * po[0] + pose[4 * r + 1] * po[1] + pose[4 * r + 2] * po[2] + pose[4 * r + 3];
+            for (int r = 0; r < 3; ++r) pc[r] = cam[4 * r] * pw[0] + cam[4 * r + 1] * pw[1] + cam[4 * r + 2] * pw[2] + cam[4 * r + 3];
+            if (pc[2] <= 1e-3) {
+                behind = true;
+                continue;
+            }
+            all_behind = false;
+            double u = cam[12] * pc[0] / pc[2] + cam[14], v = cam[13] * pc[1] / pc[2] + cam[15];
+            umin = std::min(umin, u); umax = std::max(umax, u);
+            vmin = std::min(vmin, v); vmax = std::max(vmax, v);
+        }
+        if (all_behind) continue;
+        bool overlaps = umax >= -1 && umin <= frames.width && vmax >= -1 && vmin <= frames.height;
+        if (!(behind || overlaps)) continue;
+        ids.push_back((int32_t)n);
+        // Pixels of the box inside the image: how finely this frame sees the object.
+        double w = std::min(umax, (double)frames.width) - std::max(umin, 0.0);
+        double h = std::min(vmax, (double)frames.height) - std::max(vmin, 0.0);
+        score.push_back(behind ? 0.0 : std::max(w, 0.0) * std::max(h, 0.0));
+    }
+    const int limit = params.max_views;
+    if (limit <= 0 || (int)ids.size() <= limit) return ids;
+
+    std::vector<int> order(ids.size());
+    for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
+    std::stable_sort(order.begin(), order.end(), [&](int a, int c) { return score[a] > score[c]; });
+    std::vector<std::array<double, 3>> dirs(ids.size());
+    for (size_t i = 0; i < ids.size(); ++i) {
+        const float* cam = cameras.data() + (int64_t)ids[i] * kCameraFloats;
+        double d[3] = {centre[0] - cam[16], centre[1] - cam[17], centre[2] - cam[18]};
+        double len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+        for (int c = 0; c < 3; ++c) dirs[i][c] = len > 0 ? d[c] / len : 0.0;
+    }
+    const double cos_min = std::cos((double)params.min_view_angle);
+    std::vector<char> taken(ids.size(), 0);
+    std::vector<int> chosen;
+    for (int pass = 0; pass < 2 && (int)chosen.size() < limit; ++pass)
+        for (int i : order) {
+            if ((int)chosen.size() >= limit) break;
+            if (taken[i]) continue;
+            bool distinct = true;
+            for (int j : chosen)
+                if (dirs[i][0] * dirs[j][0] + dirs[i][1] * dirs[j][1] + dirs[i][2] * dirs[j][2] > cos_min) distinct = false;
+            if (pass == 1 || distinct) {
+                taken[i] = 1;
+                chosen.push_back(i);
+            }
+        }
+    std::vector<int32_t> out;
+    for (int i : chosen) out.push_back(ids[i]);
+    std::sort(out.begin(), out.end());  // frame order: the colour sums do not depend on the choice order
+    return out;
+}
+
+void fill_remaining(uint8_t* col, uint8_t* mr, const uint8_t* filled, int64_t n_texels) {
+    uint64_t sc[3] = {0, 0, 0}, sm[3] = {0, 0, 0}, count = 0;
+    for (int64_t t = 0; t < n_texels; ++t) {
+        if (!filled[t]) continue;
+        for (int c = 0; c < 3; ++c) {
+            sc[c] += col[3 * t + c];
+            sm[c] += mr[3 * t + c];
+        }
+        ++count;
+    }
+    uint8_t mean_col[3] = {128, 128, 128}, mean_mr[3] = {255, 128, 0};
+    if (count > 0)
+        for (int c = 0; c < 3; ++c) {
+            mean_col[c] = (uint8_t)((sc[c] + count / 2) / count);
+            mean_mr[c] = (uint8_t)((sm[c] + count / 2) / count);
+        }
+    for (int64_t t = 0; t < n_texels; ++t) {
+        if (filled[t]) continue;
+        for (int c = 0; c < 3; ++c) {
+            col[3 * t + c] = mean_col[c];
+            mr[3 * t + c] = mean_mr[c];
+        }
+    }
+}
+
+namespace {
+
+inline void atomic_min(int32_t* addr, int32_t value) {
+    int32_t cur = __atomic_load_n(addr, __ATOMIC_RELAXED);
+    while (value < cur && !__atomic_compare_exchange_n(addr, &cur, value, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+    }
+}
+
+void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::vector<int32_t>& frame_ids,
+              const BakeParams& prm, uint8_t* col, uint8_t* mr, uint8_t* source) {
+    const int T = m.texture_size[b];
+    const int64_t n_texels = (int64_t)T * T;
+    const int64_t f0 = m.face_offsets[b], n_faces = m.face_offsets[b + 1] - f0;
+    const int64_t v0 = m.vertex_offsets[b];
+    const float* verts = m.vertices + 3 * v0;
+    const float* norms = m.normals + 3 * v0;
+    const float* uvs = m.uvs + 2 * v0;
+    const float* attrs = m.attrs + 5 * v0;
+    const int32_t* faces = m.faces + 3 * f0;
+    const float* pose = m.poses + 16 * b;
+
+    // 1. Rasterise: each texel is owned by the lowest-index face containing its centre.
+    std::vector<int32_t> owner(n_texels, INT32_MAX);
+#pragma omp parallel for schedule(dynamic, 256)
+    for (int64_t f = 0; f < n_faces; ++f) {
+        const int32_t* fv = faces + 3 * f;
+        const float* a = uvs + 2 * fv[0];
+        const float* bb = uvs + 2 * fv[1];
+        const float* c = uvs + 2 * fv[2];
+        float umin = std::min({a[0], bb[0], c[0]}) * T, umax = std::max({a[0], bb[0], c[0]}) * T;
+        float vmin = std::min({a[1], bb[1], c[1]}) * T, vmax = std::max({a[1], bb[1], c[1]}) * T;
+        int x0 = std::max(0, (int)std::floor(umin - 0.5f) - 1), x1 = std::min(T - 1, (int)std::ceil(umax - 0.5f) + 1);
+        int y0 = std::max(0, (int)std::floor(vmin - 0.5f) - 1), y1 = std::min(T - 1, (int)std::ceil(vmax - 0.5f) + 1);
+        double bary[3];
+        for (int y = y0; y <= y1; ++y)
+            for (int x = x0; x <= x1; ++x)
+                if (bk_texel_barycentric(a, bb, c, T, x, y, bary)) atomic_min(&owner[(int64_t)y * T + x], (int32_t)f);
+    }
+
+    // 2. Covered texels: surface point, observed or fallback colour, material. Tiles of texels run
+    // frame by frame so each frame's image stays in cache; each texel's sums keep the frame order.
+    std::vector<uint8_t> filled(n_texels, 0);
+    const int n_frames = (int)frame_ids.size();
+    // Square tiles: compact on the surface, so compact in each image.
+    constexpr int kSide = 32, kTile = kSide * kSide;
+    const int tiles_x = (T + kSide - 1) / kSide;
+    const int64_t n_tiles = (int64_t)tiles_x * tiles_x;
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t tile = 0; tile < n_tiles; ++tile) {
+        const int tx0 = (int)(tile % tiles_x) * kSide, ty0 = (int)(tile / tiles_x) * kSide;
+        float p[kTile][3], n[kTile][3], attr[kTile][5], acc[kTile][3], wsum[kTile];
+        int64_t covered[kTile];
+        int n_covered = 0;
+        for (int i = 0; i < kTile; ++i) {
+            const int x = tx0 + i % kSide, y = ty0 + i / kSide;
+            if (x >= T || y >= T) continue;
+            const int64_t t = (int64_t)y * T + x;
+            source[t] = 0;
+            int32_t f = owner[t];
+            if (f == INT32_MAX) continue;
+            const int32_t* fv = faces + 3 * f;
+            double bary[3];
+            if (!bk_texel_barycentric(uvs + 2 * fv[0], uvs + 2 * fv[1], uvs + 2 * fv[2], T, x, y, bary)) continue;
+            const int c = n_covered++;
+            covered[c] = t;
+            bk_texel_surface(verts, norms, attrs, fv, pose, bary, p[c], n[c], attr[c]);
+            acc[c][0] = acc[c][1] = acc[c][2] = 0.0f;
+            wsum[c] = 0.0f;
+        }
+        for (int fi = 0; fi < n_frames; ++fi)
+            for (int c = 0; c < n_covered; ++c) bk_shade_frame(view, frame_ids[fi], prm, p[c], n[c], acc[c], &wsum[c]);
+        for (int c = 0; c < n_covered; ++c) {
+            const int64_t t = covered[c];
+            float rgb[3];
+            bk_finish_shade(acc[c], wsum[c], rgb);
+            bk_texel_values(wsum[c], rgb, attr[c], col + 3 * t, mr + 3 * t, source + t);
+            filled[t] = 1;
+        }
+    }
+
+    // 3. Pad across UV seams: dilate into empty texels, then fill what is left with the mean.
+    std::vector<uint8_t> next(filled);
+    for (int it = 0; it < prm.padding_iterations; ++it) {
+        int changed = 0;
+#pragma omp parallel for schedule(static) reduction(| : changed)
+        for (int64_t t = 0; t < n_texels; ++t) {
+            if (filled[t]) continue;
+            if (bk_dilate(col, mr, filled.data(), T, (int)(t % T), (int)(t / T), col + 3 * t, mr + 3 * t)) {
+                next[t] = 1;
+                changed = 1;
+            }
+        }
+        if (!changed) break;
+        std::memcpy(filled.data(), next.data(), (size_t)n_texels);
+    }
+    fill_remaining(col, mr, filled.data(), n_texels);
+}
+
+}  // namespace
+
+BakeResult bake_cpu(const MeshBatch& meshes, const FrameBatch& frames, const BakeParams& params, Progress* progress) {
+    BakeResult result;
+    result.texel_offsets.assign(meshes.count + 1, 0);
+    for (int64_t b = 0; b < meshes.count; ++b)
+        result.texel_offsets[b + 1] = result.texel_offsets[b] + (int64_t)meshes.texture_size[b] * meshes.texture_size[b];
+    const int64_t total = result.texel_offsets[meshes.count];
+    result.base_colour.resize(3 * (size_t)total);
+    result.metallic_roughness.resize(3 * (size_t)total);
+    result.source.resize((size_t)total);
+    std::vector<float> cameras;
+    prepare_cameras(frames, cameras);
+    FrameView view{frames.rgb, frames.depth, cameras.data(), frames.height, frames.width};
+    for (int64_t b = 0; b < meshes.count; ++b) {
+        std::vector<int32_t> ids = frames_seeing_object(meshes, b, frames, cameras, params);
+        const int64_t o = result.texel_offsets[b];
+        bake_one(meshes, b, view, ids, params, result.base_colour.data() + 3 * o, result.metallic_roughness.data() + 3 * o,
+                 result.source.data() + o);
+        if (progress) progress->step();
+    }
+    return result;
+}
+
+}  // namespace baking
+}  // namespace fire3d

@@ -1,0 +1,132 @@
+// CPU (OpenMP) surface nets: objects one after another, the samples of each object in parallel.
+#include <omp.h>
+
+#include <algorithm>
+#include <utility>
+
+#include "meshing/surface_nets.h"
+
+namespace fire3d {
+namespace meshing {
+
+namespace {
+
+struct ObjectMesh {
+    std::vector<float> vertices;
+    std::vector<int32_t> faces;
+};
+
+ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, float voxel_size) {
+    const int px = X + 2, py = Y + 2, pz = Z + 2;
+    const int64_t n_samples = (int64_t)px * py * pz;
+    std::vector<float> a(n_samples), b(n_samples);
+    const float outside = voxel_size > 0 ? voxel_size : 1.0f;
+    const float fill = -1e-3f * outside;
+
+#pragma omp parallel for schedule(static)
+    for (int i = 0; i < px; ++i)
+        for (int j = 0; j < py; ++j)
+            for (int k = 0; k < pz; ++k) a[((int64_t)i * py + j) * pz + k] = sn_padded_value(src, X, Y, Z, i, j, k, outside);
+
+    // Remove ambiguous configurations (Jacobi sweeps until nothing changes; monotone, so it ends).
+    for (;;) {
+        Padded g{a.data(), px, py, pz};
+        int changed = 0;
+#pragma omp parallel for schedule(static) reduction(| : changed)
+        for (int i = 0; i < px; ++i)
+            for (int j = 0; j < py; ++j)
+                for (int k = 0; k < pz; ++k) {
+                    int64_t idx = g.at(i, j, k);
+                    bool fix = sn_needs_fill(g, i, j, k);
+                    b[idx] = fix ? fill : a[idx];
+                    changed |= fix ? 1 : 0;
+                }
+        std::swap(a, b);
+        if (!changed) break;
+    }
+    Padded g{a.data(), px, py, pz};
+
+    // One vertex per cell with a sign change, numbered in cell order.
+    const int cx = px - 1, cy = py - 1, cz = pz - 1;
+    const int64_t n_cells = (int64_t)cx * cy * cz;
+    std::vector<int32_t> cell_vertex(n_cells);
+#pragma omp parallel for schedule(static)
+    for (int i = 0; i < cx; ++i)
+        for (int j = 0; j < cy; ++j)
+            for (int k = 0; k < cz; ++k) {
+                int m = sn_cell_mask(g, i, j, k);
+                cell_vertex[((int64_t)i * cy + j) * cz + k] = (m != 0 && m != 255) ? 1 : 0;
+            }
+    int32_t n_vertices = 0;
+    for (int64_t c = 0; c < n_cells; ++c) {
+        int32_t active = cell_vertex[c];
+        cell_vertex[c] = active ? n_vertices : -1;
+        n_vertices += active;
+    }
+    ObjectMesh out;
+    out.vertices.resize((size_t)n_vertices * 3);
+#pragma omp parallel for schedule(static)
+    for (int i = 0; i < cx; ++i)
+        for (int j = 0; j < cy; ++j)
+            for (int k = 0; k < cz; ++k) {
+                int32_t v = cell_vertex[((int64_t)i * cy + j) * cz + k];
+                if (v >= 0) sn_cell_vertex(g, i, j, k, &out.vertices[3 * (size_t)v]);
+            }
+
+    // Quads per sign-changing edge, numbered in sample order.
+    std::vector<int32_t> quad_start(n_samples);
+#pragma omp parallel for schedule(static)
+    for (int i = 0; i < px; ++i)
+        for (int j = 0; j < py; ++j)
+            for (int k = 0; k < pz; ++k) quad_start[g.at(i, j, k)] = sn_edge_count(g, i, j, k);
+    int64_t n_quads = 0;
+    for (int64_t s = 0; s < n_samples; ++s) {
+        int32_t n = quad_start[s];
+        quad_start[s] = (int32_t)n_quads;
+        n_quads += n;
+    }
+    out.faces.resize((size_t)n_quads * 6);
+#pragma omp parallel for schedule(static)
+    for (int i = 0; i < px; ++i)
+        for (int j = 0; j < py; ++j)
+            for (int k = 0; k < pz; ++k) {
+                int64_t s = g.at(i, j, k);
+                int64_t next = s + 1 < n_samples ? quad_start[s + 1] : n_quads;
+                if (next > quad_start[s])
+                    sn_emit_quads(g, i, j, k, cell_vertex.data(), out.vertices.data(), &out.faces[6 * (size_t)quad_start[s]]);
+            }
+
+    // Padded grid units -> object coordinates (padded index 1 is sample 0).
+#pragma omp parallel for schedule(static)
+    for (int64_t v = 0; v < n_vertices; ++v)
+        for (int c = 0; c < 3; ++c) out.vertices[3 * v + c] = origin[c] + (out.vertices[3 * v + c] - 1.0f) * voxel_size;
+    return out;
+}
+
+}  // namespace
+
+MeshResult surface_nets_cpu(const GridBatch& grids, Progress* progress) {
+    std::vector<ObjectMesh> meshes(grids.count);
+    for (int64_t b = 0; b < grids.count; ++b) {
+        const int32_t* d = grids.dims + 3 * b;
+        meshes[b] = mesh_one(grids.values + grids.offsets[b], d[0], d[1], d[2], grids.origin + 3 * b, grids.voxel_size[b]);
+        if (progress) progress->step();
+    }
+    MeshResult result;
+    result.vertex_offsets.assign(grids.count + 1, 0);
+    result.face_offsets.assign(grids.count + 1, 0);
+    for (int64_t b = 0; b < grids.count; ++b) {
+        result.vertex_offsets[b + 1] = result.vertex_offsets[b] + (int64_t)meshes[b].vertices.size() / 3;
+        result.face_offsets[b + 1] = result.face_offsets[b] + (int64_t)meshes[b].faces.size() / 3;
+    }
+    result.vertices.resize(3 * (size_t)result.vertex_offsets[grids.count]);
+    result.faces.resize(3 * (size_t)result.face_offsets[grids.count]);
+    for (int64_t b = 0; b < grids.count; ++b) {
+        std::copy(meshes[b].vertices.begin(), meshes[b].vertices.end(), result.vertices.begin() + 3 * result.vertex_offsets[b]);
+        std::copy(meshes[b].faces.begin(), meshes[b].faces.end(), result.faces.begin() + 3 * result.face_offsets[b]);
+    }
+    return result;
+}
+
+}  // namespace meshing
+}  // namespace fire3d
