@@ -52,6 +52,10 @@ class GeometricConfig:
     """Within this many voxels of an observed point the field is the point-to-plane distance."""
     symmetry_agreement: float = 0.9
     """Share of observed points whose mirror image must be uncarved to accept a symmetry plane."""
+    attribute_radius: float = 0.15
+    """Metres: samples farther than this from every observed point take default attributes (they
+    are deep inside or far outside, never on the surface). A constant, so an object's field does
+    not depend on which other objects share its batch."""
     default_roughness: float = 0.6
     """Roughness given to observed surfaces (no material estimate without a learned model)."""
     default_metallic: float = 0.0
@@ -145,8 +149,7 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Geometri
     # Samples still solid after carving need their nearest point however far (deep insides);
     # the rest only near the surface, for the field and colours: a bounded query is far cheaper.
     tree = cKDTree(instances.points)
-    voxel_of = np.array([g.voxel for g in grids], np.float32)[owner] if grids else np.zeros(0, np.float32)
-    band = cfg.surface_band_voxels * float(voxel_of.max(initial=0.0)) * 2
+    band = cfg.attribute_radius
     dist_all = np.full(total, np.inf)
     nn_all = np.full(total, len(instances.points), np.int64)
     solid_idx = np.flatnonzero(not_free)
