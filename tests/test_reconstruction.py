@@ -117,12 +117,13 @@ def test_cancelled_job_leaves_nothing(small_capture, tmp_path):
     out = tmp_path / "scene"
     calls = []
 
-    def cancel_during_baking():
+    def cancel_after_a_few_checks():
         calls.append(1)
         return len(calls) > 6
 
     with pytest.raises(Cancelled):
-        reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512}, cancelled=cancel_during_baking)
+        reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512},
+                          cancelled=cancel_after_a_few_checks)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
 

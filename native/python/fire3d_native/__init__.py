@@ -272,7 +272,8 @@ def bake_textures(
         np.ascontiguousarray(depth, np.float32),
         np.ascontiguousarray(K, np.float32).reshape(-1, 3, 3),
         np.ascontiguousarray(T_world_cam, np.float32).reshape(-1, 4, 4),
-        float(depth_tolerance), float(depth_tolerance_rel), float(angle_power), float(min_cos), int(padding_iterations), int(max_views),
+        float(depth_tolerance), float(depth_tolerance_rel), float(angle_power), float(min_cos),
+        int(padding_iterations), int(max_views),
         resolve_device(device), progress,
     )
     out = []
