@@ -39,6 +39,9 @@ class MeshingConfig:
     """Metres a texel may differ from a frame's depth and still count as seen by it."""
     depth_tolerance_rel: float = 0.01
     """Extra tolerance per metre of depth."""
+    max_views: int = 16
+    """Frames each object's texture is baked from: those that see it largest from well-spread
+    directions (0 = every frame that sees it; slower, rarely better)."""
 
 
 def _native():
@@ -168,7 +171,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
             [(m.vertices, m.faces, m.uvs) for m in items], [m.attributes for m in items],
             np.stack([m.pose for m in items]), [m.texture_size for m in items],
             rgb, depth, K, T, normals=[m.normals for m in items],
-            depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel, device=cfg.device)
+            depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel,
+            max_views=cfg.max_views, device=cfg.device)
     timings["baking"] = time.perf_counter() - t
 
     assets = [

@@ -18,8 +18,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 BACKEND_PYTHON = REPO / "build" / "venv-backend" / "bin" / "python"
 ALIAS = "fire3d_test"
-_TMP = Path(tempfile.mkdtemp(prefix="fire3d-blender-tests-"))
-# Blender's user resources for this test session: never the home directory, never shared state
+# Blender's user resources for this test session: inside the repository's ignored build area
+# (never the home directory), fresh per session so no state is shared between runs.
+(REPO / "build" / "blender-user").mkdir(parents=True, exist_ok=True)
+_TMP = Path(tempfile.mkdtemp(prefix="tests-", dir=REPO / "build" / "blender-user"))
 os.environ["BLENDER_USER_RESOURCES"] = str(_TMP / "user")
 
 
