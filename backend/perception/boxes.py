@@ -1,0 +1,60 @@
+"""Yaw-only boxes for point sets, their scores, and 3D non-maximum suppression."""
+
+import cv2
+import numpy as np
+
+from backend.geometry import OBB
+
+
+def footprint_frame(xy: np.ndarray) -> tuple[float, np.ndarray]:
+    """Yaw of the minimum-area rectangle around ``xy`` and the points in that rectangle's axes."""
+    if len(xy) < 3:
+        return 0.0, xy.copy()
+    (_, _), (_, _), angle = cv2.minAreaRect(xy.astype(np.float32))
+    yaw = np.deg2rad(angle)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return float(yaw), xy @ np.array([[c, -s], [s, c]])
+
+
+def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float = 0.01) -> OBB:
+    """Gravity-aligned box around ``points``: minimum-area footprint rectangle, extents from
+    trimmed quantiles (robust to stray points), from ``bottom_z`` (the support) to the top."""
+    xy = points[:, :2]
+    # The rectangle's orientation comes from the core of the footprint, not from outliers.
+    centre = np.median(xy, axis=0)
+    r = np.linalg.norm(xy - centre, axis=1)
+    core = xy[r <= np.quantile(r, 1 - trim)] if len(xy) > 20 else xy
+    yaw, _ = footprint_frame(core)
+    c, s = np.cos(yaw), np.sin(yaw)
+    axes = np.array([[c, -s], [s, c]])
+    local = xy @ axes
+    lo, hi = np.quantile(local, [trim, 1 - trim], axis=0)
+    z = points[:, 2]
+    top = float(np.quantile(z, 1 - trim / 2))
+    bottom = float(np.quantile(z, trim)) if bottom_z is None else min(float(bottom_z), top - 1e-3)
+    mid = axes @ ((lo + hi) / 2)
+    extents = np.maximum([hi[0] - lo[0], hi[1] - lo[1], top - bottom], 1e-3)
+    return OBB.from_yaw([mid[0], mid[1], (top + bottom) / 2], yaw, extents)
+
+
+def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float) -> float:
+    """Validity in [0, 1] from size (points), shape (a flat sheet is more likely a stray surface
+    than an object) and view coverage (how often the points were observed)."""
+    size = 1.0 - np.exp(-n_points / 150.0)
+    thin = float(np.min(box.extents))
+    shape = 1.0 if thin >= 0.04 else 0.4 + 15.0 * thin
+    coverage = float(np.clip(mean_views / max(typical_views, 1e-9), 0.0, 1.0)) ** 0.5
+    return float(np.clip(size * shape * (0.6 + 0.4 * coverage), 0.0, 1.0))
+
+
+def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Indices of the boxes kept, best first: a box overlapping a better one by more than
+    ``iou_threshold`` 3D IoU is a duplicate."""
+    from backend.eval.box_iou import box_iou_3d
+
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    kept: list[int] = []
+    for i in order:
+        if all(box_iou_3d(boxes[i], boxes[k]) <= iou_threshold for k in kept):
+            kept.append(int(i))
+    return np.array(kept, dtype=int)

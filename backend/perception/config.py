@@ -1,0 +1,59 @@
+"""Settings of the geometric perception engine (every field in metres unless it says otherwise)."""
+
+from dataclasses import dataclass
+
+
+@dataclass
+class PerceptionConfig:
+    """How the weight-free engine fuses, splits and boxes a capture."""
+
+    voxel_size: float = 0.02
+    """Edge of the voxels the frames are fused into; sets the resolution of every later step."""
+    pixel_stride: int | None = None
+    """Use every n-th pixel of each frame in both directions when fusing; None picks n so that
+    about ``fused_columns`` columns are used (2 at 320×240, 4 at 640×480)."""
+    fused_columns: int = 160
+    """With ``pixel_stride`` None: how many pixel columns of each frame are fused."""
+    min_views: int = 2
+    """A voxel seen by fewer distinct frames than this is floating noise (multi-view consistency)."""
+    plane_distance: float = 0.025
+    """Points this close to a structural plane belong to the background."""
+    plane_min_area: float = 0.5
+    """Planes with less than this area (m²) of inliers are never structure."""
+    wall_min_area: float = 3.0
+    """A vertical plane this large (m²) spanning floor to top is a wall even with points behind it."""
+    plane_max_planes: int = 12
+    """Stop the plane search after this many planes."""
+    structure_outside_fraction: float = 0.03
+    """A wall/floor/ceiling has at most this fraction of all points beyond it."""
+    neighbour_radius_voxels: float = 2.5
+    """Points closer than this many voxels are neighbours in the segmentation graph."""
+    normal_neighbours: int = 12
+    """Points each normal is fitted over (PCA of the nearest neighbours)."""
+    concavity_cut: float = 0.3
+    """Cut a graph edge when the surfaces meet concavely by more than this (0 flat, 1.4 right angle)."""
+    color_cut: float = 2.0
+    """Cut a graph edge when the two points' colours differ by more than this (RGB distance, at most
+    √3); off by default because checker, stripe and wood textures would shatter objects."""
+    min_segment_points: int = 25
+    """Segments smaller than this join their largest touching neighbour, or are dropped when floating."""
+    min_object_points: int = 40
+    """Final instances with fewer points than this are dropped."""
+    support_tolerance: float = 0.05
+    """An object rests on a surface when its bottom is within this of the surface's top."""
+    thin_part: float = 0.12
+    """Legs and chair backs: parts whose footprint is narrower than this may join what they hold up."""
+    min_surface_area: float = 0.08
+    """Upward-facing surfaces at least this large (m²) can hold items (table tops, box lids)."""
+    base_height: float = 0.07
+    """A part on the floor lower than this is the base of what stands on it (plinth, lamp foot)."""
+    noise_adaptive: bool = True
+    """Widen normal fits and raise the crease threshold when the floor shows the depth is noisy."""
+    noisy_above: float = 0.004
+    """Floor spread (m) above which a capture counts as noisy."""
+    noisy_concavity_cut: float = 0.6
+    """The crease threshold used on noisy captures."""
+    nms_iou: float = 0.5
+    """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
+    box_trim_quantile: float = 0.01
+    """Footprint and height extents use this quantile from each end, so stray points do not inflate boxes."""

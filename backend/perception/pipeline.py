@@ -1,0 +1,123 @@
+"""The geometric (weight-free) perception engine: capture in, instances out."""
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from backend.capture.observations import FusedCloud, fuse_point_cloud
+from backend.capture.types import Capture
+from backend.errors import Fire3DError
+from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
+from backend.perception.config import PerceptionConfig
+from backend.perception.segmentation import drop_small, segment_objects
+from backend.perception.structure import find_structure, on_structure
+from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
+from backend.perception.types import Instance, Instances
+
+
+def fuse(capture: Capture, config: PerceptionConfig) -> FusedCloud:
+    """The capture's fused cloud, with floating noise (rarely observed voxels) removed."""
+    if not capture.has_depth or not capture.has_poses:
+        raise Fire3DError(f"{capture.source or 'capture'}: perception needs depth, intrinsics and a pose "
+                          "for every frame; estimate them first (python -m backend capture ...)")
+    stride = config.pixel_stride or max(1, round(capture.frames[0].width / config.fused_columns))
+    cloud = fuse_point_cloud(capture, config.voxel_size, stride)
+    # Multi-view consistency: a voxel only one frame saw is noise unless there is only one frame.
+    keep = np.flatnonzero(cloud.view_count >= min(config.min_views, len(capture.frames)))
+    return FusedCloud(cloud.points[keep], cloud.colors[keep], cloud.normals[keep], cloud.frame[keep],
+                      cloud.pixel[keep], cloud.view_count[keep], cloud.voxel_size)
+
+
+def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: int = 12) -> np.ndarray:
+    """Normals fitted to each point's nearest neighbours (PCA), facing the cameras.
+
+    The fused per-pixel normals fall back to the viewing ray at silhouettes, which on thin
+    parts (legs) and edges would read as creases; a local plane fit does not.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(points) <= neighbours:
+        return view_normals.astype(np.float64)
+    _, nearest = cKDTree(points).query(points, neighbours)
+    local = points[nearest] - points[nearest].mean(axis=1, keepdims=True)
+    covariance = np.einsum("nki,nkj->nij", local, local)
+    normals = np.linalg.eigh(covariance)[1][:, :, 0]  # eigenvector of the smallest eigenvalue
+    flip = np.einsum("ij,ij->i", normals, view_normals) < 0
+    normals[flip] *= -1
+    return normals
+
+
+def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
+                   timings: dict[str, float] | None = None) -> Instances:
+    """Instances of an already fused cloud (see :func:`perceive`)."""
+    config = config or PerceptionConfig()
+    timings = {} if timings is None else timings
+    t = time.perf_counter()
+    points, colors = cloud.points, cloud.colors
+    structure = find_structure(points, cloud.normals, config)
+    timings["structure"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    rest = np.nonzero(~structure.mask)[0]
+    if config.noise_adaptive and structure.noise > config.noisy_above:
+        # Noisy depth: fit normals over wider neighbourhoods and demand deeper creases to cut.
+        config = replace(config, normal_neighbours=3 * config.normal_neighbours,
+                         concavity_cut=config.noisy_concavity_cut)
+    normals = cloud.normals.astype(np.float64)
+    normals[rest] = surface_normals(points[rest], normals[rest], config.normal_neighbours)
+    seg = segment_objects(points[rest], normals[rest], colors[rest], config)
+    timings["segmentation"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    clearance = max(2 * config.plane_distance, 3 * structure.noise)
+    seg = split_items_off_surfaces(points[rest], normals[rest], seg, clearance, config)
+    seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
+    for k in range(int(seg.max(initial=-1)) + 1):
+        members = seg == k
+        if on_structure(points[rest[members]], structure):
+            structure.mask[rest[members]] = True
+            seg[members] = -1
+    seg = drop_small(seg, config.min_object_points)
+    supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
+    timings["support"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    typical_views = float(np.median(cloud.view_count)) if len(cloud) else 1.0
+    boxes, scores, members = [], [], []
+    for k in range(len(bottoms)):
+        index = rest[seg == k]
+        box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
+        boxes.append(box)
+        scores.append(score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views))
+        members.append(index)
+    kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
+    new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}
+    instances = []
+    if structure.mask.any():
+        bg = np.nonzero(structure.mask)[0]
+        instances.append(Instance("background", "background", 1.0, fit_yaw_box(points[bg], trim=0.0), bg))
+    for k in kept:
+        support = supports[k]
+        instances.append(Instance(new_id[int(k)], "object", scores[k], boxes[k], members[k],
+                                  support="background" if support is None else new_id.get(support)))
+    timings["boxes"] = time.perf_counter() - t
+    return Instances(points, colors, normals, instances, timings)
+
+
+def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instances:
+    """Find the background and every object of a posed RGB-D capture.
+
+    Fuses the frames into a voxel cloud, takes out the room structure (floor, walls, ceiling),
+    splits the rest into objects at concave creases and colour edges, rejoins legs and backs
+    with what they hold up, and gives each object a yaw box down to its support and a score.
+    """
+    config = config or PerceptionConfig()
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    cloud = fuse(capture, config)
+    timings["fusion"] = time.perf_counter() - t
+    instances = perceive_cloud(cloud, config, timings)
+    instances.timings_s["total"] = sum(v for k, v in timings.items() if k != "total")
+    return instances
+

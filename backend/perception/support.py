@@ -1,0 +1,247 @@
+"""Support reasoning: what each segment rests on, and which parts belong together.
+
+The concavity test cuts some objects at their own joints: legs under a table top or a chair
+seat, a chair back rising from the seat's edge, a plinth under a cabinet. Those parts are
+rejoined by how they touch (see :func:`merge_parts`); an item standing on a table is not
+narrow-at-the-edge nor under anything, so it stays separate and rests on the table.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+
+from backend.perception.boxes import fit_yaw_box
+from backend.perception.config import PerceptionConfig
+
+
+@dataclass
+class Part:
+    """Summary of one segment for support reasoning."""
+
+    index: np.ndarray
+    bottom: float
+    top: float
+    centre: np.ndarray
+    box_xy: tuple[np.ndarray, np.ndarray, np.ndarray]
+    """Footprint rectangle: (centre (2,), axes (2, 2) columns, half extents (2,))."""
+
+    @property
+    def width(self) -> float:
+        return float(2 * self.box_xy[2].min())
+
+
+def _part(index: np.ndarray, points: np.ndarray, trim: float) -> Part:
+    p = points[index]
+    box = fit_yaw_box(p, trim=trim)
+    z = p[:, 2]
+    return Part(index, float(np.quantile(z, trim)), float(np.quantile(z, 1 - trim)),
+                np.median(p[:, :2], axis=0), (box.center[:2], box.rotation[:2, :2], box.extents[:2] / 2))
+
+
+def _inside_depth(xy: np.ndarray, part: Part) -> np.ndarray:
+    """Signed distance of ``xy`` inside ``part``'s footprint rectangle (negative = outside)."""
+    centre, axes, half = part.box_xy
+    local = np.abs((xy - centre) @ axes)
+    return np.min(half - local, axis=-1)
+
+
+def _touching_below(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, parts: dict[int, Part],
+                    radius: float, cap: float) -> dict[int, tuple[int, float, float]]:
+    """For each part, the other part its bottom end touches most, the median height of the
+    touched points and how much they face up (median normal z: 1 for a table top under a mug,
+    0 for the side of a chair back a seat hangs from)."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    out: dict[int, tuple[int, float]] = {}
+    for a, pa in parts.items():
+        z = points[pa.index, 2]
+        ends = pa.index[z < pa.bottom + cap]
+        near = np.unique(np.concatenate(tree.query_ball_point(points[ends], radius)).astype(int)) \
+            if len(ends) else np.zeros(0, int)
+        near = near[labels[near] != a]
+        near = near[labels[near] >= 0]
+        if len(near) == 0:
+            continue
+        other, count = np.unique(labels[near], return_counts=True)
+        b = int(other[np.argmax(count)])
+        touched = near[labels[near] == b]
+        out[a] = (b, float(np.median(points[touched, 2])), float(np.median(normals[touched, 2])))
+    return out
+
+
+def _held_up(points: np.ndarray, labels: np.ndarray, parts: dict[int, Part], reach: float,
+             gap: float) -> dict[int, tuple[int, float]]:
+    """For each part, the other part found right above its top (within ``reach`` horizontally of
+    its centre and ``gap`` above its top) and the lowest height of it there. A leg's top meets the
+    underside of its table, which cameras above rarely see, so this looks up, not for contact."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points[:, :2])
+    out: dict[int, tuple[int, float]] = {}
+    for a, pa in parts.items():
+        near = np.asarray(tree.query_ball_point(pa.centre, reach), dtype=int)
+        z = points[near, 2]
+        near = near[(labels[near] != a) & (labels[near] >= 0) & (z > pa.top - gap / 4) & (z < pa.top + gap)]
+        if len(near) == 0:
+            continue
+        other, count = np.unique(labels[near], return_counts=True)
+        b = int(other[np.argmax(count)])
+        out[a] = (b, float(points[near[labels[near] == b], 2].min()))
+    return out
+
+
+def _reaches_under(points: np.ndarray, holder: Part, part: Part, tol: float) -> bool:
+    """True when ``holder`` has points under ``part``'s footprint (legs under a seat), so it holds
+    the part up rather than just touching it from the side."""
+    p = points[holder.index]
+    below = p[p[:, 2] < part.bottom - tol]
+    return bool(len(below)) and int(np.count_nonzero(_inside_depth(below[:, :2], part) > 0)) >= 5
+
+
+def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
+                config: PerceptionConfig) -> np.ndarray:
+    """Relabel so that parts of one object cut apart at concave joints come back together.
+
+    - a leg: a narrow part whose top end touches something above it, over whose footprint it
+      stands (table and chair legs, a lamp's pole under its shade);
+    - a back: a narrow, tall part rising from the edge of what its bottom end touches (a chair back);
+    - a base: a low part on the floor under what stands on it (a cabinet plinth, a lamp's foot).
+    An item standing on a table is neither narrow-at-the-edge nor under anything, so it stays apart.
+    """
+    tol = config.support_tolerance
+    labels = labels.copy()
+    radius = config.neighbour_radius_voxels * config.voxel_size
+    cap = 1.5 * config.voxel_size
+    for _ in range(3):
+        ids = np.unique(labels[labels >= 0])
+        parts = {int(k): _part(np.nonzero(labels == k)[0], points, config.box_trim_quantile) for k in ids}
+        above = _held_up(points, labels, parts, config.thin_part, config.thin_part)
+        below = _touching_below(points, normals, labels, parts, radius, cap)
+        target = {k: k for k in parts}
+        for a, pa in parts.items():
+            narrow = pa.width <= config.thin_part
+            if a in above and narrow:
+                b, z = above[a]
+                if _inside_depth(pa.centre, parts[b]) > -tol and parts[b].width > pa.width:
+                    target[a] = b
+                    continue
+            if a in below:
+                b, z, facing_up = below[a]
+                pb = parts[b]
+                depth = _inside_depth(pa.centre, pb)
+                resting = facing_up > 0.8  # stands on an upward surface of b: an item, not a part
+                if (narrow and pa.top - pa.bottom > 2 * config.thin_part and z < pa.bottom + tol
+                        and -tol < depth < config.thin_part and pb.width > pa.width):
+                    target[a] = b  # a back rising from the seat's edge
+                elif (pb.top - pb.bottom < config.base_height and pb.bottom - floor_z < tol
+                      and depth > -tol and target[b] == b):
+                    target[b] = a  # the base of what stands on it
+                elif (z < pa.bottom + tol and not resting and pa.bottom - floor_z > tol
+                      and len(pa.index) < len(pb.index)
+                      and (pb.width <= config.thin_part or _reaches_under(points, pb, pa, tol))):
+                    target[a] = b  # hangs off the side of what holds it up: a seat on its back and legs
+                elif (pa.bottom > pb.bottom - tol and pa.top < pb.top + tol and depth > -tol and not resting
+                      and len(pa.index) < len(pb.index)):
+                    target[a] = b  # a fragment inside another part's box
+        if all(k == v for k, v in target.items()):
+            break
+        for k in target:  # follow chains (a leg joins a seat that joins a base)
+            root, seen = k, set()
+            while target[root] != root and root not in seen:
+                seen.add(root)
+                root = target[root]
+            target[k] = root
+        lookup = np.arange(labels.max() + 1)
+        for k, v in target.items():
+            lookup[k] = v
+        labels = np.where(labels >= 0, lookup[np.maximum(labels, 0)], -1)
+    _, labels[labels >= 0] = np.unique(labels[labels >= 0], return_inverse=True)
+    return labels
+
+
+def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
+                  config: PerceptionConfig) -> tuple[list[int | None], list[float]]:
+    """Per segment: the segment it rests on (None = the floor or nothing) and the height its box
+    reaches down to."""
+    tol = config.support_tolerance
+    ids = np.unique(labels[labels >= 0])
+    parts = [_part(np.nonzero(labels == k)[0], points, config.box_trim_quantile) for k in ids]
+    supports: list[int | None] = []
+    bottoms: list[float] = []
+    for a, pa in enumerate(parts):
+        if pa.bottom - floor_z < 2 * tol:
+            supports.append(None)
+            bottoms.append(floor_z)
+            continue
+        best, best_top = None, -np.inf
+        for b, pb in enumerate(parts):
+            if b == a or pb.top > pa.bottom + tol or pb.top < best_top:
+                continue
+            near = points[pb.index]
+            under = near[(near[:, 2] > pa.bottom - 2 * tol) & (near[:, 2] < pa.bottom + tol)]
+            if len(under) and (_inside_depth(under[:, :2], pa) > -2 * tol).any():
+                best, best_top = b, pb.top
+        if best is not None:
+            supports.append(best)
+            bottoms.append(pa.bottom)
+        elif pa.bottom - floor_z < 0.25:
+            supports.append(None)  # its underside is hidden; it stands on the floor
+            bottoms.append(floor_z)
+        else:
+            supports.append(None)  # wall-mounted or hanging: keep its own bottom
+            bottoms.append(pa.bottom)
+    return supports, bottoms
+
+
+def split_items_off_surfaces(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, clearance: float,
+                             config: PerceptionConfig) -> np.ndarray:
+    """Cut what stands on a segment's top surface (a table top, a box lid) off that segment.
+
+    Noise blurs the crease between a mug and its table, so the two can come out as one
+    segment. The highest large upward-facing surface of a segment is found from its normals;
+    connected groups of points more than ``clearance`` above it and well inside its footprint
+    become segments of their own. Parts at its edge (a chair's back) stay.
+    """
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    from backend.perception.segmentation import neighbour_edges
+
+    labels = labels.copy()
+    cell = config.voxel_size
+    next_label = int(labels.max(initial=-1)) + 1
+    for k in range(next_label):
+        index = np.nonzero(labels == k)[0]
+        up = index[normals[index, 2] > 0.9]
+        if len(up) * cell * cell < config.min_surface_area:
+            continue
+        z = points[up, 2]
+        bins = np.floor((z - z.min()) / cell).astype(int)
+        counts = np.bincount(bins)
+        big = np.nonzero(counts * cell * cell >= config.min_surface_area / 2)[0]
+        if len(big) == 0:
+            continue
+        top_bin = big.max()
+        surface = up[np.abs(bins - top_bin) <= 1]
+        height = float(np.median(points[surface, 2]))
+        above = index[points[index, 2] > height + clearance]
+        if len(above) == 0:
+            continue
+        plate = _part(surface, points, config.box_trim_quantile)
+        dist, _ = cKDTree(points[surface, :2]).query(points[above, :2], distance_upper_bound=2 * cell)
+        above = above[np.isfinite(dist)]
+        if len(above) < config.min_segment_points:
+            continue
+        edges = neighbour_edges(points[above], config.neighbour_radius_voxels * cell)
+        n, comp = connected_components(
+            coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(above), len(above))),
+            directed=False)
+        for c in range(n):
+            members = above[comp == c]
+            if (len(members) >= config.min_segment_points
+                    and _inside_depth(np.median(points[members, :2], axis=0), plate) > config.thin_part / 2):
+                labels[members] = next_label
+                next_label += 1
+    return labels
