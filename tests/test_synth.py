@@ -214,3 +214,12 @@ def test_cycles_colours_line_up_with_the_raycast_render(tmp_path):
         ca, cb = ca / ca.sum(1, keepdims=True), cb / cb.sum(1, keepdims=True)
         corr = np.corrcoef(ca[:, 0] - ca[:, 2], cb[:, 0] - cb[:, 2])[0, 1]
         assert corr > 0.6, corr
+
+
+def test_camera_looking_straight_down_has_a_valid_pose():
+    from backend.eval.synth.cameras import look_at
+    from backend.geometry import is_rigid
+
+    T = look_at(np.array([1.0, 2.0, 1.5]), np.array([1.0, 2.0, 0.0]))
+    assert is_rigid(T)
+    assert np.allclose(T[:3, 2], [0, 0, -1])
