@@ -6,8 +6,8 @@ table with items) with a few frames at low resolution.
 
 import numpy as np
 
+from backend.box_iou import box_iou_3d
 from backend.capture.types import Capture, Frame
-from backend.eval.box_iou import box_iou_3d
 from backend.geometry import OBB
 from backend.perception.boxes import fit_yaw_box
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from backend.eval.box_iou import box_iou_3d, clip_convex, footprint, polygon_area
+from backend.box_iou import box_iou_3d, clip_convex, footprint, polygon_area
 from backend.eval.perception import average_precision, match_boxes
 from backend.geometry import OBB
 

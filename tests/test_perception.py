@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from perception_scenes import box_mesh, iou_best, render_room, table_meshes
 
+from backend.box_iou import box_iou_3d
 from backend.capture.types import Capture
-from backend.eval.box_iou import box_iou_3d
 from backend.perception import perceive
 
 

@@ -3,7 +3,7 @@
 import argparse
 
 
-def _size(text: str) -> tuple[int, int] | int:
+def parse_size(text: str) -> tuple[int, int] | int:
     try:
         if "x" in text:
             w, h = text.lower().split("x")
@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", help="force a reader instead of detecting the format")
     p.add_argument("--max-frames", type=int, help="keep at most this many frames, spread evenly")
     p.add_argument("--stride", type=int, default=1, help="keep every n-th frame")
-    p.add_argument("--resize", type=_size, help="WIDTH (keeps aspect) or WIDTHxHEIGHT")
+    p.add_argument("--resize", type=parse_size, help="WIDTH (keeps aspect) or WIDTHxHEIGHT")
     p.add_argument("--depth-min", type=float, default=0.0, help="drop depth nearer than this (m)")
     p.add_argument("--depth-max", type=float, help="drop depth farther than this (m)")
     p.add_argument("--depth-scale", type=float, help="stored depth value per metre (overrides the format's)")

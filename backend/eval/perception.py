@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.eval.box_iou import iou_matrix
+from backend.box_iou import iou_matrix
 from backend.geometry import OBB
 
 IOU_THRESHOLDS = (0.25, 0.5)
@@ -367,13 +367,13 @@ def speed(path: str, max_frames: int | None, resize, repeats: int = 2) -> str:
 
 
 def add_arguments(p) -> None:
-    from backend.capture.cli import _size
+    from backend.capture.cli import parse_size
 
     p.add_argument("--capture", help="benchmark capture folder (with gt/) to score one scene")
     p.add_argument("--speed", nargs="+", metavar="CAPTURE",
                    help="time fusion + perception per stage on these captures (any readable format)")
     p.add_argument("--max-frames", type=int, help="with --speed: keep at most this many frames")
-    p.add_argument("--resize", type=_size, help="with --speed: WIDTH or WIDTHxHEIGHT")
+    p.add_argument("--resize", type=parse_size, help="with --speed: WIDTH or WIDTHxHEIGHT")
     p.add_argument("--scene", help="scene folder written by python -m backend perceive for --capture; "
                                    "without it perception runs here")
     p.add_argument("--suite", action="store_true", help="generate and score benchmark scenes per tier")

@@ -59,7 +59,7 @@ def match_objects(pred_boxes, gt_boxes, threshold: float = 0.1) -> list[tuple[in
     """One-to-one matches (pred, gt) maximising total 3D box IoU, each above ``threshold``."""
     from scipy.optimize import linear_sum_assignment
 
-    from backend.eval.box_iou import iou_matrix
+    from backend.box_iou import iou_matrix
 
     if not pred_boxes or not gt_boxes:
         return []

@@ -50,7 +50,7 @@ def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: fl
 def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Indices of the boxes kept, best first: a box overlapping a better one by more than
     ``iou_threshold`` 3D IoU is a duplicate."""
-    from backend.eval.box_iou import box_iou_3d
+    from backend.box_iou import box_iou_3d
 
     order = np.argsort(-np.asarray(scores), kind="stable")
     kept: list[int] = []

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.eval.box_iou import footprint
+from backend.box_iou import footprint
 from backend.geometry import OBB
 from backend.perception.types import Instances
 
