@@ -125,7 +125,7 @@ def reconstruct_scene(input_path: str | Path, output_dir: str | Path, options: d
 
     t = time.perf_counter()
     fields_ = reconstruct_objects(capture, instances, GeometricConfig(resolution=opts.resolution), progress=report)
-    room = estimate_room(instances)
+    room = estimate_room(instances, np.stack([f.T_world_cam[:3, 3] for f in capture.frames]))
     timings["reconstruction"] = time.perf_counter() - t
     report("reconstruction", 1.0, f"{len(fields_)} objects completed")
 

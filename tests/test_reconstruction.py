@@ -155,3 +155,24 @@ def test_ctrl_c_leaves_no_partial_output(small_capture, tmp_path, repo_root):
     assert proc.wait(timeout=120) == 130
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_icl_living_room_reconstructs_to_separate_closed_objects(shared_data, repo_root):
+    """ICL-NUIM living room: the real-data smoke test. The preview is kept for a person to look at."""
+    from backend.export.preview import render_preview
+
+    out = repo_root / "build" / "test-output" / "icl_scene"
+    scene_json = reconstruct_scene(shared_data / "icl_livingroom1", out, {"max_frames": 40, "texture_size": 512})
+    preview = render_preview(scene_json.parent, repo_root / "build" / "test-output" / "icl_preview.png")
+    assert preview.is_file()
+    objects = _objects(scene_json.parent)
+    things = [(e, tm) for e, tm in objects if e.kind == "object"]
+    assert 4 <= len(things) <= 30
+    room = next(e for e, _ in objects if e.kind == "background").obb
+    for entry, tm in things:
+        mesh = trimesh.Trimesh(tm.vertices, tm.faces, process=True)
+        assert mesh.is_watertight and mesh.volume > 0, entry.id
+        assert np.all(np.asarray(entry.obb.extents) <= np.asarray(room.extents) + 0.1), entry.id
+        assert np.asarray(entry.obb.extents).max() >= 0.05, entry.id

@@ -26,6 +26,42 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
+def _capture_pose(capture: dict, boxes, room) -> np.ndarray | None:
+    """Where a person stood: the capture camera that has the most objects in view, stepped back.
+
+    Only the capture's text files are parsed (no images); its poses are levelled the way the
+    scene was. None when the capture is gone or has no poses.
+    """
+    from backend.capture import readers
+    from backend.capture.types import CaptureOptions
+    from backend.errors import Fire3DError
+
+    try:
+        source = readers.parse(capture["path"], CaptureOptions())
+    except (Fire3DError, OSError, KeyError):
+        return None
+    level = np.eye(4)
+    level[:3, :3] = np.asarray(capture.get("leveling_rotation", np.eye(3)))
+    level[:3, 3] = np.asarray(capture.get("leveling_translation", np.zeros(3)))
+    poses = [level @ f.T_world_cam for f in source.frames if f.T_world_cam is not None and f.K is not None]
+    if not poses or not boxes:
+        return None
+    centres = np.stack([b.center for b in boxes])
+
+    def in_view(T):
+        local = (centres - T[:3, 3]) @ T[:3, :3]
+        z = local[:, 2]
+        return np.sum((z > 0.3) & (np.abs(local[:, 0]) < 0.9 * z) & (np.abs(local[:, 1]) < 0.7 * z))
+
+    best = max(poses, key=in_view)
+    for step in (0.6, 0.3, 0.0):  # a step back shows more of the room, if the room has space behind
+        T = best.copy()
+        T[:3, 3] -= step * T[:3, 2]
+        if room is None or room.contains(T[:3, 3][None], margin=-0.15)[0]:
+            return T
+    return best
+
+
 def _overview_pose(room, boxes) -> np.ndarray:
     """Above head height in the room corner farthest from any object, looking at the room centre."""
     if room is None:
@@ -60,7 +96,10 @@ def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800,
         if entry.kind == "background":
             room = entry.obb
     if T_world_cam is None:
-        T_world_cam = _overview_pose(room, [e.obb for e in manifest.objects if e.kind == "object"])
+        boxes = [e.obb for e in manifest.objects if e.kind == "object"]
+        T_world_cam = _capture_pose(manifest.capture, boxes, room)
+        if T_world_cam is None:
+            T_world_cam = _overview_pose(room, boxes)
     f = 0.5 * width / np.tan(np.deg2rad(fov_deg) / 2)
     K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]])
     rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(

@@ -36,8 +36,14 @@ def _box(lo, hi) -> "object":
     return manifold3d.Manifold.cube(tuple(hi - lo)).translate(tuple(lo))
 
 
-def estimate_room(instances: Instances, thickness: float = 0.1, ceiling_share: float = 0.02) -> RoomShell:
-    """Room shell from the background instance's points (falls back to all points)."""
+def estimate_room(instances: Instances, camera_positions: np.ndarray | None = None, thickness: float = 0.1,
+                  ceiling_share: float = 0.02, camera_clearance: float = 0.3) -> RoomShell:
+    """Room shell from the background instance's points (falls back to all points).
+
+    The cameras stood inside the room, so the walls are pushed out to keep every camera position
+    (``camera_positions``, (N, 3) world) at least ``camera_clearance`` inside: a capture that
+    never looked behind itself does not get a wall right behind its cameras.
+    """
     bg = instances.background
     idx = bg.point_indices if bg is not None and len(bg.point_indices) > 100 else np.arange(len(instances.points))
     pts = np.asarray(instances.points[idx], np.float64)
@@ -54,6 +60,10 @@ def estimate_room(instances: Instances, thickness: float = 0.1, ceiling_share: f
     local = (pts[:, :2] - [cx, cy]) @ R2
     lo = np.percentile(local, 0.5, axis=0)
     hi = np.percentile(local, 99.5, axis=0)
+    if camera_positions is not None and len(camera_positions):
+        cams = (np.asarray(camera_positions)[:, :2] - [cx, cy]) @ R2
+        lo = np.minimum(lo, cams.min(axis=0) - camera_clearance)
+        hi = np.maximum(hi, cams.max(axis=0) + camera_clearance)
     centre_local = (lo + hi) / 2
     centre_xy = np.array([cx, cy]) + R2 @ centre_local
     size = hi - lo
