@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from backend.capture.readers.common import number
+from backend.capture.readers.common import matrix, number
 from backend.capture.source import CaptureSource, FrameSource
 from backend.capture.types import CaptureOptions
 from backend.errors import Fire3DError
@@ -20,15 +20,8 @@ def detect(path: Path) -> bool:
 
 
 def _matrix(value, shape, where: str) -> np.ndarray | None:
-    if value is None:
-        return None
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise Fire3DError(f"{where} is not a numeric matrix: write it as nested lists of numbers.") from None
-    if m.shape != shape:
-        raise Fire3DError(f"{where} has shape {m.shape}, expected {shape}.")
-    return m
+    """``common.matrix``, with JSON null (an unknown K or pose) passed through as None."""
+    return None if value is None else matrix(value, shape, where)
 
 
 def parse(path: Path, options: CaptureOptions) -> CaptureSource:
