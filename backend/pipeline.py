@@ -6,9 +6,10 @@ writes the scene folder atomically: a failed or cancelled job leaves nothing at 
 The CLI (``python -m backend reconstruct``) and the Blender server both call it.
 """
 
+import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,7 @@ class ReconstructOptions:
     @classmethod
     def from_dict(cls, d: dict | None) -> "ReconstructOptions":
         d = dict(d or {})
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
             raise Fire3DError(f"unknown reconstruction option(s) {', '.join(unknown)}; "
@@ -124,18 +125,19 @@ def reconstruct_scene(input_path: str | Path, output_dir: str | Path, options: d
     from backend.reconstruction.room import estimate_room
 
     t = time.perf_counter()
-    fields_ = reconstruct_objects(capture, instances, GeometricConfig(resolution=opts.resolution), progress=report)
+    object_fields = reconstruct_objects(capture, instances, GeometricConfig(resolution=opts.resolution),
+                                        progress=report)
     room = estimate_room(instances, np.stack([f.T_world_cam[:3, 3] for f in capture.frames]))
     timings["reconstruction"] = time.perf_counter() - t
-    report("reconstruction", 1.0, f"{len(fields_)} objects completed")
+    report("reconstruction", 1.0, f"{len(object_fields)} objects completed")
 
     bg = instances.background
     room_colour = (np.asarray(instances.colors)[bg.point_indices].mean(axis=0) if bg is not None
                    and len(bg.point_indices) else np.full(3, 0.6))
     room_attrs = np.tile(np.r_[room_colour, 0.8, 0.0].astype(np.float32), (len(room.vertices), 1))
-    report("meshing", 0.0, f"meshing {len(fields_)} objects")
+    report("meshing", 0.0, f"meshing {len(object_fields)} objects")
     assets, stage_times = build_assets(
-        capture, fields_, room,
+        capture, object_fields, room,
         MeshingConfig(max_faces=opts.max_faces, texture_size=opts.texture_size, uv_method=opts.uv_method,
                       device=opts.device),
         room_attributes=room_attrs, progress=report)

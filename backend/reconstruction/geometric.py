@@ -7,12 +7,17 @@ For every object at once (all grids packed into one array of sample points):
    object's own observed surface; and, when no camera saw it, *solid* if it is closer to this
    object's observed points than to any other instance's (the unseen back and inside of the
    object, but not its neighbour's).
-2. **Shape prior.** Mirror symmetry about the box's vertical mid-planes: when the observed
-   surface agrees with its mirror image, unseen samples whose mirror was seen empty are carved
-   too, and observed surface is mirrored into unseen space.
+2. **Shape priors.** Overhangs: hidden space under a table top or a seat that, within its
+   height slice, opens onto space a camera saw through is empty too (cameras above a table
+   rarely see right under its top); samples any depth image passes through wall off real
+   insides. Mirror symmetry about the box's vertical mid-planes: when the observed surface
+   agrees with its mirror image, hidden samples whose mirror was seen empty are carved too,
+   and observed surface is mirrored into hidden space.
 3. **Field.** Near observed points the signed distance is the point-to-plane distance to the
    nearest observed point (sub-voxel accurate); elsewhere it comes from the smoothed occupancy.
-   Attributes (base colour, roughness, metallic) are those of the nearest observed point.
+   The field is intersected with the box, so bases are flat on the support and nothing pokes
+   out of the box. Attributes (base colour, roughness, metallic) are those of the nearest
+   observed point.
 
 The background is the room's closed shell (see :mod:`backend.reconstruction.room`).
 """
