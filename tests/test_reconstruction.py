@@ -176,3 +176,11 @@ def test_icl_living_room_reconstructs_to_separate_closed_objects(shared_data, re
         assert mesh.is_watertight and mesh.volume > 0, entry.id
         assert np.all(np.asarray(entry.obb.extents) <= np.asarray(room.extents) + 0.1), entry.id
         assert np.asarray(entry.obb.extents).max() >= 0.05, entry.id
+
+
+def test_normals_are_smooth_across_uv_seams(scene_dir):
+    """Copies of a vertex made by UV charts carry the closed surface's normal: no faceted seams."""
+    for entry, tm in _objects(scene_dir):
+        assert tm.normals is not None, entry.id
+        _, first, inverse = np.unique(tm.vertices, axis=0, return_index=True, return_inverse=True)
+        np.testing.assert_allclose(tm.normals, tm.normals[first][inverse.ravel()], atol=1e-6, err_msg=entry.id)

@@ -46,6 +46,9 @@ class TexturedMesh:
     """(T, T, 3) uint8 sRGB."""
     metallic_roughness: np.ndarray
     """(T, T, 3) uint8 linear, G = roughness, B = metallic."""
+    normals: np.ndarray | None = None
+    """(V, 3) unit normals, +Z up; None: area-weighted from the faces. Meshes whose vertices are
+    split along UV seams pass the normals of the closed surface, so shading stays smooth there."""
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -121,7 +124,10 @@ class _GltfBuilder:
             raise ValueError(f"mesh {mesh.name!r} has {len(uvs)} uvs for {len(vertices)} vertices")
         if faces.min() < 0 or faces.max() >= len(vertices):
             raise ValueError(f"mesh {mesh.name!r} has face indices outside its {len(vertices)} vertices")
-        normals = vertex_normals(vertices, faces) @ Z_UP_TO_GLTF.T.astype(np.float32)
+        normals = vertex_normals(vertices, faces) if mesh.normals is None else np.asarray(mesh.normals, np.float32)
+        if normals.shape != vertices.shape:
+            raise ValueError(f"mesh {mesh.name!r} has {len(normals)} normals for {len(vertices)} vertices")
+        normals = normals @ Z_UP_TO_GLTF.T.astype(np.float32)
         positions = (vertices @ Z_UP_TO_GLTF.T).astype(np.float32)
         attributes = {
             "POSITION": self._accessor(positions, _FLOAT, "VEC3", _ARRAY_BUFFER, bounds=True),
@@ -208,6 +214,12 @@ def _read_texture(doc: dict, blob: bytes, texture_info: dict | None, path: Path)
     return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
 
 
+def _read_normals(doc: dict, blob: bytes, attributes: dict) -> np.ndarray | None:
+    if "NORMAL" not in attributes:
+        return None
+    return (_read_accessor(doc, blob, attributes["NORMAL"]).astype(np.float64) @ Z_UP_TO_GLTF).astype(np.float32)
+
+
 def read_glb(path: str | os.PathLike) -> list[TexturedMesh]:
     """The meshes of a GLB written by this module, back in the +Z-up frame (node transforms ignored)."""
     path = Path(path)
@@ -250,6 +262,7 @@ def read_glb(path: str | os.PathLike) -> list[TexturedMesh]:
             uvs=_read_accessor(doc, blob, attributes["TEXCOORD_0"]).astype(np.float32),
             base_color=_read_texture(doc, blob, material.get("baseColorTexture"), path),
             metallic_roughness=_read_texture(doc, blob, material.get("metallicRoughnessTexture"), path),
+            normals=_read_normals(doc, blob, attributes),
         ))
     if not meshes:
         raise Fire3DError(f"{path} contains no mesh: re-export the scene.")

@@ -112,7 +112,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
             name = _display_name(asset)
             mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
             mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
-                                asset.metallic_roughness)
+                                asset.metallic_roughness, asset.normals)
             write_mesh_glb(tmp / mesh_path, mesh, extras={"fire3d_id": asset.id})
             physics = (background_physics(config) if asset.kind == "background"
                        else object_physics(asset.vertices, asset.faces, asset.obb.extents, config))

@@ -178,7 +178,7 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     assets = [
         ObjectAsset(id=m.id, kind=m.kind, vertices=m.vertices.astype(np.float32), faces=m.faces.astype(np.int32),
                     uvs=m.uvs, base_color=tex[0], metallic_roughness=tex[1], pose=np.asarray(m.pose, np.float64),
-                    obb=m.obb, confidence=m.confidence, name=m.name)
+                    obb=m.obb, normals=m.normals, confidence=m.confidence, name=m.name)
         for m, tex in zip(items, textures)
     ]
     return assets, timings

@@ -27,6 +27,8 @@ class ObjectAsset:
     pose: np.ndarray
     """(4, 4) object-to-world."""
     obb: OBB
+    normals: np.ndarray | None = None
+    """(V, 3) float32 unit normals of the closed surface (smooth across UV seams); None: from faces."""
     confidence: float = 1.0
     name: str = ""
     extras: dict = field(default_factory=dict)
