@@ -76,10 +76,37 @@ def _encode_png(image: np.ndarray, what: str) -> bytes:
     return data.tobytes()
 
 
+class PngCache:
+    """PNG bytes of texture arrays, encoded once however many GLBs embed them.
+
+    A scene writes each texture twice (its object GLB and scene.glb); ``encode_all`` encodes a
+    batch on all cores up front (OpenCV releases the GIL while it compresses).
+    """
+
+    def __init__(self):
+        self._by_id: dict[int, tuple[np.ndarray, bytes]] = {}  # keeps the array alive: ids stay unique
+
+    def get(self, image: np.ndarray, what: str) -> bytes:
+        hit = self._by_id.get(id(image))
+        if hit is None or hit[0] is not image:
+            hit = (image, _encode_png(image, what))
+            self._by_id[id(image)] = hit
+        return hit[1]
+
+    def encode_all(self, images: list[np.ndarray]) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        todo = [im for im in images if id(im) not in self._by_id]
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+            for image, data in zip(todo, pool.map(lambda im: _encode_png(im, "texture"), todo)):
+                self._by_id[id(image)] = (image, data)
+
+
 class _GltfBuilder:
     """Accumulates glTF JSON and one binary buffer (each view 4-byte aligned)."""
 
-    def __init__(self):
+    def __init__(self, pngs: PngCache | None = None):
+        self.pngs = pngs or PngCache()
         self.doc = {"asset": {"version": "2.0", "generator": "FIRE3D"}, "scene": 0, "scenes": [{"nodes": []}],
                     "nodes": [], "meshes": [], "materials": [], "textures": [], "images": [],
                     # textures are UV atlases: clamp, so mip-maps do not bleed across the atlas border
@@ -108,7 +135,7 @@ class _GltfBuilder:
         return len(self.doc["accessors"]) - 1
 
     def _texture(self, image: np.ndarray, what: str) -> int:
-        view = self._view(_encode_png(image, what))
+        view = self._view(self.pngs.get(image, what))
         self.doc["images"].append({"bufferView": view, "mimeType": "image/png", "name": what})
         self.doc["textures"].append({"sampler": 0, "source": len(self.doc["images"]) - 1})
         return len(self.doc["textures"]) - 1
@@ -170,19 +197,21 @@ class _GltfBuilder:
             f.write(struct.pack("<II", len(self.blob), _CHUNK_BIN) + bytes(self.blob))
 
 
-def write_mesh_glb(path: str | os.PathLike, mesh: TexturedMesh, extras: dict | None = None) -> None:
+def write_mesh_glb(path: str | os.PathLike, mesh: TexturedMesh, extras: dict | None = None,
+                   pngs: PngCache | None = None) -> None:
     """One mesh, one node named ``mesh.name``, in the mesh's own (object) frame."""
-    builder = _GltfBuilder()
+    builder = _GltfBuilder(pngs)
     builder.add_node(mesh.name, builder.add_mesh(mesh), extras=extras)
     builder.write(path)
 
 
-def write_assembled_glb(path: str | os.PathLike, meshes: list[TexturedMesh], poses: list[np.ndarray]) -> None:
+def write_assembled_glb(path: str | os.PathLike, meshes: list[TexturedMesh], poses: list[np.ndarray],
+                        pngs: PngCache | None = None) -> None:
     """All meshes in one world-space GLB: one node per mesh whose matrix is its pose (object-to-world,
     +Z up) expressed in glTF's +Y-up world, so the mesh data stays in the object frame."""
     to_gltf = np.eye(4)
     to_gltf[:3, :3] = Z_UP_TO_GLTF
-    builder = _GltfBuilder()
+    builder = _GltfBuilder(pngs)
     for mesh, pose in zip(meshes, poses, strict=True):
         builder.add_node(mesh.name, builder.add_mesh(mesh), matrix=to_gltf @ np.asarray(pose) @ to_gltf.T)
     builder.write(path)

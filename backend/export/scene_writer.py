@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import Fire3DError
-from backend.export.gltf import TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
+from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
 from backend.export.physics import PhysicsConfig, background_physics, object_physics
 from backend.export.settle import settle_offsets
@@ -104,6 +104,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
 
     with atomic_output_dir(out_dir) if atomic else _plain_output_dir(out_dir) as tmp:
         (tmp / "objects").mkdir()
+        pngs = PngCache()
+        pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
         entries, meshes = [], []
         for asset in assets:
             offset = offsets[asset.id]
@@ -113,7 +115,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
             mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
             mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
                                 asset.metallic_roughness, asset.normals)
-            write_mesh_glb(tmp / mesh_path, mesh, extras={"fire3d_id": asset.id})
+            write_mesh_glb(tmp / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
             physics = (background_physics(config) if asset.kind == "background"
                        else object_physics(asset.vertices, asset.faces, asset.obb.extents, config))
             entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
@@ -124,7 +126,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
             if on_object is not None:
                 on_object(entry.to_json())
         if write_scene_glb:
-            write_assembled_glb(tmp / "scene.glb", meshes, [e.pose for e in entries])
+            write_assembled_glb(tmp / "scene.glb", meshes, [e.pose for e in entries], pngs=pngs)
         manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
                                  timings_s=_stage_timings(timings, time.perf_counter() - start))
         write_manifest(manifest, tmp / "scene.json")
