@@ -91,3 +91,16 @@ def is_rigid(T: np.ndarray, tol: float = 1e-3) -> bool:
     R = T[:3, :3]
     return (np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
             and np.allclose(T[3], [0, 0, 0, 1], atol=1e-9))
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals; (0, 0, 1) for vertices on no (or degenerate) faces."""
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = v[faces]
+    face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 × area
+    normals = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_normals)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.where(length > 1e-20, normals / np.maximum(length, 1e-20), [0.0, 0.0, 1.0])
+    return normals.astype(np.float32)

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from backend.errors import Fire3DError
+from backend.geometry import vertex_normals
 
 Z_UP_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """Rotation taking +Z-up coordinates (x, y, z) to glTF's +Y-up (x, z, −y)."""
@@ -49,19 +50,6 @@ class TexturedMesh:
     normals: np.ndarray | None = None
     """(V, 3) unit normals, +Z up; None: area-weighted from the faces. Meshes whose vertices are
     split along UV seams pass the normals of the closed surface, so shading stays smooth there."""
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals; (0, 0, 1) for vertices on no (or degenerate) faces."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = v[faces]
-    face_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 × area
-    normals = np.zeros_like(v)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_normals)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    normals = np.where(length > 1e-20, normals / np.maximum(length, 1e-20), [0.0, 0.0, 1.0])
-    return normals.astype(np.float32)
 
 
 def _encode_png(image: np.ndarray, what: str) -> bytes:

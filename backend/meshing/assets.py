@@ -11,6 +11,7 @@ import numpy as np
 
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
+from backend.geometry import OBB, vertex_normals
 from backend.meshing.types import ObjectAsset
 from backend.meshing.uv import box_charts, xatlas_charts
 from backend.reconstruction.room import RoomShell
@@ -86,17 +87,6 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[n
     return vertices, faces
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (outward for counter-clockwise faces)."""
-    tri = vertices[faces]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(vertices, dtype=np.float64)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return (n / np.maximum(length, 1e-12)).astype(np.float32)
-
-
 def _sample_attributes(fields: ObjectFields, b: int, points: np.ndarray) -> np.ndarray:
     """Attributes of object ``b``'s grid at its nearest sample to each object-frame point."""
     _, attrs = fields.grid(b)
@@ -111,7 +101,7 @@ class _Mesh:
     kind: str
     name: str
     pose: np.ndarray
-    obb: object
+    obb: OBB
     confidence: float
     vertices: np.ndarray
     faces: np.ndarray
