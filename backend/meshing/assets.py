@@ -4,6 +4,8 @@ Meshing and baking are single native calls over every object of the scene (packe
 decimation and unwrapping run per object on the already small meshes.
 """
 
+import concurrent.futures
+import functools
 import time
 from dataclasses import dataclass
 
@@ -87,6 +89,32 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[n
     return vertices, faces
 
 
+def _run_reporting(call, counter, progress, stage: str, what: str):
+    """Run a native call (which releases the GIL) on a worker thread, reporting its counter.
+
+    A cancellation raised by ``progress`` takes effect once the call returns: native work cannot
+    be interrupted halfway, and no thread is left running behind the caller's back.
+    """
+    if progress is None:
+        return call()
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        future = pool.submit(call)
+        stop = None
+        while True:
+            try:
+                result = future.result(timeout=0.25)
+                break
+            except concurrent.futures.TimeoutError:
+                if stop is None and counter.total:
+                    try:
+                        progress(stage, counter.done / counter.total, f"{counter.done}/{counter.total} {what}")
+                    except BaseException as exc:  # Cancelled: finish the call, then raise
+                        stop = exc
+    if stop is not None:
+        raise stop
+    return result
+
+
 def _sample_attributes(fields: ObjectFields, b: int, points: np.ndarray) -> np.ndarray:
     """Attributes of object ``b``'s grid at its nearest sample to each object-frame point."""
     _, attrs = fields.grid(b)
@@ -157,12 +185,15 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
         depth = np.stack([f.depth for f in frames]).astype(np.float32)
         K = np.stack([f.K for f in frames]).astype(np.float32)
         T = np.stack([f.T_world_cam for f in frames]).astype(np.float32)
-        textures = native.bake_textures(
+        counter = native.Progress()
+        bake = functools.partial(
+            native.bake_textures,
             [(m.vertices, m.faces, m.uvs) for m in items], [m.attributes for m in items],
             np.stack([m.pose for m in items]), [m.texture_size for m in items],
             rgb, depth, K, T, normals=[m.normals for m in items],
             depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel,
-            max_views=cfg.max_views, device=cfg.device)
+            max_views=cfg.max_views, device=cfg.device, progress=counter)
+        textures = _run_reporting(bake, counter, progress, "baking", "textures")
     timings["baking"] = time.perf_counter() - t
 
     assets = [
