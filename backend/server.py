@@ -74,7 +74,8 @@ def describe_backend() -> dict:
     }
     try:
         native = importlib.import_module("fire3d_native")
-        info["native"] = getattr(native, "__version__", "unknown")
+        info["native"] = _package_version("fire3d-native") or "unknown"
+        info["native_cuda"] = bool(native.cuda_available())
     except ImportError:
         pass
     if info["torch"] is not None:
