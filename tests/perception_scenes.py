@@ -8,7 +8,7 @@ import numpy as np
 
 from backend.box_iou import box_iou_3d
 from backend.capture.types import Capture, Frame
-from backend.geometry import OBB
+from backend.geometry import OBB, look_at
 from backend.perception.boxes import fit_yaw_box
 
 
@@ -35,19 +35,6 @@ def table_meshes(center_xy, size, height, yaw=0.0, top=0.04, leg=0.05):
                                   [leg, leg, height - top], yaw))
     return parts
 
-
-def look_at(eye, target):
-    """Camera-to-world (OpenCV axes) at ``eye`` looking at ``target`` with +Z up."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], axis=1)
-    T[:3, 3] = eye
-    return T
 
 
 def render_room(objects, n_frames=8, width=160, height=120, room=(4.0, 3.5, 2.6), noise=0.0, seed=0,

@@ -8,6 +8,7 @@ import numpy as np
 import open3d as o3d
 
 from backend.capture.types import Capture, Frame
+from backend.geometry import look_at
 
 
 def _box(min_corner, max_corner) -> o3d.geometry.TriangleMesh:
@@ -32,19 +33,6 @@ def room_boxes(walls: bool = True, ceiling: bool = False, floor: bool = True, ob
                   ((-0.2, 0.8, 0.0), (0.2, 1.2, 0.3))]
     return boxes
 
-
-def look_at(eye, target, world_up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-to-world pose (OpenCV axes: x right, y down, z forward) at ``eye`` facing ``target``."""
-    eye = np.asarray(eye, float)
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, world_up)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], axis=1)
-    T[:3, 3] = eye
-    return T
 
 
 def circle_poses(n_frames: int, radius: float = 1.3, height: float = 1.4, target_height: float = 0.4):

@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
-from raycast_room import RaycastRoom, intrinsics, look_at, room_capture
+from raycast_room import RaycastRoom, intrinsics, room_capture
 from scipy.spatial.transform import Rotation
 
 from backend.capture.leveling import estimate_floor, level_capture, rotation_between
 from backend.capture.types import Capture
+from backend.geometry import look_at
 
 
 def _disturbed(capture: Capture, seed: int) -> tuple[Capture, np.ndarray]:

@@ -9,6 +9,8 @@ from scipy.ndimage import gaussian_filter  # noqa: E402
 from scipy.sparse import coo_matrix  # noqa: E402
 from scipy.sparse.csgraph import connected_components  # noqa: E402
 
+from backend.geometry import look_at  # noqa: E402
+
 # ---- shapes -------------------------------------------------------------------------------------
 
 def grid_points(shape):
@@ -162,22 +164,10 @@ W, H = 160, 120
 K = np.array([[140.0, 0, W / 2 - 0.5], [0, 140.0, H / 2 - 0.5], [0, 0, 1]])
 
 
-def look_at(eye, target=(0, 0, 0.3)):
-    """Camera-to-world pose (OpenCV axes) at eye looking at target, world +Z up."""
-    forward = np.asarray(target, float) - eye
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0, 0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    pose = np.eye(4)
-    pose[:3, :3] = np.stack([right, down, forward], axis=1)
-    pose[:3, 3] = eye
-    return pose
-
 
 def cameras_above(n=8, radius=1.4, height=1.3):
     angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return np.stack([look_at(np.array([radius * np.cos(a), radius * np.sin(a), height])) for a in angles])
+    return np.stack([look_at(np.array([radius * np.cos(a), radius * np.sin(a), height]), (0, 0, 0.3)) for a in angles])
 
 
 def plane_colour(x, y):

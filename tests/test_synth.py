@@ -217,8 +217,7 @@ def test_cycles_colours_line_up_with_the_raycast_render(tmp_path):
 
 
 def test_camera_looking_straight_down_has_a_valid_pose():
-    from backend.eval.synth.cameras import look_at
-    from backend.geometry import is_rigid
+    from backend.geometry import is_rigid, look_at
 
     T = look_at(np.array([1.0, 2.0, 1.5]), np.array([1.0, 2.0, 0.0]))
     assert is_rigid(T)

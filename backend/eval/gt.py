@@ -77,6 +77,11 @@ class GroundTruth:
         """The (H, W) uint16 instance image of a frame."""
         return read_instance_image(self.instance_path(frame_index))
 
+    def instances_of_frame(self, frame) -> np.ndarray:
+        """The instance image of a capture frame, found by its colour file's stem
+        (``rgb/000012.png`` → ``gt/instances/000012.png``), so subsampled captures still match."""
+        return read_instance_image(self.gt_dir / "instances" / f"{Path(frame.name).stem}.png")
+
     def object_by_value(self, instance_value: int) -> GTObject | None:
         return next((o for o in self.objects if o.instance_value == instance_value), None)
 

@@ -4,14 +4,13 @@ Each fused point takes the instance label of the pixel it was observed at (its
 representative observation) in the benchmark's instance images; boxes are the GT boxes.
 """
 
-from pathlib import Path
 
 import numpy as np
 
 from backend.capture.observations import FusedCloud
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
-from backend.eval.gt import GroundTruth, read_instance_image
+from backend.eval.gt import GroundTruth
 from backend.geometry import OBB
 from backend.perception.types import Instance, Instances
 
@@ -24,13 +23,13 @@ def point_labels(capture: Capture, cloud: FusedCloud, gt: GroundTruth) -> np.nda
     """
     labels = np.zeros(len(cloud), np.int64)
     for f in np.unique(cloud.frame):
-        path = gt.gt_dir / "instances" / f"{Path(capture.frames[int(f)].name).stem}.png"
-        image = read_instance_image(path)
+        frame = capture.frames[int(f)]
+        image = gt.instances_of_frame(frame)
         sel = np.flatnonzero(cloud.frame == f)
         u, v = cloud.pixel[sel, 0], cloud.pixel[sel, 1]
-        if image.shape != capture.frames[int(f)].depth.shape:
-            raise Fire3DError(f"{path} is not the size of its frame: read the capture at its native size when "
-                              "using ground-truth perception (no --resize).")
+        if image.shape != frame.depth.shape:
+            raise Fire3DError(f"the ground-truth instance image of {frame.name} is not the size of the frame: read "
+                              "the capture at its native size when using ground-truth perception (no --resize).")
         labels[sel] = image[v, u]
     return labels
 

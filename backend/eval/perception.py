@@ -331,7 +331,7 @@ def format_scene(result: SceneResult) -> str:
             f"AP25 {ap[0.25]:.3f} AP50 {ap[0.5]:.3f} mIoU {miou:.3f}")
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
     """``0-11`` or ``0,3,5`` or ``7``."""
     out: list[int] = []
     for part in text.split(","):
@@ -378,7 +378,7 @@ def add_arguments(p) -> None:
                                    "without it perception runs here")
     p.add_argument("--suite", action="store_true", help="generate and score benchmark scenes per tier")
     p.add_argument("--tiers", nargs="+", default=["sparse", "cluttered", "noisy"], help="benchmark tiers")
-    p.add_argument("--seeds", type=_seeds, default=_seeds("0-11"), help="seeds: 0-11, 0,3,5 or 7")
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-11"), help="seeds: 0-11, 0,3,5 or 7")
     p.add_argument("--width", type=int, default=320, help="frame width of generated scenes")
     p.add_argument("--height", type=int, default=240, help="frame height of generated scenes")
     p.add_argument("--frames", type=int, default=60, help="frames per generated scene")

@@ -21,6 +21,8 @@ import numpy as np
 import trimesh
 
 from backend.eval.mesh_metrics import SurfaceMetrics, psnr, surface_metrics
+from backend.eval.perception import benchmark_captures, parse_seeds
+from backend.geometry import transform_points
 
 STAGES = ("perception", "reconstruction", "meshing", "uv", "baking", "export", "total")
 
@@ -80,16 +82,14 @@ def render_psnr(capture, gt, scene_dir: Path, pairs: list[tuple[object, object, 
     scene = o3d.t.geometry.RaycastingScene()
     meshes = []
     for tm, pose, value in pairs:
-        v = (np.asarray(tm.vertices, np.float64) @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
+        v = transform_points(pose, np.asarray(tm.vertices, np.float64)).astype(np.float32)
         geom_id = scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(np.asarray(tm.faces, np.uint32)))
         meshes.append((geom_id, tm, value))
     by_geom = {g: (tm, value) for g, tm, value in meshes}
     errors = []
     for i in range(0, len(capture.frames), frame_step):
         frame = capture.frames[i]
-        inst = gt.instances(int(Path(frame.name).stem)) if Path(frame.name).stem.isdigit() else None
-        if inst is None:
-            continue
+        inst = gt.instances_of_frame(frame)
         rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
             o3d.core.Tensor(frame.K), o3d.core.Tensor(np.linalg.inv(frame.T_world_cam)), frame.width, frame.height)
         hit = scene.cast_rays(rays)
@@ -100,14 +100,7 @@ def render_psnr(capture, gt, scene_dir: Path, pairs: list[tuple[object, object, 
             mask = (geom == g) & (inst == value)
             if not mask.any():
                 continue
-            f = np.asarray(tm.faces)[prim[mask]]
-            w1, w2 = bary[mask, 0], bary[mask, 1]
-            uv = (tm.uvs[f[:, 0]] * (1 - w1 - w2)[:, None] + tm.uvs[f[:, 1]] * w1[:, None]
-                  + tm.uvs[f[:, 2]] * w2[:, None])
-            size = tm.base_color.shape[0]
-            col = np.clip((uv[:, 0] * size).astype(int), 0, size - 1)
-            row = np.clip((uv[:, 1] * size).astype(int), 0, size - 1)
-            errors.append((tm.base_color[row, col], frame.rgb[mask]))
+            errors.append((tm.base_color_at(prim[mask], bary[mask]), frame.rgb[mask]))
     if not errors:
         return float("nan")
     return psnr(np.concatenate([e[0] for e in errors]), np.concatenate([e[1] for e in errors]))
@@ -176,23 +169,12 @@ def format_timings(rows: list[tuple[str, int, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
-def _seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out.extend(range(int(a), int(b) + 1))
-        else:
-            out.append(int(part))
-    return out
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--capture", help="benchmark capture folder (with gt/)")
     p.add_argument("--scene", help="scene folder reconstructed from --capture")
     p.add_argument("--suite", action="store_true", help="generate benchmark captures, reconstruct and evaluate")
     p.add_argument("--tier", default="sparse", choices=("sparse", "cluttered", "noisy"))
-    p.add_argument("--seeds", default="0-11", help="e.g. 0-11 or 0,3,5")
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-11"), help="e.g. 0-11 or 0,3,5")
     p.add_argument("--gt-perception", action="store_true", help="use ground-truth instances (isolates reconstruction)")
     p.add_argument("--scaling", help="comma-separated object counts, e.g. 2,4,8,16: timing vs object count")
     p.add_argument("--width", type=int, default=320)
@@ -248,10 +230,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
 
     results, rows = [], []
-    for seed in _seeds(args.seeds):
-        cap = work / f"{args.tier}_s{seed}_{args.width}x{args.height}_f{args.frames}"
-        if not (cap / "capture.json").is_file():
-            generate_scene(args.tier, seed, cap, args.width, args.height, args.frames)
+    captures = benchmark_captures([args.tier], args.seeds, args.width, args.height, args.frames, work)[args.tier]
+    for cap in captures:
         out = work / f"{cap.name}_scene{'_gt' if args.gt_perception else ''}"
         _reconstruct(cap, out, args.gt_perception, args.texture_size)
         r = evaluate_scene(cap, out)

@@ -51,6 +51,17 @@ class TexturedMesh:
     """(V, 3) unit normals, +Z up; None: area-weighted from the faces. Meshes whose vertices are
     split along UV seams pass the normals of the closed surface, so shading stays smooth there."""
 
+    def base_color_at(self, face_ids: np.ndarray, barycentric: np.ndarray) -> np.ndarray:
+        """(N, 3) uint8 base-colour texels at surface points given as faces and the (u, v) weights of
+        their 2nd and 3rd corners (ray-casting hits), nearest texel."""
+        f = np.asarray(self.faces)[face_ids]
+        w1, w2 = barycentric[:, 0:1], barycentric[:, 1:2]
+        uv = self.uvs[f[:, 0]] * (1 - w1 - w2) + self.uvs[f[:, 1]] * w1 + self.uvs[f[:, 2]] * w2
+        size = self.base_color.shape[0]
+        col = np.clip((uv[:, 0] * size).astype(int), 0, size - 1)
+        row = np.clip((uv[:, 1] * size).astype(int), 0, size - 1)
+        return self.base_color[row, col]
+
 
 def _encode_png(image: np.ndarray, what: str) -> bytes:
     image = np.asarray(image)

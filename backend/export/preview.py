@@ -11,19 +11,7 @@ import cv2
 import numpy as np
 
 from backend.export.scene_writer import load_object_glb, read_scene
-
-
-def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Camera-to-world (OpenCV axes) at ``eye`` looking at ``target``, +Z world up."""
-    forward = target - eye
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= max(np.linalg.norm(right), 1e-9)
-    down = np.cross(forward, right)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([right, down, forward], axis=1)
-    T[:3, 3] = eye
-    return T
+from backend.geometry import look_at, transform_points
 
 
 def _capture_pose(capture: dict, boxes, room) -> np.ndarray | None:
@@ -90,7 +78,7 @@ def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800,
     for entry in manifest.objects:
         tm = load_object_glb(scene_dir / entry.mesh)
         pose = np.asarray(entry.pose)
-        v = (np.asarray(tm.vertices, np.float64) @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
+        v = transform_points(pose, np.asarray(tm.vertices, np.float64)).astype(np.float32)
         gid = rc.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(np.asarray(tm.faces, np.uint32)))
         meshes[gid] = (tm, entry.kind)
         if entry.kind == "background":
@@ -115,12 +103,7 @@ def render_preview(scene_dir: str | Path, out_png: str | Path, width: int = 800,
         mask = geom == gid
         if not mask.any():
             continue
-        f3 = np.asarray(tm.faces)[prim[mask]]
-        w1, w2 = bary[mask, 0], bary[mask, 1]
-        uv = tm.uvs[f3[:, 0]] * (1 - w1 - w2)[:, None] + tm.uvs[f3[:, 1]] * w1[:, None] + tm.uvs[f3[:, 2]] * w2[:, None]
-        size = tm.base_color.shape[0]
-        col = tm.base_color[np.clip((uv[:, 1] * size).astype(int), 0, size - 1),
-                            np.clip((uv[:, 0] * size).astype(int), 0, size - 1)].astype(np.float32)
+        col = tm.base_color_at(prim[mask], bary[mask]).astype(np.float32)
         d = ray_dir[mask] / np.linalg.norm(ray_dir[mask], axis=1, keepdims=True)
         shade = 0.55 + 0.45 * np.abs(np.einsum("ij,ij->i", normal[mask], d))
         image[mask] = np.clip(col * shade[:, None], 0, 255).astype(np.uint8)

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from backend.eval.synth.scene import Scene
+from backend.geometry import look_at
 
 
 def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
@@ -17,22 +18,6 @@ def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
     f = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
     return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
 
-
-def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
-    """Camera-to-world pose (OpenCV axes: x right, y down, z forward) looking from eye at target."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    if np.linalg.norm(x) < 1e-6:  # looking straight up or down: any horizontal x axis will do
-        x = np.array([1.0, 0.0, 0.0])
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    c, s = np.cos(roll), np.sin(roll)
-    x, y = c * x + s * y, -s * x + c * y
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], axis=1)
-    T[:3, 3] = eye
-    return T
 
 
 def _blocked(scene: Scene, eye: np.ndarray, clearance: float = 0.5) -> bool:
