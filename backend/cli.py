@@ -2,7 +2,9 @@
 
 Each command lives beside its stage in a module with ``add_arguments(parser)`` and
 ``run(args) -> int``. Modules keep heavy imports (open3d, torch) inside ``run`` so that
-``--help`` stays fast.
+``--help`` stays fast. Exit codes: 0 done, 2 a problem the user can fix (the message says
+which file and what to do), 130 Ctrl-C, 128 + N for signal N (SIGTERM, SIGHUP); no partial
+output is left behind in any of those cases.
 """
 
 import argparse
@@ -15,6 +17,7 @@ COMMANDS = {
     "capture": ("backend.capture.cli", "read any supported capture and write a capture v1 folder"),
     "perceive": ("backend.perception.cli", "find the objects of a capture and write a scene folder"),
     "reconstruct": ("backend.reconstruction.cli", "reconstruct a capture into a complete scene folder"),
+    "config": ("backend.config_cli", "print the default (or a resolved) configuration, or its schema"),
     "eval": ("backend.eval.cli", "benchmarks against ground truth"),
 }
 
@@ -24,12 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="FIRE3D backend: one subcommand per stage of the pipeline.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name != module_name:
-                raise
-            continue  # stage not built yet
+        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
@@ -37,12 +35,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from backend.job import Stopped
+
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except Cancelled as exc:
         print(f"cancelled: {exc}", file=sys.stderr)
         return 130
+    except Stopped as exc:
+        print(f"cancelled: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("cancelled: interrupted; no output was written", file=sys.stderr)
         return 130

@@ -1,14 +1,18 @@
 """``python -m backend.server``: the backend side of the Blender protocol (DESIGN.md).
 
 Reads one JSON object per line on stdin and answers one JSON object per line on stdout.
-Ops: ``reconstruct`` (id, input, output, options), ``cancel`` (id), ``ping`` / ``version``
-(interpreter, library versions and compute device), ``shutdown``.
+Ops: ``reconstruct`` (id, input, output, options; optional ``overwrite``), ``cancel`` (id),
+``ping`` / ``version`` (interpreter, library versions and compute device), ``shutdown``.
 
-A reconstruction runs in a worker thread and streams ``progress``, ``object``, ``done`` or
-``error`` events. The job writes into a temporary sibling of ``output`` that is renamed into
-place only when the scene is complete, so a failed or cancelled job leaves no folder behind.
-``object`` events carry ``folder``: the directory the entry's relative paths resolve against
-while the job runs (after ``done`` the same paths resolve against ``output``).
+A reconstruction runs in a worker thread and streams ``started`` (``partial``: the temporary
+folder the job writes into, so a client can remove it should this process die), ``progress``,
+``object`` (with ``files``: the absolute paths of the entry's GLBs, complete when the event is
+sent), then ``done`` or ``error``. The output folder follows :mod:`backend.output`: checked
+before the job starts, filled in a temporary sibling, renamed into place only when complete.
+
+Every line gets an answer or is ignored with a logged reason; no input makes the server exit.
+SIGTERM, SIGHUP or stdin closing cancel the running job, wait for it to remove its temporary
+folder, and exit.
 
 Stdout carries protocol lines only: at start-up the real stdout file descriptor is kept for
 the protocol and descriptor 1 (and ``sys.stdout``) is pointed at stderr, so prints from any
@@ -20,13 +24,14 @@ import importlib.metadata
 import json
 import os
 import platform
+import signal
 import sys
 import threading
 import traceback
 from pathlib import Path
 
 from backend.errors import Cancelled, Fire3DError
-from backend.io_utils import atomic_output_dir
+from backend.job import STOP_SIGNALS, CancelToken, Job
 
 PROTOCOL_VERSION = 1
 
@@ -87,30 +92,25 @@ def describe_backend() -> dict:
     return info
 
 
-def _load_pipeline():
-    try:
-        module = importlib.import_module("backend.pipeline")
-    except ModuleNotFoundError as exc:
-        if exc.name != "backend.pipeline":
-            raise
-        raise Fire3DError(
-            "this backend has no reconstruction pipeline yet (backend/pipeline.py is missing); "
-            "update the FIRE3D extension and run Set up backend again",
-            code="not_available",
-        ) from None
-    return module.reconstruct_scene
+MAX_LINE_BYTES = 1 << 20
+"""Longer lines are refused unread: no real request comes near it."""
 
 
-class Job:
+def _valid_id(job_id) -> bool:
+    return job_id is None or (isinstance(job_id, (int, str)) and not isinstance(job_id, bool))
+
+
+class ServerJob:
     """One reconstruction: a worker thread that reports through ``writer``."""
 
-    def __init__(self, job_id, input_path: str, output: str, options: dict, writer: ProtocolWriter):
+    def __init__(self, job_id, input_path: str, output: Path, config, overwrite: bool, writer: ProtocolWriter):
         self.id = job_id
         self.input_path = input_path
-        self.output = Path(output).absolute()
-        self.options = options
+        self.output = output
+        self.config = config
+        self.overwrite = overwrite
         self.writer = writer
-        self.cancel_requested = threading.Event()
+        self.token = CancelToken()
         self.thread = threading.Thread(target=self._run, name=f"fire3d-job-{job_id}", daemon=True)
 
     def _send(self, event: str, **fields) -> None:
@@ -130,30 +130,20 @@ class Job:
             self._send("done", scene=str(scene))
 
     def _reconstruct(self) -> Path:
-        if not Path(self.input_path).exists():
-            raise Fire3DError(f"the clip {self.input_path} does not exist; choose an existing file or folder")
-        reconstruct_scene = _load_pipeline()
+        from backend.output import output_folder
+        from backend.pipeline import reconstruct_scene
 
         def progress(stage: str, fraction: float, message: str = "") -> None:
-            if self.cancel_requested.is_set():
-                raise Cancelled()
             self._send("progress", stage=stage, fraction=float(fraction), message=message)
 
-        with atomic_output_dir(self.output) as partial:
+        def on_object(entry: dict, files: dict) -> None:
+            self._send("object", object=entry, files=files)
 
-            def on_object(entry: dict) -> None:
-                self._send("object", object=entry, folder=str(partial))
-
-            scene_json = Path(
-                reconstruct_scene(
-                    self.input_path, partial, dict(self.options), progress, on_object, self.cancel_requested.is_set,
-                    atomic=False,  # this job folder is already the temporary one; streamed GLBs land in it
-                )
-            )
-            if self.cancel_requested.is_set():
-                raise Cancelled()
-            relative = scene_json.absolute().relative_to(partial)
-        return self.output / relative
+        with output_folder(self.output, "scene", overwrite=self.overwrite, inputs=[self.input_path]) as partial:
+            self._send("started", partial=str(partial), output=str(self.output))
+            reconstruct_scene(self.input_path, partial, self.config, Job(progress, self.token, on_object))
+            self.token.check()  # a cancel that came in during the last write still wins
+        return self.output / "scene.json"
 
 
 class Server:
@@ -161,70 +151,137 @@ class Server:
         self.writer = writer
         self.jobs: dict = {}
 
+    def _error(self, job_id, code: str, message: str) -> None:
+        self.writer.send({"id": job_id if _valid_id(job_id) else None, "event": "error", "code": code,
+                          "message": message})
+
     def handle(self, message: dict) -> bool:
-        """Answer one message; return False when the server should exit."""
-        op = message.get("op")
+        """Answer one message; return False when the server should exit. Never raises."""
         job_id = message.get("id")
-        if op in ("ping", "version"):
-            self.writer.send({"id": job_id, "event": "version", **describe_backend()})
-        elif op == "reconstruct":
-            self._start(message)
-        elif op == "cancel":
-            job = self.jobs.get(job_id)
-            if job is not None and job.thread.is_alive():
-                job.cancel_requested.set()
-        elif op == "shutdown":
-            for job in self.jobs.values():
-                job.cancel_requested.set()
-            for job in self.jobs.values():
-                job.thread.join()
-            self.writer.send({"id": job_id, "event": "bye"})
-            return False
-        else:
-            self.writer.send({"id": job_id, "event": "error", "code": "protocol", "message": f"unknown op {op!r}"})
+        if not _valid_id(job_id):
+            self._error(None, "protocol", f"bad message: id must be a number, a string or null, not "
+                                          f"{type(job_id).__name__}")
+            return True
+        op = message.get("op")
+        try:
+            if op in ("ping", "version"):
+                self.writer.send({"id": job_id, "event": "version", **describe_backend()})
+            elif op == "reconstruct":
+                self._start(message)
+            elif op == "cancel":
+                job = self.jobs.get(job_id)
+                if job is not None and job.thread.is_alive():
+                    job.token.cancel()
+            elif op == "shutdown":
+                self.stop_jobs()
+                self.writer.send({"id": job_id, "event": "bye"})
+                return False
+            else:
+                shown = op if isinstance(op, str) and len(op) < 40 else type(op).__name__
+                self._error(job_id, "protocol", f"unknown op {shown!r}: use reconstruct, cancel, ping, version "
+                                                "or shutdown")
+        except Fire3DError as exc:
+            self._error(job_id, exc.code, str(exc))
+        except Exception as exc:  # a bug while answering: report it, keep serving
+            traceback.print_exc(file=sys.stderr)
+            self._error(job_id, "internal", f"internal backend error: {type(exc).__name__}: {exc}")
         return True
 
+    def stop_jobs(self, reason: str = "cancelled by the user") -> None:
+        """Cancel every running job and wait until each has removed its temporary folder."""
+        for job in self.jobs.values():
+            job.token.cancel(reason)
+        for job in self.jobs.values():
+            job.thread.join()
+
     def _start(self, message: dict) -> None:
+        from backend.config import load_config
+        from backend.output import check_output_target
+
         job_id = message.get("id")
         missing = [key for key in ("id", "input", "output") if key not in message]
         if missing:
-            self.writer.send(
-                {"id": job_id, "event": "error", "code": "protocol", "message": f"reconstruct needs {missing}"}
-            )
-            return
+            raise Fire3DError(f"reconstruct needs {', '.join(missing)}", code="protocol")
+        for key in ("input", "output"):
+            if not isinstance(message[key], str) or not message[key]:
+                raise Fire3DError(f"reconstruct's {key} must be a path (a non-empty string)", code="protocol")
+        if job_id in self.jobs and self.jobs[job_id].thread.is_alive():
+            raise Fire3DError(f"job {job_id} is already running; use a new id", code="protocol")
         if any(job.thread.is_alive() for job in self.jobs.values()):
-            self.writer.send(
-                {"id": job_id, "event": "error", "code": "busy",
-                 "message": "another reconstruction is running; wait for it or cancel it first"}
-            )
-            return
-        job = Job(job_id, str(message["input"]), str(message["output"]), message.get("options") or {}, self.writer)
+            raise Fire3DError("another reconstruction is running; wait for it or cancel it first", code="busy")
+        if not Path(message["input"]).exists():
+            raise Fire3DError(f"the clip {message['input']} does not exist; choose an existing file or folder")
+        config = load_config(message.get("options"))
+        overwrite = message.get("overwrite", False)
+        if not isinstance(overwrite, bool):
+            raise Fire3DError("reconstruct's overwrite must be true or false", code="protocol")
+        output = check_output_target(message["output"], "scene", overwrite, [message["input"]])
+        job = ServerJob(job_id, message["input"], output, config, overwrite, self.writer)
         self.jobs[job_id] = job
         job.thread.start()
+
+
+def _read_lines(stream):
+    """Lines of the binary ``stream`` as text; a line that is not UTF-8 or too long comes as an error string."""
+    while True:
+        raw = stream.readline(MAX_LINE_BYTES + 1)
+        if not raw:
+            return
+        if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
+            while raw and not raw.endswith(b"\n"):  # skip the rest of the over-long line
+                raw = stream.readline(MAX_LINE_BYTES)
+            yield ValueError(f"a line longer than {MAX_LINE_BYTES} bytes")
+            continue
+        try:
+            yield raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            yield ValueError(f"not UTF-8 text ({exc.reason} at byte {exc.start})")
+
+
+def _parse(line: str) -> dict:
+    try:
+        message = json.loads(line)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    if not isinstance(message, dict):
+        raise ValueError(f"not a JSON object but a {type(message).__name__}")
+    return message
 
 
 def main() -> int:
     writer = ProtocolWriter(_claim_stdout())
     server = Server(writer)
-    for line in sys.stdin:
-        line = line.strip()
-        if not line:
-            continue
-        try:
-            message = json.loads(line)
-            if not isinstance(message, dict):
-                raise ValueError("not a JSON object")
-        except ValueError as exc:
-            writer.send({"id": None, "event": "error", "code": "protocol", "message": f"bad message: {exc}"})
-            continue
-        if not server.handle(message):
-            return 0
+
+    def on_signal(signum, frame):
+        raise SystemExit(128 + signum)
+
+    for s in STOP_SIGNALS:
+        signal.signal(s, on_signal)
+    code = 0
+    try:
+        for line in _read_lines(sys.stdin.buffer):
+            try:
+                if isinstance(line, Exception):
+                    raise line
+                if not line.strip():
+                    continue
+                message = _parse(line)
+            except ValueError as exc:
+                print(f"fire3d server: ignored a bad line: {exc}", file=sys.stderr)
+                writer.send({"id": None, "event": "error", "code": "protocol", "message": f"bad message: {exc}"})
+                continue
+            if not server.handle(message):
+                return 0
+    except SystemExit as exc:  # SIGTERM / SIGHUP
+        code = int(exc.code or 0)
+        signal_reason = "the backend was stopped"
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
+        server.stop_jobs(signal_reason)
+        return code
     # stdin closed (the client went away): stop jobs so no partial folder is left behind
-    for job in server.jobs.values():
-        job.cancel_requested.set()
-    for job in server.jobs.values():
-        job.thread.join()
-    return 0
+    server.stop_jobs("the client went away")
+    return code
 
 
 if __name__ == "__main__":

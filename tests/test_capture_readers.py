@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from backend.capture import CaptureOptions, read_capture, readers
+from backend.capture import CaptureConfig, read_capture, readers
 from backend.capture.source import scale_intrinsics, select_keyframes
 from backend.capture.types import Capture, Frame
 from backend.capture.writer import write_capture
@@ -41,7 +41,7 @@ class Scene:
 
 
 def read(path: Path, **options) -> Capture:
-    return read_capture(path, CaptureOptions(**options), level=False)
+    return read_capture(path, CaptureConfig(**{"level": False, "max_frames": 0, **options}))
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -160,7 +160,7 @@ def test_seven_scenes_and_3dmatch_round_trip(tmp_path):
     raw = s.depth_raw[0].copy()
     raw[5, 5] = 65535
     write_depth(seq / "frame-000000.depth.png", raw)
-    parsed = readers.parse(seq, CaptureOptions())
+    parsed = readers.parse(seq, CaptureConfig())
     np.testing.assert_array_equal(parsed.frames[0].K, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
     (tmp_path / "camera-intrinsics.txt").write_text(rows(s.K))
     assert read(seq).frames[0].depth[5, 5] == 0

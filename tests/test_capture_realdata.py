@@ -5,14 +5,14 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from backend.capture import CaptureOptions, read_capture, readers
+from backend.capture import CaptureConfig, read_capture, readers
 from backend.capture.observations import backproject
 
 pytestmark = pytest.mark.realdata
 
 
 def read(path, **options):
-    return read_capture(path, CaptureOptions(**options), level=False)
+    return read_capture(path, CaptureConfig(**{"level": False, "max_frames": 0, **options}))
 
 
 def median_nn_distance(frame_a, frame_b, stride: int = 4) -> float:
@@ -39,7 +39,7 @@ def data(shared_data):
 
 
 def test_icl_living_room_open3d_log(data):
-    assert len(readers.parse(data / "icl_livingroom1", CaptureOptions()).frames) == 211
+    assert len(readers.parse(data / "icl_livingroom1", CaptureConfig()).frames) == 211
     capture = read(data / "icl_livingroom1", stride=10)  # frames 0, 10, ..., 100, ..., 130, ...
     assert capture.source_format == "open3d_log"
     frame = capture.frames[0]

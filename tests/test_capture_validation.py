@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from backend.capture import CaptureOptions, read_capture
+from backend.capture import CaptureConfig, read_capture
 from backend.capture.types import Capture, Frame
 from backend.capture.validate import suggest_depth_scale
 from backend.capture.writer import write_capture
@@ -39,7 +39,11 @@ def edit_json(folder: Path, change) -> None:
 def refuse(capsys, folder: Path, *expected: str, extra: tuple[str, ...] = ()) -> str:
     """Run the CLI: it must exit non-zero, say each ``expected`` phrase and write no output folder."""
     out = folder.parent / "out"
-    assert main(["capture", str(folder), "-o", str(out), "--no-level", *extra]) == 2
+    try:
+        code = main(["capture", str(folder), "-o", str(out), "--no-level", *extra])
+    except SystemExit as exc:  # argparse refuses a bad flag value before the command runs
+        code = exc.code
+    assert code == 2
     message = capsys.readouterr().err
     for phrase in expected:
         assert phrase in message, message
@@ -120,7 +124,7 @@ def test_all_invalid_depth_frame_is_named(tmp_path, capsys):
 def test_too_few_frames(tmp_path):
     folder = good_capture(tmp_path, n=2)
     with pytest.raises(Fire3DError, match="2 frame\\(s\\).*at least 3"):
-        read_capture(folder, CaptureOptions(min_frames=3), level=False)
+        read_capture(folder, CaptureConfig(min_frames=3, level=False))
 
 
 def test_empty_and_unknown_inputs(tmp_path, capsys):
@@ -128,7 +132,7 @@ def test_empty_and_unknown_inputs(tmp_path, capsys):
     refuse(capsys, tmp_path / "empty", "no supported capture format")
     refuse(capsys, tmp_path / "nothing_here", "does not exist")
     folder = good_capture(tmp_path)
-    refuse(capsys, folder, "unknown capture format", extra=("--format", "colmap"))
+    refuse(capsys, folder, "cannot be 'colmap'", "'nerfstudio'", extra=("--format", "colmap"))
     edit_json(folder, lambda m: m.update(frames=[]))
     refuse(capsys, folder, "holds no frames")
 

@@ -11,10 +11,13 @@ import pytest
 import trimesh
 
 from backend.errors import Fire3DError
+from backend.export.config import PhysicsConfig
 from backend.export.gltf import Z_UP_TO_GLTF, TexturedMesh, read_glb, write_mesh_glb
-from backend.export.physics import PhysicsConfig, object_physics
+from backend.export.physics import object_physics
 from backend.export.plain_asset import asset_from_mesh, box_projected_uvs
 from backend.export.scene_writer import load_object_glb, read_scene, write_scene
+from backend.job import Job
+from backend.settings import from_dict
 
 REPO = Path(__file__).resolve().parent.parent
 BLENDER_PYTHON = REPO / "build" / "venv-blender" / "bin" / "python"
@@ -59,7 +62,8 @@ def small_scene(tmp_path):
     streamed = []
     scene_json = write_scene(assets, tmp_path / "scene", engine="geometric",
                              capture_info={"path": "/captures/room", "frames": 60},
-                             timings={"perception": 1.5, "meshing": 0.5}, on_object=streamed.append)
+                             timings={"perception": 1.5, "meshing": 0.5},
+                             job=Job(on_object=lambda entry, files: streamed.append(entry)))
     return assets, scene_json, streamed
 
 
@@ -208,34 +212,36 @@ def test_reader_ignores_unknown_keys_and_refuses_other_versions(small_scene):
     assert str(scene_json) in str(info.value)
 
 
-def test_failed_export_leaves_no_folder(tmp_path):
+def test_failed_export_inside_an_output_folder_leaves_nothing(tmp_path):
+    from backend.output import output_folder
+
     assets = [room_asset(), asset_from_mesh(standing_box([0.3, 0.2, 0.2]), pose(), "obj_000"),
               asset_from_mesh(standing_box([0.3, 0.2, 0.2]), pose(1.0), "obj_001")]
 
-    def interrupt(entry):
+    def interrupt(entry, files):
         if entry["id"] == "obj_000":
             raise KeyboardInterrupt
 
-    with pytest.raises(KeyboardInterrupt):
-        write_scene(assets, tmp_path / "scene", engine="geometric", capture_info={"path": "x", "frames": 1},
-                    timings={}, on_object=interrupt)
+    with pytest.raises(KeyboardInterrupt), output_folder(tmp_path / "scene", "scene") as tmp:
+        write_scene(assets, tmp, engine="geometric", capture_info={"path": "x", "frames": 1},
+                    timings={}, job=Job(on_object=interrupt))
     assert list(tmp_path.iterdir()) == []
 
 
-def test_streamed_objects_are_on_disk_when_writing_into_a_job_folder(tmp_path):
-    """The server renames its own job folder; with atomic=False a streamed GLB can be imported at once."""
-    job = tmp_path / "job.partial"
+def test_streamed_objects_are_on_disk_with_their_absolute_paths(tmp_path):
+    """Each streamed entry names its GLB's absolute path, complete when the entry arrives."""
+    folder = tmp_path / ".scene.partial-x"
     assets = [room_asset(), asset_from_mesh(standing_box([0.3, 0.2, 0.2]), pose(), "obj_000")]
     present = []
-    write_scene(assets, job, engine="geometric", capture_info={"path": "x", "frames": 1}, timings={},
-                atomic=False, on_object=lambda e: present.append(load_object_glb(job / e["mesh"]).name))
+    write_scene(assets, folder, engine="geometric", capture_info={"path": "x", "frames": 1}, timings={},
+                job=Job(on_object=lambda e, files: present.append(load_object_glb(files["mesh"]).name)))
     assert present == ["background", "object_000"]
-    assert read_scene(job).objects[1].name == "object_000"
+    assert read_scene(folder).objects[1].name == "object_000"
 
 
 def test_mass_is_volume_times_density():
     vertices, faces, _ = box_projected_uvs(standing_box([1.0, 1.0, 1.0]))  # split at seams, as assets are
-    config = PhysicsConfig.from_dict({"density_large_kg_m3": 123.0})
+    config = from_dict(PhysicsConfig, {"density_large_kg_m3": 123.0})
     cube = object_physics(vertices, faces, np.ones(3), config)
     assert cube.mass_kg == pytest.approx(123.0, rel=1e-6) and cube.density_kg_m3 == 123.0
 
@@ -243,5 +249,5 @@ def test_mass_is_volume_times_density():
     small = object_physics(cylinder.vertices, cylinder.faces, np.array([0.2, 0.2, 0.2]), PhysicsConfig())
     assert small.density_kg_m3 == PhysicsConfig().density_small_kg_m3
     assert small.mass_kg == pytest.approx(np.pi * 0.1**2 * 0.2 * small.density_kg_m3, rel=0.01)
-    with pytest.raises(ValueError, match="unknown physics settings"):
-        PhysicsConfig.from_dict({"density": 5})
+    with pytest.raises(Fire3DError, match="unknown option.*density"):
+        from_dict(PhysicsConfig, {"density": 5})

@@ -106,11 +106,11 @@ def test_rotation_between_handles_opposite_and_equal_vectors():
 @pytest.mark.parametrize("tier", ["cluttered", "noisy"])
 def test_levelling_a_rotated_benchmark_scene(tier, tmp_path):
     from backend.capture import readers, source
-    from backend.capture.types import CaptureOptions
+    from backend.capture.types import CaptureConfig
     from backend.eval.synth import generate_scene
 
     folder = generate_scene(tier, 4, tmp_path / "scene", width=128, height=96, n_frames=16)
-    capture = source.load(readers.parse(folder, CaptureOptions()), CaptureOptions())
+    capture = source.load(readers.parse(folder, CaptureConfig()), CaptureConfig())
     floor_xy = np.array([f.T_world_cam[:2, 3] for f in capture.frames])
     capture, G = _disturbed(capture, 11)
     levelled = level_capture(capture)

@@ -97,7 +97,7 @@ def test_heavy_depth_noise():
 
 def test_perceive_command_writes_a_scene_the_benchmark_reads(tmp_path, repo_root):
     from backend.capture import read_capture
-    from backend.eval.gt import load_ground_truth
+    from backend.capture.ground_truth import load_ground_truth
     from backend.eval.perception import (
         Prediction,
         evaluate_scene,
@@ -145,9 +145,9 @@ def test_perceive_command_writes_a_scene_the_benchmark_reads(tmp_path, repo_root
 
 def test_icl_living_room(shared_data):
     from backend.capture import read_capture
-    from backend.capture.types import CaptureOptions
+    from backend.capture.types import CaptureConfig
 
-    capture = read_capture(shared_data / "icl_livingroom1", CaptureOptions(max_frames=60, resize=320))
+    capture = read_capture(shared_data / "icl_livingroom1", CaptureConfig(max_frames=60, resize=320))
     instances = perceive(capture)
     assert instances.background is not None
     objects = [o for o in instances.objects if o.score >= 0.5]

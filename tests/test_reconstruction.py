@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 import trimesh
 
+from backend.config import load_config
 from backend.errors import Cancelled
-from backend.pipeline import reconstruct_scene
+from backend.job import Job
+from backend.pipeline import run_reconstruction
+
+GT_SMALL = {"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_frames": 0}
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +26,7 @@ def small_capture(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def scene_dir(small_capture, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("scene") / "scene"
-    reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512, "max_frames": None})
+    run_reconstruction(small_capture, out, load_config(GT_SMALL))
     return out
 
 
@@ -30,9 +34,9 @@ def scene_dir(small_capture, tmp_path_factory) -> Path:
 def perceived(small_capture):
     """Capture and ground-truth instances, the input of the reconstruction stage."""
     from backend.capture import read_capture
-    from backend.eval.gt import load_ground_truth
-    from backend.eval.gt_perception import instances_from_ground_truth
+    from backend.capture.ground_truth import load_ground_truth
     from backend.perception import PerceptionConfig
+    from backend.perception.ground_truth import instances_from_ground_truth
     from backend.perception.pipeline import fuse
 
     capture = read_capture(small_capture)
@@ -115,15 +119,18 @@ def test_batched_and_one_at_a_time_meshes_and_textures_are_identical(perceived):
 
 def test_cancelled_job_leaves_nothing(small_capture, tmp_path):
     out = tmp_path / "scene"
+    job = Job()
     calls = []
 
-    def cancel_after_a_few_checks():
-        calls.append(1)
-        return len(calls) > 6
+    def cancel_after_a_few_reports(stage, fraction, message):
+        calls.append(stage)
+        if len(calls) > 6:
+            job.token.cancel()
 
+    job.progress = cancel_after_a_few_reports
     with pytest.raises(Cancelled):
-        reconstruct_scene(small_capture, out, {"gt_perception": True, "texture_size": 512},
-                          cancelled=cancel_after_a_few_checks)
+        run_reconstruction(small_capture, out, load_config(GT_SMALL), job)
+    assert len(calls) == 7, calls
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
 
@@ -164,7 +171,8 @@ def test_icl_living_room_reconstructs_to_separate_closed_objects(shared_data, re
     from backend.export.preview import render_preview
 
     out = repo_root / "build" / "test-output" / "icl_scene"
-    scene_json = reconstruct_scene(shared_data / "icl_livingroom1", out, {"max_frames": 40, "texture_size": 512})
+    scene_json = run_reconstruction(shared_data / "icl_livingroom1", out,
+                                    load_config({"max_frames": 40, "texture_size": 512}), overwrite=True)
     preview = render_preview(scene_json.parent, repo_root / "build" / "test-output" / "icl_preview.png")
     assert preview.is_file()
     objects = _objects(scene_json.parent)

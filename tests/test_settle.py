@@ -129,7 +129,7 @@ def clutter() -> list:
 def test_exported_scene_stays_put_in_a_rigid_body_simulation(tmp_path):
     assets = clutter()
     settled = write_scene(assets, tmp_path / "settled", engine="geometric", capture_info={"path": "x", "frames": 1},
-                          timings={}, write_scene_glb=False)
+                          timings={}, scene_glb=False)
     manifest = read_scene(settled)
     placed = {e.id: world_mesh(a, e.settle_offset_m) for a, e in zip(assets, manifest.objects)}
     ids = [a.id for a in assets if a.kind == "object"]
@@ -144,6 +144,6 @@ def test_exported_scene_stays_put_in_a_rigid_body_simulation(tmp_path):
     assert min(m.end_min_z_m for m in motions.values()) > -TOLERANCE_M  # nothing falls through the floor
 
     raw = write_scene(assets, tmp_path / "raw", engine="geometric", capture_info={"path": "x", "frames": 1},
-                      timings={}, settle=False, write_scene_glb=False)
+                      timings={}, settle=False, scene_glb=False)
     unsettled = simulate_scene(raw.parent, seconds=2.0)
     assert max(m.displacement_m for m in unsettled.values()) > 0.03  # the pass is what keeps the scene still

@@ -8,10 +8,10 @@ import pytest
 import trimesh
 
 from backend.capture import read_capture, readers, source
+from backend.capture.ground_truth import load_ground_truth
 from backend.capture.observations import backproject
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
-from backend.eval.gt import load_ground_truth
 from backend.eval.synth import generate_scene
 from backend.eval.synth.noise import depth_sigma, quantisation_step
 from backend.eval.synth.render_raycast import RaycastRenderer
@@ -19,7 +19,7 @@ from backend.eval.synth.scene import build_scene
 
 
 def _read(path: Path):
-    options = CaptureOptions()
+    options = CaptureConfig()
     return source.load(readers.parse(path, options), options)
 
 

@@ -2,23 +2,23 @@
 
 from pathlib import Path
 
-from backend.capture.types import Capture, CaptureOptions, Frame
+from backend.capture.types import Capture, CaptureConfig, Frame
 
-__all__ = ["Capture", "CaptureOptions", "Frame", "read_capture"]
+__all__ = ["Capture", "CaptureConfig", "Frame", "read_capture"]
 
 
-def read_capture(path: str | Path, options: CaptureOptions | None = None, level: bool = True) -> Capture:
-    """Read, validate and (when ``up`` is unknown) level a capture.
+def read_capture(path: str | Path, options: CaptureConfig | None = None) -> Capture:
+    """Read, validate and (when ``up`` is unknown and ``options.level``) level a capture.
 
     Raises :class:`backend.errors.Fire3DError` with a message naming the offending file.
     """
     from backend.capture import readers, source, validate
 
-    options = options or CaptureOptions()
+    options = options or CaptureConfig()
     parsed = readers.parse(path, options)
     capture = source.load(parsed, options)
     validate.validate_capture(capture, options)
-    if level and capture.up is None and capture.has_depth and capture.has_poses:
+    if options.level and capture.up is None and capture.has_depth and capture.has_poses:
         from backend.capture import leveling
 
         capture = leveling.level_capture(capture)

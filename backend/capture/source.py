@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from backend.capture import image_io
-from backend.capture.types import Capture, CaptureOptions, Frame
+from backend.capture.types import Capture, CaptureConfig, Frame
 from backend.errors import Fire3DError
 
 
@@ -139,7 +139,7 @@ def select_keyframes(thumbnails: list[np.ndarray], max_frames: int | None = None
     return [keep[i] for i in select_frames(len(keep), 1, max_frames)]
 
 
-def _keyframe_sources(source: CaptureSource, options: CaptureOptions) -> list[FrameSource]:
+def _keyframe_sources(source: CaptureSource, options: CaptureConfig) -> list[FrameSource]:
     """Stride, then keyframe selection on thumbnails, then the ``--max-frames`` cap."""
     candidates = [source.frames[i] for i in select_frames(len(source.frames), options.stride)]
     thumbs = []
@@ -150,10 +150,10 @@ def _keyframe_sources(source: CaptureSource, options: CaptureOptions) -> list[Fr
     for fs in candidates:
         thumbs.append(by_video[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None
                       else _thumbnail(image_io.read_rgb(fs.rgb_path)))
-    return [candidates[i] for i in select_keyframes(thumbs, options.max_frames)]
+    return [candidates[i] for i in select_keyframes(thumbs, options.max_frames or None)]
 
 
-def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, options: CaptureOptions) -> np.ndarray:
+def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, options: CaptureConfig) -> np.ndarray:
     depth = image_io.read_depth(fs.depth_path, scale, invalid_value=fs.depth_invalid_value)
     if depth.shape != rgb_shape and not fs.resize_rgb_to_depth:
         raise Fire3DError(
@@ -173,14 +173,15 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, optio
     return depth
 
 
-def load(source: CaptureSource, options: CaptureOptions) -> Capture:
+def load(source: CaptureSource, options: CaptureConfig) -> Capture:
     """Decode the selected frames of ``source`` into a :class:`Capture`."""
     if not source.frames:
         raise Fire3DError(f"{source.root} holds no frames ({source.format} format): nothing to read.")
     if source.keyframes:
         chosen = _keyframe_sources(source, options)
     else:
-        chosen = [source.frames[i] for i in select_frames(len(source.frames), options.stride, options.max_frames)]
+        picked = select_frames(len(source.frames), options.stride, options.max_frames or None)
+        chosen = [source.frames[i] for i in picked]
 
     videos: dict[Path, dict[int, np.ndarray]] = {}
     for fs in chosen:

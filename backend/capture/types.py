@@ -6,8 +6,11 @@ Conventions (DESIGN.md): OpenCV pinhole cameras (x right, y down, z forward), ``
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+
+from backend.settings import bounded
 
 
 @dataclass
@@ -72,25 +75,32 @@ class Capture:
         return Path(self.source).name if self.source else "capture"
 
 
+ReaderName = Literal["fire3d", "nerfstudio", "tum", "scannet", "replica", "stray", "seven_scenes", "open3d_log",
+                     "images", "video"]
+"""The capture readers, in detection order (``backend.capture.readers``)."""
+
+
 @dataclass
-class CaptureOptions:
+class CaptureConfig:
     """How to read a capture: which frames, at what size, which depth to keep."""
 
-    format: str | None = None
+    format: ReaderName | None = None
     """Force a reader by name instead of detecting the format."""
-    max_frames: int | None = None
-    """Keep at most this many frames, spread evenly over the sequence (after ``stride``)."""
-    stride: int = 1
+    max_frames: int = bounded(60, 0)
+    """Keep at most this many frames, spread evenly over the sequence (after stride); 0 keeps all."""
+    stride: int = bounded(1, 1)
     """Keep every n-th frame."""
-    resize: tuple[int, int] | int | None = None
-    """(width, height) to resample frames to, or a width keeping the aspect; K is scaled too."""
-    depth_min: float = 0.0
+    resize: tuple[int, int] | int | None = bounded(None, 16, 8192)
+    """Resample frames to WIDTHxHEIGHT, or to WIDTH keeping the aspect; K is scaled too."""
+    depth_min: float = bounded(0.0, 0.0)
     """Depth below this (metres) is marked invalid."""
-    depth_max: float | None = None
+    depth_max: float | None = bounded(None, 0.0)
     """Depth beyond this (metres) is marked invalid."""
-    depth_scale: float | None = None
-    """Override the format's stored-value-per-metre for depth images."""
-    min_frames: int = 1
-    """Refuse captures with fewer frames than this."""
-    min_confidence: int = 2
-    """Depth pixels whose confidence map value (Stray/ARKit: 0 low, 1 medium, 2 high) is below this are dropped."""
+    depth_scale: float | None = bounded(None, 1e-6)
+    """Override the format's stored depth value per metre (1000 for millimetre PNGs)."""
+    min_frames: int = bounded(1, 1)
+    """Refuse captures with fewer frames than this after frame selection."""
+    min_confidence: int = bounded(2, 0, 2)
+    """Depth pixels whose confidence (Stray/ARKit: 0 low, 1 medium, 2 high) is below this are dropped."""
+    level: bool = True
+    """Level a capture whose up direction is unknown (floor plane, else the mean camera up)."""

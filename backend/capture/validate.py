@@ -6,7 +6,7 @@ size-mismatched images are caught earlier, by the loader, as they are decoded.
 
 import numpy as np
 
-from backend.capture.types import Capture, CaptureOptions
+from backend.capture.types import Capture, CaptureConfig
 from backend.errors import Fire3DError
 
 ROOM_DEPTH_RANGE_M = (0.05, 20.0)
@@ -46,7 +46,7 @@ def suggest_depth_scale(current_scale: float, median_m: float) -> float:
     return float(10.0 ** np.round(np.log10(current_scale * median_m / TYPICAL_ROOM_DEPTH_M)))
 
 
-def _check_depth_scale(capture: Capture, options: CaptureOptions) -> None:
+def _check_depth_scale(capture: Capture, options: CaptureConfig) -> None:
     samples = [f.depth[::8, ::8][f.depth[::8, ::8] > 0] for f in capture.frames if f.depth is not None]
     valid = np.concatenate(samples) if samples else np.zeros(0)
     if not valid.size:
@@ -65,7 +65,7 @@ def _check_depth_scale(capture: Capture, options: CaptureOptions) -> None:
     )
 
 
-def validate_capture(capture: Capture, options: CaptureOptions) -> None:
+def validate_capture(capture: Capture, options: CaptureConfig) -> None:
     """Raise a :class:`Fire3DError` for the first problem found; return quietly when the capture is usable."""
     frames = capture.frames
     if len(frames) < max(1, options.min_frames):

@@ -1,4 +1,8 @@
-"""Write a :class:`Capture` as a capture v1 folder (DESIGN.md), atomically."""
+"""Write a :class:`Capture` as a capture v1 folder (DESIGN.md) into the folder it is given.
+
+The caller owns atomicity: ``python -m backend capture`` passes the temporary folder of
+:func:`backend.output.output_folder`.
+"""
 
 import json
 import shutil
@@ -8,7 +12,6 @@ import numpy as np
 
 from backend.capture import image_io
 from backend.capture.types import Capture
-from backend.io_utils import atomic_output_dir
 
 
 def _png_depth_scale(capture: Capture) -> float:
@@ -21,39 +24,39 @@ def _png_depth_scale(capture: Capture) -> float:
 
 
 def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -> Path:
-    """Write ``capture`` to ``out_dir`` (replacing it only once complete); return the folder."""
+    """Write ``capture`` into ``out_dir`` (absent or empty); return the folder."""
     out_dir = Path(out_dir)
     depth_scale = _png_depth_scale(capture)
-    with atomic_output_dir(out_dir) as tmp:
-        (tmp / "rgb").mkdir()
-        if capture.has_depth:
-            (tmp / "depth").mkdir()
-        frames = []
-        for i, frame in enumerate(capture.frames):
-            entry = {"rgb": f"rgb/{i:06d}.png", "width": frame.width, "height": frame.height}
-            image_io.write_rgb(tmp / entry["rgb"], frame.rgb)
-            if frame.depth is not None:
-                entry["depth"] = f"depth/{i:06d}.png"
-                image_io.write_depth_png(tmp / entry["depth"], frame.depth, depth_scale)
-            if frame.K is not None:
-                entry["K"] = np.asarray(frame.K).tolist()
-            if frame.T_world_cam is not None:
-                entry["T_world_cam"] = np.asarray(frame.T_world_cam).tolist()
-            if frame.timestamp is not None:
-                entry["timestamp"] = frame.timestamp
-            frames.append(entry)
-        meta = {
-            "format": "fire3d-capture",
-            "version": 1,
-            "units": "meters",
-            "up": None if capture.up is None else np.asarray(capture.up, dtype=float).tolist(),
-            "depth_scale": depth_scale,
-            "source": {"path": capture.source, "format": capture.source_format},
-            "leveling_rotation": np.asarray(capture.leveling_rotation, dtype=float).tolist(),
-            "leveling_translation": np.asarray(capture.leveling_translation, dtype=float).tolist(),
-            "frames": frames,
-        }
-        (tmp / "capture.json").write_text(json.dumps(meta, indent=1))
-        if copy_gt and capture.gt_dir is not None and Path(capture.gt_dir).is_dir():
-            shutil.copytree(capture.gt_dir, tmp / "gt")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "rgb").mkdir()
+    if capture.has_depth:
+        (out_dir / "depth").mkdir()
+    frames = []
+    for i, frame in enumerate(capture.frames):
+        entry = {"rgb": f"rgb/{i:06d}.png", "width": frame.width, "height": frame.height}
+        image_io.write_rgb(out_dir / entry["rgb"], frame.rgb)
+        if frame.depth is not None:
+            entry["depth"] = f"depth/{i:06d}.png"
+            image_io.write_depth_png(out_dir / entry["depth"], frame.depth, depth_scale)
+        if frame.K is not None:
+            entry["K"] = np.asarray(frame.K).tolist()
+        if frame.T_world_cam is not None:
+            entry["T_world_cam"] = np.asarray(frame.T_world_cam).tolist()
+        if frame.timestamp is not None:
+            entry["timestamp"] = frame.timestamp
+        frames.append(entry)
+    meta = {
+        "format": "fire3d-capture",
+        "version": 1,
+        "units": "meters",
+        "up": None if capture.up is None else np.asarray(capture.up, dtype=float).tolist(),
+        "depth_scale": depth_scale,
+        "source": {"path": capture.source, "format": capture.source_format},
+        "leveling_rotation": np.asarray(capture.leveling_rotation, dtype=float).tolist(),
+        "leveling_translation": np.asarray(capture.leveling_translation, dtype=float).tolist(),
+        "frames": frames,
+    }
+    (out_dir / "capture.json").write_text(json.dumps(meta, indent=1))
+    if copy_gt and capture.gt_dir is not None and Path(capture.gt_dir).is_dir():
+        shutil.copytree(capture.gt_dir, out_dir / "gt")
     return out_dir

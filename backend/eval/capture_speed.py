@@ -48,9 +48,9 @@ def open3d_fusion(capture, voxel_size: float, stride: int):
 def run(args: argparse.Namespace) -> int:
     from backend.capture import read_capture
     from backend.capture.observations import fuse_point_cloud
-    from backend.capture.types import CaptureOptions
+    from backend.capture.types import CaptureConfig
 
-    read_s, capture = _best(lambda: read_capture(args.capture, CaptureOptions(max_frames=args.max_frames)), 1)
+    read_s, capture = _best(lambda: read_capture(args.capture, CaptureConfig(max_frames=args.max_frames)), 1)
     f = capture.frames[0]
     print(f"{args.capture}: {len(capture.frames)} frames {f.width}x{f.height}; read + validate + level "
           f"{read_s:.2f} s ({1000 * read_s / len(capture.frames):.1f} ms/frame)")

@@ -128,7 +128,7 @@ def pixel_ious(capture, gt, prediction: Prediction, counted: np.ndarray, label_r
 def _instance_image(gt, frame, index: int) -> np.ndarray:
     """A frame's GT instance image: named like its colour image (so subsampled captures still
     match), else by its index."""
-    from backend.eval.gt import read_instance_image
+    from backend.capture.ground_truth import read_instance_image
 
     path = gt.gt_dir / "instances" / f"{Path(frame.name).stem}.png"
     return read_instance_image(path) if frame.name and path.is_file() else gt.instances(index)
@@ -279,8 +279,8 @@ def evaluate_captures(paths: list[Path], engines: list[str],
                       pictures: Path | None = None) -> dict[str, list[SceneResult]]:
     """Run each engine on each capture and match against its ground truth."""
     from backend.capture import read_capture
+    from backend.capture.ground_truth import load_ground_truth
     from backend.errors import Fire3DError
-    from backend.eval.gt import load_ground_truth
 
     results: dict[str, list[SceneResult]] = {e: [] for e in engines}
     for path in paths:
@@ -347,10 +347,10 @@ def speed(path: str, max_frames: int | None, resize, repeats: int = 2) -> str:
     """One line of per-stage seconds (best of ``repeats``) of fusion + perception on a capture,
     with the process CPU seconds beside the wall-clock ones (they differ on a busy machine)."""
     from backend.capture import read_capture
-    from backend.capture.types import CaptureOptions
+    from backend.capture.types import CaptureConfig
     from backend.perception import perceive
 
-    capture = read_capture(path, CaptureOptions(max_frames=max_frames, resize=resize))
+    capture = read_capture(path, CaptureConfig(max_frames=max_frames, resize=resize))
     best = None
     for _ in range(repeats):
         cpu, wall = time.process_time(), time.perf_counter()
@@ -367,7 +367,7 @@ def speed(path: str, max_frames: int | None, resize, repeats: int = 2) -> str:
 
 
 def add_arguments(p) -> None:
-    from backend.capture.cli import parse_size
+    from backend.settings import parse_size
 
     p.add_argument("--capture", help="benchmark capture folder (with gt/) to score one scene")
     p.add_argument("--speed", nargs="+", metavar="CAPTURE",
@@ -406,7 +406,7 @@ def run(args) -> int:
     for tier, paths in captures.items():
         if args.scene and not args.suite:
             from backend.capture import read_capture
-            from backend.eval.gt import load_ground_truth
+            from backend.capture.ground_truth import load_ground_truth
 
             capture = read_capture(paths[0])
             results = {"ours": [evaluate_scene(capture, load_ground_truth(paths[0]),

@@ -108,8 +108,8 @@ def render_psnr(capture, gt, scene_dir: Path, pairs: list[tuple[object, object, 
 
 def evaluate_scene(capture_dir: Path, scene_dir: Path) -> SceneResult:
     from backend.capture import read_capture
-    from backend.capture.types import CaptureOptions
-    from backend.eval.gt import load_ground_truth
+    from backend.capture.ground_truth import load_ground_truth
+    from backend.capture.types import CaptureConfig
     from backend.export.scene_writer import read_scene
 
     gt = load_ground_truth(capture_dir)
@@ -124,7 +124,7 @@ def evaluate_scene(capture_dir: Path, scene_dir: Path) -> SceneResult:
         results.append(ObjectResult(gt_obj.id, preds[p].id, surface_metrics(world, gt_obj.load_mesh()),
                                     bool(local.is_watertight)))
         pairs.append((tm, preds[p].pose, gt_obj.instance_value))
-    capture = read_capture(capture_dir, CaptureOptions(max_frames=manifest.capture.get("frames")))
+    capture = read_capture(capture_dir, CaptureConfig(max_frames=manifest.capture.get("frames")))
     return SceneResult(name=capture_dir.name, objects=results, n_gt=len(gt.objects),
                        psnr_db=render_psnr(capture, gt, scene_dir, pairs), timings_s=dict(manifest.timings_s),
                        n_pred=len(preds))
@@ -180,16 +180,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--frames", type=int, default=60)
-    p.add_argument("--texture-size", type=int, default=1024)
+    p.add_argument("--texture-size", type=int, choices=(512, 1024, 2048), default=1024)
     p.add_argument("--work-dir", help="where generated captures and scenes go (default: a temporary folder)")
 
 
 def _reconstruct(capture: Path, out: Path, gt_perception: bool, texture_size: int) -> float:
-    from backend.pipeline import reconstruct_scene
+    """Reconstruct a benchmark capture (every frame) into ``out``, replacing an earlier run's scene there."""
+    from backend.config import load_config
+    from backend.pipeline import run_reconstruction
 
+    config = load_config({"capture": {"max_frames": 0}, "meshing": {"texture_size": texture_size},
+                          "perception": {"engine": "ground_truth" if gt_perception else "auto"}})
     t = time.perf_counter()
-    reconstruct_scene(capture, out, {"gt_perception": gt_perception, "texture_size": texture_size,
-                                     "max_frames": None})
+    run_reconstruction(capture, out, config, overwrite=True)
     return time.perf_counter() - t
 
 

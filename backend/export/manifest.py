@@ -87,12 +87,17 @@ class SceneManifest:
     """Everything ``scene.json`` holds."""
 
     engine: str
-    """``geometric`` or ``learned``."""
+    """The engine that made the meshes: ``geometric`` or ``learned`` (``+perception engine`` when
+    perception ran another one)."""
     capture: dict
     """``{"path": str, "frames": int, "leveling_rotation": 3×3 list}``."""
     timings_s: dict[str, float]
     """Seconds per stage, keys ``TIMING_KEYS``."""
     objects: list[SceneObject]
+    engine_reason: str | None = None
+    """Why this engine ran (``auto`` resolved, or what was asked for); optional key."""
+    config: dict | None = None
+    """The full resolved configuration the job ran with (DESIGN.md's optional ``config``)."""
 
     @property
     def background(self) -> SceneObject:
@@ -122,7 +127,7 @@ class SceneManifest:
                 bad("the background must be static (dynamic false) with collision \"mesh\"")
 
     def to_json(self) -> dict:
-        return {"format": SCENE_FORMAT, "version": SCENE_VERSION, "units": "meters", "up": "+Z",
+        d = {"format": SCENE_FORMAT, "version": SCENE_VERSION, "units": "meters", "up": "+Z",
                 "engine": self.engine,
                 "capture": {"path": str(self.capture["path"]), "frames": int(self.capture["frames"]),
                             "leveling_rotation": np.asarray(self.capture["leveling_rotation"],
@@ -132,6 +137,11 @@ class SceneManifest:
                                                                dtype=np.float64).reshape(3).tolist()},
                 "timings_s": {k: float(self.timings_s[k]) for k in TIMING_KEYS},
                 "objects": [o.to_json() for o in self.objects]}
+        if self.engine_reason is not None:
+            d["engine_reason"] = self.engine_reason
+        if self.config is not None:
+            d["config"] = self.config
+        return d
 
 
 def write_manifest(manifest: SceneManifest, path: str | os.PathLike) -> None:
@@ -159,7 +169,8 @@ def read_manifest(path: str | os.PathLike) -> SceneManifest:
     try:
         manifest = SceneManifest(engine=str(d["engine"]), capture=dict(d["capture"]),
                                  timings_s={k: float(d["timings_s"].get(k, 0.0)) for k in TIMING_KEYS},
-                                 objects=[SceneObject.from_json(o) for o in d["objects"]])
+                                 objects=[SceneObject.from_json(o) for o in d["objects"]],
+                                 engine_reason=d.get("engine_reason"), config=d.get("config"))
     except (KeyError, TypeError, ValueError) as exc:
         raise Fire3DError(f"{path} is missing or has a malformed entry ({exc!r}): re-export the scene.") from exc
     manifest.validate(str(path))

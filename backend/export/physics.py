@@ -11,50 +11,11 @@ sofa ~115 kg: heavier than real, but with realistic ratios, which is what keeps 
 and contacts stable in a rigid-body solver.
 """
 
-from dataclasses import dataclass
-
 import numpy as np
 import trimesh
 
+from backend.export.config import PhysicsConfig
 from backend.export.manifest import Physics
-
-
-@dataclass
-class PhysicsConfig:
-    """Defaults for the physics block of scene.json; every field is overridable."""
-
-    small_max_m3: float = 0.02
-    """Box volume below which an object is "small" (a shoebox is ~0.01 m³)."""
-    medium_max_m3: float = 0.3
-    """Box volume below which an object is "medium" (a chair's box is ~0.2 m³)."""
-    density_small_kg_m3: float = 400.0
-    """Effective density of small objects' solid meshes."""
-    density_medium_kg_m3: float = 150.0
-    """Effective density of medium (chair-sized) objects' solid meshes."""
-    density_large_kg_m3: float = 80.0
-    """Effective density of large (sofa-, bed-sized) objects' solid meshes."""
-    min_mass_kg: float = 0.05
-    """Floor on any mass, so slivers do not become weightless in the solver."""
-    friction: float = 0.6
-    """Coulomb friction coefficient (wood or fabric on wood)."""
-    restitution: float = 0.1
-    """Bounciness; furniture barely bounces."""
-
-    @classmethod
-    def from_dict(cls, overrides: dict | None) -> "PhysicsConfig":
-        """A config with ``overrides`` (field name → value) applied; unknown names are an error."""
-        overrides = dict(overrides or {})
-        unknown = set(overrides) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown physics settings {sorted(unknown)}; known: {sorted(cls.__dataclass_fields__)}")
-        return cls(**overrides)
-
-    def density_for(self, box_volume_m3: float) -> float:
-        if box_volume_m3 < self.small_max_m3:
-            return self.density_small_kg_m3
-        if box_volume_m3 < self.medium_max_m3:
-            return self.density_medium_kg_m3
-        return self.density_large_kg_m3
 
 
 def solid_volume(vertices: np.ndarray, faces: np.ndarray) -> float:

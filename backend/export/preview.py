@@ -21,11 +21,11 @@ def _capture_pose(capture: dict, boxes, room) -> np.ndarray | None:
     scene was. None when the capture is gone or has no poses.
     """
     from backend.capture import readers
-    from backend.capture.types import CaptureOptions
+    from backend.capture.types import CaptureConfig
     from backend.errors import Fire3DError
 
     try:
-        source = readers.parse(capture["path"], CaptureOptions())
+        source = readers.parse(capture["path"], CaptureConfig())
     except (Fire3DError, OSError, KeyError):
         return None
     level = np.eye(4)

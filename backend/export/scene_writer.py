@@ -7,31 +7,26 @@ objects/background.glb
 scene.glb                 (optional) everything assembled in world space
 ```
 
-The folder is built in a temporary sibling and renamed into place when complete, so a
-failure or Ctrl-C leaves nothing half-written. Entries streamed through ``on_object`` while
-writing carry paths relative to the scene folder (``objects/obj_000.glb``); the folder
-exists under its final name only once ``write_scene`` returns the path of its scene.json
-(the server's ``done`` event). A caller that already writes into a temporary folder of its
-own (the server's job folder) passes ``atomic=False``: then each streamed entry's GLB is
-already on disk under ``out_dir`` when ``on_object`` sees it, so it can be imported live.
+``write_scene`` writes into the folder it is given (absent or empty); the entry that called it
+owns atomicity (:func:`backend.output.output_folder`). As each object's GLB is complete, its
+scene.json entry goes to ``job.object_written`` with the absolute paths of its files, so a
+client can import it while the rest is still being written.
 """
 
-import contextlib
 import os
 import re
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from backend.errors import Fire3DError
+from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
-from backend.export.physics import PhysicsConfig, background_physics, object_physics
+from backend.export.physics import background_physics, object_physics
 from backend.export.settle import settle_offsets
 from backend.geometry import OBB, is_rigid
-from backend.io_utils import atomic_output_dir
 from backend.meshing.types import ObjectAsset
 
 _SAFE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
@@ -72,65 +67,65 @@ def _display_name(asset: ObjectAsset) -> str:
     return "background" if asset.kind == "background" else asset.id.replace("obj_", "object_", 1)
 
 
-@contextlib.contextmanager
-def _plain_output_dir(out_dir: str | os.PathLike):
+def _empty_folder(out_dir: str | os.PathLike) -> Path:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if any(out_dir.iterdir()):
-        raise ValueError(f"{out_dir} is not empty; write_scene(atomic=False) needs an empty folder")
-    yield out_dir
+        raise ValueError(f"{out_dir} is not empty; write_scene writes into an absent or empty folder")
+    return out_dir
 
 
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
-                timings: dict[str, float], physics_config: PhysicsConfig | dict | None = None, settle: bool = True,
-                write_scene_glb: bool = True, on_object: Callable[[dict], None] | None = None,
-                atomic: bool = True) -> Path:
-    """Write the scene folder ``out_dir`` and return the path of its ``scene.json``.
+                timings: dict[str, float], physics: PhysicsConfig | None = None, settle: bool = True,
+                scene_glb: bool = True, engine_reason: str | None = None, config: dict | None = None,
+                job=None) -> Path:
+    """Write the scene folder ``out_dir`` (absent or empty) and return the path of its ``scene.json``.
 
     ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
     ``timings``: seconds per stage so far (keys of ``TIMING_KEYS``; export is measured here).
-    ``on_object(entry)`` receives each scene.json entry as soon as its GLB is written.
-    ``atomic=False`` writes straight into ``out_dir`` (which must be empty or absent), for callers
-    that rename a temporary folder themselves.
+    ``config``: the job's full resolved configuration, recorded in scene.json.
     """
     start = time.perf_counter()
     _check_assets(assets)
-    config = physics_config if isinstance(physics_config, PhysicsConfig) else PhysicsConfig.from_dict(physics_config)
+    physics = physics or PhysicsConfig()
     capture = {"path": str(capture_info["path"]), "frames": int(capture_info["frames"]),
                "leveling_rotation": np.asarray(capture_info.get("leveling_rotation", np.eye(3)), dtype=np.float64),
                "leveling_translation": np.asarray(capture_info.get("leveling_translation", np.zeros(3)),
                                                   dtype=np.float64)}
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
 
-    with atomic_output_dir(out_dir) if atomic else _plain_output_dir(out_dir) as tmp:
-        (tmp / "objects").mkdir()
-        pngs = PngCache()
-        pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
-        entries, meshes = [], []
-        for asset in assets:
-            offset = offsets[asset.id]
-            pose = np.asarray(asset.pose, dtype=np.float64).copy()
-            pose[:3, 3] += offset
-            name = _display_name(asset)
-            mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
-            mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
-                                asset.metallic_roughness, asset.normals)
-            write_mesh_glb(tmp / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
-            physics = (background_physics(config) if asset.kind == "background"
-                       else object_physics(asset.vertices, asset.faces, asset.obb.extents, config))
-            entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
-                                obb=OBB(asset.obb.center + offset, asset.obb.rotation, asset.obb.extents),
-                                confidence=float(asset.confidence), physics=physics, settle_offset_m=offset)
-            entries.append(entry)
-            meshes.append(mesh)
-            if on_object is not None:
-                on_object(entry.to_json())
-        if write_scene_glb:
-            write_assembled_glb(tmp / "scene.glb", meshes, [e.pose for e in entries], pngs=pngs)
-        manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
-                                 timings_s=_stage_timings(timings, time.perf_counter() - start))
-        write_manifest(manifest, tmp / "scene.json")
-    return Path(out_dir).absolute() / "scene.json"
+    folder = _empty_folder(out_dir)
+    (folder / "objects").mkdir()
+    pngs = PngCache()
+    pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
+    entries, meshes = [], []
+    for asset in assets:
+        if job is not None:
+            job.report("export", len(entries) / max(len(assets), 1), _display_name(asset))
+        offset = offsets[asset.id]
+        pose = np.asarray(asset.pose, dtype=np.float64).copy()
+        pose[:3, 3] += offset
+        name = _display_name(asset)
+        mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
+        mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
+                            asset.metallic_roughness, asset.normals)
+        write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
+        body = (background_physics(physics) if asset.kind == "background"
+                else object_physics(asset.vertices, asset.faces, asset.obb.extents, physics))
+        entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
+                            obb=OBB(asset.obb.center + offset, asset.obb.rotation, asset.obb.extents),
+                            confidence=float(asset.confidence), physics=body, settle_offset_m=offset)
+        entries.append(entry)
+        meshes.append(mesh)
+        if job is not None:
+            job.object_written(entry.to_json(), folder)
+    if scene_glb:
+        write_assembled_glb(folder / "scene.glb", meshes, [e.pose for e in entries], pngs=pngs)
+    manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
+                             timings_s=_stage_timings(timings, time.perf_counter() - start),
+                             engine_reason=engine_reason, config=config)
+    write_manifest(manifest, folder / "scene.json")
+    return folder.absolute() / "scene.json"
 
 
 def read_scene(path: str | os.PathLike) -> SceneManifest:

@@ -14,37 +14,11 @@ import numpy as np
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
 from backend.geometry import OBB, vertex_normals
+from backend.meshing.config import MeshingConfig
 from backend.meshing.types import ObjectAsset
 from backend.meshing.uv import box_charts, xatlas_charts
 from backend.reconstruction.room import RoomShell
 from backend.reconstruction.types import ObjectFields
-
-
-@dataclass
-class MeshingConfig:
-    """How meshes are simplified, unwrapped and textured."""
-
-    max_faces: int = 5000
-    """Face budget per object after decimation."""
-    background_max_faces: int = 20000
-    """Face budget of the room shell."""
-    texture_size: int = 1024
-    """Atlas edge in texels for every object (512, 1024 or 2048)."""
-    background_texture_size: int = 2048
-    """Atlas edge of the room shell, which covers far more surface than any object."""
-    uv_method: str = "box"
-    """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
-    uv_padding: int = 3
-    """Texels between charts."""
-    device: str = "auto"
-    """``auto``, ``cpu`` or ``cuda`` for the native kernels."""
-    depth_tolerance: float = 0.02
-    """Metres a texel may differ from a frame's depth and still count as seen by it."""
-    depth_tolerance_rel: float = 0.01
-    """Extra tolerance per metre of depth."""
-    max_views: int = 16
-    """Frames each object's texture is baked from: those that see it largest from well-spread
-    directions (0 = every frame that sees it; slower, rarely better)."""
 
 
 def _native():
@@ -89,13 +63,13 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[n
     return vertices, faces
 
 
-def _run_reporting(call, counter, progress, stage: str, what: str):
+def _run_reporting(call, counter, job, stage: str, what: str):
     """Run a native call (which releases the GIL) on a worker thread, reporting its counter.
 
-    A cancellation raised by ``progress`` takes effect once the call returns: native work cannot
+    A cancellation raised by ``job.report`` takes effect once the call returns: native work cannot
     be interrupted halfway, and no thread is left running behind the caller's back.
     """
-    if progress is None:
+    if job is None:
         return call()
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
         future = pool.submit(call)
@@ -107,7 +81,7 @@ def _run_reporting(call, counter, progress, stage: str, what: str):
             except concurrent.futures.TimeoutError:
                 if stop is None and counter.total:
                     try:
-                        progress(stage, counter.done / counter.total, f"{counter.done}/{counter.total} {what}")
+                        job.report(stage, counter.done / counter.total, f"{counter.done}/{counter.total} {what}")
                     except BaseException as exc:  # Cancelled: finish the call, then raise
                         stop = exc
     if stop is not None:
@@ -140,15 +114,19 @@ class _Mesh:
 
 
 def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None, config: MeshingConfig | None = None,
-                 room_attributes: np.ndarray | None = None, progress=None) -> tuple[list[ObjectAsset], dict]:
-    """Textured assets for every object of ``fields`` (plus the room shell) and stage timings."""
+                 *, device: str = "auto", room_attributes: np.ndarray | None = None,
+                 job=None) -> tuple[list[ObjectAsset], dict]:
+    """Textured assets for every object of ``fields`` (plus the room shell) and stage timings.
+
+    ``device``: ``auto``, ``cpu`` or ``cuda`` for the native kernels.
+    """
     cfg = config or MeshingConfig()
     native = _native()
     timings: dict[str, float] = {}
 
     t = time.perf_counter()
     meshes = native.mesh_sdf([fields.grid(b)[0] for b in range(len(fields))], fields.origin, fields.voxel_size,
-                             device=cfg.device) if len(fields) else []
+                             device=device) if len(fields) else []
     items: list[_Mesh] = []
     for b, (v, f) in enumerate(meshes):
         if len(f) == 0:
@@ -162,8 +140,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
         items.append(_Mesh("background", "background", "background", room.obb.pose, room.obb, 1.0,
                            room.vertices, room.faces, attrs, cfg.background_texture_size))
     timings["meshing"] = time.perf_counter() - t
-    if progress:
-        progress("uv", 0.0, f"unwrapping {len(items)} meshes")
+    if job is not None:
+        job.report("uv", 0.0, f"unwrapping {len(items)} meshes")
 
     t = time.perf_counter()
     unwrap = box_charts if cfg.uv_method == "box" else xatlas_charts
@@ -174,8 +152,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
         m.vertices, m.faces, m.attributes, m.normals = m.vertices[vmap], faces, m.attributes[vmap], normals[vmap]
         m.uvs = uvs
     timings["uv"] = time.perf_counter() - t
-    if progress:
-        progress("baking", 0.0, f"baking {len(items)} textures")
+    if job is not None:
+        job.report("baking", 0.0, f"baking {len(items)} textures")
 
     t = time.perf_counter()
     textures = []
@@ -192,8 +170,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
             np.stack([m.pose for m in items]), [m.texture_size for m in items],
             rgb, depth, K, T, normals=[m.normals for m in items],
             depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel,
-            max_views=cfg.max_views, device=cfg.device, progress=counter)
-        textures = _run_reporting(bake, counter, progress, "baking", "textures")
+            max_views=cfg.max_views, device=device, progress=counter)
+        textures = _run_reporting(bake, counter, job, "baking", "textures")
     timings["baking"] = time.perf_counter() - t
 
     assets = [

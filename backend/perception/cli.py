@@ -9,10 +9,14 @@ import argparse
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from backend.capture.cli import add_arguments as capture_arguments
+    from backend import config
 
-    capture_arguments(p)
-    p.add_argument("--voxel-size", type=float, help="fusion voxel edge in metres (default 0.02)")
+    p.usage = "%(prog)s INPUT -o OUTPUT [--overwrite] [settings...]"
+    p.add_argument("input", help="capture folder (any supported RGB-D format)")
+    p.add_argument("-o", "--output", required=True,
+                   help="scene folder to write: new or empty (or a previous scene folder with --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous FIRE3D scene folder at --output")
+    config.add_arguments(p, sections=("capture", "perception"), top_level=False)
 
 
 def _hull_in_object_frame(points, obb):
@@ -71,29 +75,37 @@ def write_instances_npz(instances, path) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from backend import config
     from backend.capture import read_capture
-    from backend.capture.cli import options_from_args
+    from backend.engines import choose_engines
     from backend.errors import Fire3DError
     from backend.export.scene_writer import write_scene
-    from backend.io_utils import atomic_output_dir
-    from backend.perception import PerceptionConfig, perceive
+    from backend.job import CancelToken, Job, stop_on_signals
+    from backend.output import output_folder
+    from backend.perception.engines import ENGINES
     from backend.perception.topdown import draw_topdown
+    from backend.settings import to_dict
 
-    t0 = time.perf_counter()
-    capture = read_capture(args.input, options_from_args(args), level=not args.no_level)
-    t1 = time.perf_counter()
-    config = PerceptionConfig() if args.voxel_size is None else PerceptionConfig(voxel_size=args.voxel_size)
-    instances = perceive(capture, config)
-    t2 = time.perf_counter()
-    if instances.background is None:
-        raise Fire3DError(f"{args.input}: no floor or walls were found, so there is no background; "
-                          "capture more of the room around the objects.")
-    with atomic_output_dir(args.output) as tmp:
-        write_scene(instance_assets(instances), tmp, engine="geometric",
+    settings = config.from_arguments(args)
+    choice = choose_engines(settings)
+    engine = ENGINES.create(choice.perception, settings)
+    token = CancelToken()
+    with stop_on_signals(token), output_folder(args.output, "scene", overwrite=args.overwrite,
+                                               inputs=[args.input]) as tmp:
+        t0 = time.perf_counter()
+        capture = read_capture(args.input, settings.capture)
+        t1 = time.perf_counter()
+        instances = engine.perceive(capture, Job(token=token))
+        t2 = time.perf_counter()
+        if instances.background is None:
+            raise Fire3DError(f"{args.input}: no floor or walls were found, so there is no background; "
+                              "capture more of the room around the objects.")
+        write_scene(instance_assets(instances), tmp, engine=choice.perception, engine_reason=choice.reason,
                     capture_info={"path": capture.source, "frames": len(capture.frames),
-                                  "leveling_rotation": capture.leveling_rotation},
+                                  "leveling_rotation": capture.leveling_rotation,
+                                  "leveling_translation": capture.leveling_translation},
                     timings={"capture": t1 - t0, "perception": t2 - t1, "total": t2 - t0},
-                    settle=False, atomic=False)
+                    settle=False, config=to_dict(settings))
         write_instances_npz(instances, tmp / "instances.npz")
         draw_topdown(instances, tmp / "topdown.png")
     stages = "  ".join(f"{k} {v:.2f} s" for k, v in instances.timings_s.items())

@@ -1,20 +1,26 @@
 """Settings of the geometric perception engine (every field in metres unless it says otherwise)."""
 
 from dataclasses import dataclass
+from typing import Literal
+
+from backend.settings import bounded
 
 
 @dataclass
 class PerceptionConfig:
-    """How the weight-free engine fuses, splits and boxes a capture."""
+    """Which perception engine runs, and how the weight-free one fuses, splits and boxes a capture."""
 
-    voxel_size: float = 0.02
+    engine: Literal["auto", "geometric", "ground_truth", "learned"] = "auto"
+    """auto follows the job's engine; ground_truth reads a benchmark capture's gt/ folder instead of
+    perceiving (isolates reconstruction from perception)."""
+    voxel_size: float = bounded(0.02, 0.002, 0.5)
     """Edge of the voxels the frames are fused into; sets the resolution of every later step."""
-    pixel_stride: int | None = None
+    pixel_stride: int | None = bounded(None, 1)
     """Use every n-th pixel of each frame in both directions when fusing; None picks n so that
     about ``fused_columns`` columns are used (2 at 320×240, 4 at 640×480)."""
-    fused_columns: int = 160
+    fused_columns: int = bounded(160, 8)
     """With ``pixel_stride`` None: how many pixel columns of each frame are fused."""
-    min_views: int = 2
+    min_views: int = bounded(2, 1)
     """A voxel seen by fewer distinct frames than this is floating noise (multi-view consistency)."""
     plane_distance: float = 0.025
     """Points this close to a structural plane belong to the background."""
@@ -37,7 +43,7 @@ class PerceptionConfig:
     √3); off by default because checker, stripe and wood textures would shatter objects."""
     min_segment_points: int = 25
     """Segments smaller than this join their largest touching neighbour, or are dropped when floating."""
-    min_object_points: int = 40
+    min_object_points: int = bounded(40, 1)
     """Final instances with fewer points than this are dropped."""
     support_tolerance: float = 0.05
     """An object rests on a surface when its bottom is within this of the surface's top."""
@@ -53,7 +59,7 @@ class PerceptionConfig:
     """Floor spread (m) above which a capture counts as noisy."""
     noisy_concavity_cut: float = 0.6
     """The crease threshold used on noisy captures."""
-    nms_iou: float = 0.5
+    nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
     box_trim_quantile: float = 0.01
     """Footprint and height extents use this quantile from each end, so stray points do not inflate boxes."""

@@ -121,3 +121,14 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
     instances.timings_s["total"] = sum(v for k, v in timings.items() if k != "total")
     return instances
 
+
+
+class GeometricPerception:
+    """The weight-free engine of this module behind the perception engine protocol."""
+
+    def __init__(self, config):
+        self.config = config.perception
+
+    def perceive(self, capture: Capture, job) -> Instances:
+        job.report("perception", 0.0, f"fusing {len(capture.frames)} frames")
+        return perceive(capture, self.config)

@@ -6,24 +6,18 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from backend import config
+
+    p.usage = "%(prog)s INPUT -o OUTPUT [--overwrite] [settings...]"
     p.add_argument("input", help="capture folder (any supported format)")
-    p.add_argument("-o", "--output", required=True, help="scene folder to write (replaced only when complete)")
-    p.add_argument("--engine", choices=("auto", "geometric", "learned"), default="auto",
-                   help="auto: learned when a checkpoint is configured, else geometric")
-    p.add_argument("--checkpoint", help="learned engine checkpoint folder (config JSON + safetensors)")
+    p.add_argument("-o", "--output", required=True,
+                   help="scene folder to write: new or empty (or a previous scene folder with --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace a previous FIRE3D scene folder at --output")
     p.add_argument("--gt-perception", action="store_true",
-                   help="benchmark captures: use ground-truth instances instead of perception")
-    p.add_argument("--texture-size", type=int, choices=(512, 1024, 2048), default=1024)
-    p.add_argument("--max-faces", type=int, default=5000, help="face budget per object")
-    p.add_argument("--resolution", type=int, default=64, help="voxel samples along each object's longest side")
-    p.add_argument("--max-frames", type=int, default=60, help="frames used, spread evenly (0 = all)")
-    p.add_argument("--stride", type=int, default=1, help="keep every n-th frame first")
-    p.add_argument("--resize", type=int, help="resample frames to this width")
-    p.add_argument("--uv", choices=("box", "xatlas"), default="box", help="UV unwrapper")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--no-settle", action="store_true", help="skip the settle pass")
-    p.add_argument("--no-scene-glb", action="store_true", help="do not write the assembled scene.glb")
+                   help="benchmark captures: ground-truth instances instead of perception "
+                        "(the same as --perception.engine ground_truth)")
     p.add_argument("--preview", help="also ray-cast the result into this PNG")
+    config.add_arguments(p)
 
 
 class TerminalProgress:
@@ -54,17 +48,19 @@ class TerminalProgress:
 
 
 def run(args: argparse.Namespace) -> int:
-    from backend.pipeline import ReconstructOptions, reconstruct_scene
+    from backend import config
+    from backend.job import CancelToken, Job, stop_on_signals
+    from backend.pipeline import run_reconstruction
 
-    options = ReconstructOptions.from_dict(dict(
-        engine=args.engine, checkpoint=args.checkpoint, gt_perception=args.gt_perception,
-        texture_size=args.texture_size, max_faces=args.max_faces, resolution=args.resolution,
-        max_frames=args.max_frames or None, stride=args.stride, resize=args.resize, uv_method=args.uv,
-        device=args.device, settle=not args.no_settle, scene_glb=not args.no_scene_glb))
+    settings = config.from_arguments(args, {"perception": {"engine": "ground_truth"}} if args.gt_perception else None)
     bar = TerminalProgress()
     objects = []
+    token = CancelToken()
     try:
-        scene_json = reconstruct_scene(args.input, args.output, options, progress=bar, on_object=objects.append)
+        with stop_on_signals(token):
+            scene_json = run_reconstruction(args.input, args.output, settings,
+                                            Job(bar, token, lambda entry, files: objects.append(entry)),
+                                            overwrite=args.overwrite)
     finally:
         bar.close()
     n = sum(1 for o in objects if o.get("kind") == "object")

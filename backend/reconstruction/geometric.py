@@ -32,41 +32,8 @@ from backend.capture.observations import DepthMargin, count_visibility
 from backend.capture.types import Capture
 from backend.geometry import transform_points
 from backend.perception.types import Instances
+from backend.reconstruction.config import ReconstructionConfig
 from backend.reconstruction.types import ObjectFields
-
-
-@dataclass
-class GeometricConfig:
-    """Settings of the geometric (visibility-carving) engine."""
-
-    resolution: int = 64
-    """Samples along the longest side of each object's grid (other sides keep the voxel size)."""
-    min_voxel_size: float = 0.005
-    """Metres; small objects get coarser grids than ``resolution`` would give (finer than the
-    fused cloud adds samples, not detail)."""
-    padding_voxels: int = 2
-    """Empty samples kept around each box so every surface closes inside its grid."""
-    depth_margin: float = 0.015
-    """Metres of depth tolerance before a sample counts as seen through."""
-    depth_margin_per_m2: float = 0.004
-    """Extra tolerance per square metre of depth (sensor noise grows with z²)."""
-    free_fraction: float = 0.0
-    """A sample is empty when more than this share of the frames that saw it looked through it
-    (0: any one frame; raise it for captures with badly registered frames)."""
-    surface_band_voxels: float = 1.5
-    """Within this many voxels of an observed point the field is the point-to-plane distance."""
-    symmetry_agreement: float = 0.9
-    """Share of observed points whose mirror image must be uncarved to accept a symmetry plane."""
-    attribute_radius: float = 0.15
-    """Metres: samples farther than this from every observed point take default attributes (they
-    are deep inside or far outside, never on the surface). A constant, so an object's field does
-    not depend on which other objects share its batch."""
-    default_roughness: float = 0.6
-    """Roughness given to observed surfaces (no material estimate without a learned model)."""
-    default_metallic: float = 0.0
-    """Metallic given to observed surfaces."""
-    frame_stride: int = 1
-    """Use every n-th frame for carving (all frames by default)."""
 
 
 @dataclass
@@ -79,7 +46,7 @@ class _Grid:
     pose: np.ndarray
 
 
-def _object_grid(obb, cfg: GeometricConfig) -> _Grid:
+def _object_grid(obb, cfg: ReconstructionConfig) -> _Grid:
     ext = np.maximum(obb.extents, 1e-3)
     voxel = max(float(ext.max() / max(cfg.resolution - 2 * cfg.padding_voxels - 1, 4)), cfg.min_voxel_size)
     pad = cfg.padding_voxels * voxel
@@ -112,10 +79,10 @@ def _mirror_agreement(occ: np.ndarray, surf: np.ndarray, axis: int) -> float:
     return float((surf & np.flip(occ, axis=axis)).sum() / n)
 
 
-def reconstruct_objects(capture: Capture, instances: Instances, config: GeometricConfig | None = None,
-                        progress=None) -> ObjectFields:
+def reconstruct_objects(capture: Capture, instances: Instances, config: ReconstructionConfig | None = None,
+                        job=None) -> ObjectFields:
     """Voxel fields for every object instance of ``instances`` (background excluded), batched."""
-    cfg = config or GeometricConfig()
+    cfg = config or ReconstructionConfig()
     objects = instances.objects
     grids = [_object_grid(inst.obb, cfg) for inst in objects]
     counts = [int(np.prod(g.dims)) for g in grids]
@@ -136,8 +103,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Geometri
               & (local[:, 2] >= -1e-6) & (local[:, 2] <= ext[owner, 2] + 1e-6))
 
     # 1. Carving evidence from every frame, for every object's samples in one pass.
-    if progress:
-        progress("reconstruction", 0.05, f"carving {len(objects)} objects")
+    if job is not None:
+        job.report("reconstruction", 0.05, f"carving {len(objects)} objects")
     candidates = np.flatnonzero(in_box)
     frames = list(range(0, len(capture.frames), max(cfg.frame_stride, 1)))
     margin = DepthMargin(base=cfg.depth_margin, per_m2=cfg.depth_margin_per_m2)
@@ -180,8 +147,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Geometri
     surf &= in_box
     solid |= surf
 
-    if progress:
-        progress("reconstruction", 0.5, "shape prior and fields")
+    if job is not None:
+        job.report("reconstruction", 0.5, "shape prior and fields")
     # 2. Shape priors, per object on its small grid.
     seen_free = np.zeros(total, bool)
     seen_free[candidates[free]] = True
@@ -257,3 +224,13 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Geometri
         sdf=sdf,
         attributes=attributes,
     )
+
+
+class GeometricReconstruction:
+    """Visibility carving (this module) behind the reconstruction engine protocol."""
+
+    def __init__(self, config):
+        self.config = config.reconstruction
+
+    def reconstruct(self, capture: Capture, instances: Instances, job) -> ObjectFields:
+        return reconstruct_objects(capture, instances, self.config, job=job)

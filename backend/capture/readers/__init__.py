@@ -2,7 +2,7 @@
 
 - ``NAME``: the format's name, as given to ``--format``;
 - ``detect(path: Path) -> bool``: cheap check of the folder/file layout;
-- ``parse(path: Path, options: CaptureOptions) -> CaptureSource``: parse text files only.
+- ``parse(path: Path, options: CaptureConfig) -> CaptureSource``: parse text files only.
 
 Detection tries readers in ``ORDER``; the first match wins, so more specific layouts come
 first.
@@ -12,7 +12,7 @@ import importlib
 from pathlib import Path
 
 from backend.capture.source import CaptureSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 ORDER = [
@@ -57,7 +57,7 @@ def detect_format(path: Path) -> str:
     )
 
 
-def parse(path: str | Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: str | Path, options: CaptureConfig) -> CaptureSource:
     path = Path(path)
     if not path.exists():
         raise Fire3DError(f"{path} does not exist: give the path of a capture folder, video or image.")

@@ -7,7 +7,7 @@ import numpy as np
 
 from backend.capture.readers.common import matrix, number
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "fire3d"
@@ -24,7 +24,7 @@ def _matrix(value, shape, where: str) -> np.ndarray | None:
     return None if value is None else matrix(value, shape, where)
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     root = path.parent if path.name == "capture.json" else path
     meta_path = root / "capture.json"
     try:

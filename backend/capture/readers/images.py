@@ -10,7 +10,7 @@ from pathlib import Path
 from backend.capture.image_io import RGB_SUFFIXES
 from backend.capture.readers.common import numbered_files
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "images"
@@ -29,7 +29,7 @@ def detect(path: Path) -> bool:
     return (path.is_file() and path.suffix.lower() in RGB_SUFFIXES) or (path.is_dir() and bool(_image_files(path)))
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     files = [path] if path.is_file() else _image_files(path)
     if not files:
         raise Fire3DError(f"{path} holds no images ({', '.join(RGB_SUFFIXES)}).")

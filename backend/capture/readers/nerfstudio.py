@@ -12,7 +12,7 @@ import numpy as np
 
 from backend.capture.readers.common import GL_TO_CV, intrinsics, matrix, number, read_json
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "nerfstudio"
@@ -45,7 +45,7 @@ def _image_path(path: Path) -> Path:
     return next((path.with_suffix(s) for s in (".png", ".jpg", ".jpeg") if path.with_suffix(s).is_file()), path)
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     meta_path = path if path.name == "transforms.json" else path / "transforms.json"
     root = meta_path.parent
     meta = read_json(meta_path, "nerfstudio transforms file")

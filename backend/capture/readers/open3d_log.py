@@ -13,7 +13,7 @@ import numpy as np
 from backend.capture.image_io import RGB_SUFFIXES
 from backend.capture.readers.common import matrix, numbered_files, read_json, read_text
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "open3d_log"
@@ -81,7 +81,7 @@ def _intrinsic_json(root: Path) -> Path:
                       "written by open3d.io.write_pinhole_camera_intrinsic.")
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     root = _root(path)
     log_path = _log_file(path)
     indices, poses = read_log(log_path)

@@ -18,7 +18,7 @@ from backend.capture.readers.common import (
     table,
 )
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "replica"
@@ -48,7 +48,7 @@ def _camera(path: Path):
     return intrinsics(*values[:4]), values[4]
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     K, scale = _camera(path)
     traj_path = path / "traj.txt"
     poses = table(traj_path, "camera trajectory", columns=16).reshape(-1, 4, 4)

@@ -13,7 +13,7 @@ import numpy as np
 
 from backend.capture.readers.common import log, matrix_file, numbered_files
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "scannet"
@@ -24,7 +24,7 @@ def detect(path: Path) -> bool:
     return path.is_dir() and all((path / n).is_dir() for n in ("color", "depth", "pose", "intrinsic"))
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     K_path = path / "intrinsic" / "intrinsic_depth.txt"
     if not K_path.is_file():
         raise Fire3DError(f"{K_path} is missing: export the intrinsics with ScanNet's SensReader "

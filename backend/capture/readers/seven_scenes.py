@@ -10,7 +10,7 @@ from pathlib import Path
 
 from backend.capture.readers.common import find_upwards, intrinsics, matrix_file, numbered_files
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 
 NAME = "seven_scenes"
 DEPTH_SCALE = 1000.0
@@ -28,7 +28,7 @@ def detect(path: Path) -> bool:
     return path.is_dir() and bool(_sequences(path))
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     K_path = find_upwards(path, ("camera-intrinsics.txt",))
     K = matrix_file(K_path, (3, 3), "camera intrinsics") if K_path else intrinsics(*DEFAULT_K)
     frames = []

@@ -5,7 +5,7 @@ OpenCV here) and ``camera_matrix.csv`` (3x3 K of the full-resolution video).
 
 Frames are loaded at the depth resolution: the video frame is resampled down to the depth size and
 K is scaled with it, so no depth is invented by upsampling. Depth pixels whose confidence is below
-``CaptureOptions.min_confidence`` (default 2, high only) are dropped.
+``CaptureConfig.min_confidence`` (default 2, high only) are dropped.
 """
 
 from pathlib import Path
@@ -14,7 +14,7 @@ import numpy as np
 
 from backend.capture.readers.common import GL_TO_CV, matrix_file, pose_from_quaternion, read_text
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "stray"
@@ -47,7 +47,7 @@ def _odometry(path: Path) -> np.ndarray:
     return np.asarray(rows)
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     odometry = _odometry(path / "odometry.csv")
     K = matrix_file(path / "camera_matrix.csv", (3, 3), "camera matrix")
     poses = pose_from_quaternion(odometry[:, 2:5], odometry[:, 5:9]) @ GL_TO_CV

@@ -15,7 +15,7 @@ import numpy as np
 
 from backend.capture.readers.common import intrinsics, log, pose_from_quaternion, read_text, table
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "tum"
@@ -85,7 +85,7 @@ def _intrinsics(root: Path) -> np.ndarray:
     return intrinsics(*SENSORS[sensor])
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     rgb_t, rgb_names = _file_list(path / "rgb.txt")
     depth_t, depth_names = _file_list(path / "depth.txt")
     gt = table(path / "groundtruth.txt", "TUM ground-truth trajectory", columns=8)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from backend.capture import image_io
 from backend.capture.source import CaptureSource, FrameSource
-from backend.capture.types import CaptureOptions
+from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
 
 NAME = "video"
@@ -17,7 +17,7 @@ def detect(path: Path) -> bool:
     return path.is_file() and path.suffix.lower() in image_io.VIDEO_SUFFIXES
 
 
-def parse(path: Path, options: CaptureOptions) -> CaptureSource:
+def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     if not path.is_file():
         raise Fire3DError(f"{path} is not a video file.")
     count = image_io.video_frame_count(path)

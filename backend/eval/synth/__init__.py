@@ -41,10 +41,10 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     """
     import trimesh
 
+    from backend.capture.ground_truth import write_ground_truth
     from backend.capture.types import Capture, Frame
     from backend.capture.writer import write_capture
     from backend.errors import Fire3DError
-    from backend.eval.gt import write_ground_truth
     from backend.eval.synth.cameras import intrinsics, perturb_pose, walk_path
     from backend.eval.synth.noise import noisy_depth
     from backend.eval.synth.render_raycast import BACKGROUND_VALUE, RaycastRenderer

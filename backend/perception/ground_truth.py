@@ -1,16 +1,20 @@
-"""Perception from ground truth (``--gt-perception``): isolates reconstruction from perception.
+"""The ``ground_truth`` perception engine: a benchmark capture's own labels instead of perception.
+
+It isolates reconstruction from perception (``--perception.engine ground_truth``, or
+``--gt-perception``).
 
 Each fused point takes the instance label of the pixel it was observed at (its
 representative observation) in the benchmark's instance images; boxes are the GT boxes.
 """
 
+from pathlib import Path
 
 import numpy as np
 
+from backend.capture.ground_truth import GroundTruth, load_ground_truth
 from backend.capture.observations import FusedCloud
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
-from backend.eval.gt import GroundTruth
 from backend.geometry import OBB
 from backend.perception.types import Instance, Instances
 
@@ -50,3 +54,20 @@ def instances_from_ground_truth(capture: Capture, cloud: FusedCloud, gt: GroundT
         insts.insert(0, Instance(id="background", kind="background", score=1.0,
                                  obb=OBB((lo + hi) / 2, np.eye(3), hi - lo), point_indices=bg))
     return Instances(points=cloud.points, colors=cloud.colors, normals=cloud.normals, instances=insts)
+
+
+class GroundTruthPerception:
+    """Reads ``gt/`` of a benchmark capture (DESIGN.md, "Ground truth"); any other capture is refused."""
+
+    def __init__(self, config):
+        self.config = config.perception
+
+    def perceive(self, capture: Capture, job) -> Instances:
+        from backend.perception.pipeline import fuse
+
+        if capture.gt_dir is None:
+            raise Fire3DError(f"{capture.source} has no gt/ folder: ground-truth perception needs a benchmark "
+                              "capture (python -m backend.eval.synth ...); use the geometric perception engine.")
+        gt = load_ground_truth(Path(capture.gt_dir).parent)
+        job.report("perception", 0.5, "ground-truth labels")
+        return instances_from_ground_truth(capture, fuse(capture, self.config), gt)

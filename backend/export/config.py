@@ -1,0 +1,44 @@
+"""Settings of the export stage: what the scene folder holds, and the rigid-body physics it records."""
+
+from dataclasses import dataclass
+
+from backend.settings import bounded
+
+
+@dataclass
+class ExportConfig:
+    """What the scene folder holds besides scene.json and one GLB per object."""
+
+    settle: bool = True
+    """Rest every object on its support and separate interpenetrations before writing."""
+    scene_glb: bool = True
+    """Also write scene.glb, every object assembled in world space."""
+
+
+@dataclass
+class PhysicsConfig:
+    """The physics block of scene.json: mass from mesh volume × an effective density by size class."""
+
+    small_max_m3: float = bounded(0.02, 0.0)
+    """Box volume below which an object is "small" (a shoebox is ~0.01 m³)."""
+    medium_max_m3: float = bounded(0.3, 0.0)
+    """Box volume below which an object is "medium" (a chair's box is ~0.2 m³)."""
+    density_small_kg_m3: float = bounded(400.0, 0.0)
+    """Effective density of small objects' solid meshes."""
+    density_medium_kg_m3: float = bounded(150.0, 0.0)
+    """Effective density of medium (chair-sized) objects' solid meshes."""
+    density_large_kg_m3: float = bounded(80.0, 0.0)
+    """Effective density of large (sofa-, bed-sized) objects' solid meshes."""
+    min_mass_kg: float = bounded(0.05, 0.0)
+    """Floor on any mass, so slivers do not become weightless in the solver."""
+    friction: float = bounded(0.6, 0.0)
+    """Coulomb friction coefficient (wood or fabric on wood)."""
+    restitution: float = bounded(0.1, 0.0, 1.0)
+    """Bounciness; furniture barely bounces."""
+
+    def density_for(self, box_volume_m3: float) -> float:
+        if box_volume_m3 < self.small_max_m3:
+            return self.density_small_kg_m3
+        if box_volume_m3 < self.medium_max_m3:
+            return self.density_medium_kg_m3
+        return self.density_large_kg_m3

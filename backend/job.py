@@ -1,0 +1,108 @@
+"""What a running job's stages report to and check: progress, streamed objects, one cancellation token.
+
+The outermost entry (a CLI command, a server job, a benchmark) makes one :class:`Job` and passes
+it down; every stage calls :meth:`Job.report` between units of work, which raises
+:class:`backend.errors.Cancelled` once the token is set (from another thread, a signal handler or
+the server's ``cancel`` op). Stages never catch it: the entry's output folder
+(:mod:`backend.output`) removes what the job wrote.
+"""
+
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from backend.errors import Cancelled
+
+Progress = Callable[[str, float, str], None]
+"""``progress(stage, overall_fraction, message)``."""
+
+STAGE_SHARE = {"capture": (0.0, 0.1), "perception": (0.1, 0.25), "reconstruction": (0.25, 0.5),
+               "meshing": (0.5, 0.6), "uv": (0.6, 0.65), "baking": (0.65, 0.9), "export": (0.9, 1.0)}
+"""Where each stage's own 0–1 progress falls in the job's overall fraction."""
+
+
+class CancelToken:
+    """Set once, from any thread; checked by the job between units of work."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = "cancelled by the user"
+
+    def cancel(self, reason: str = "cancelled by the user") -> None:
+        if not self._event.is_set():
+            self.reason = reason
+        self._event.set()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._event.is_set()
+
+    def check(self) -> None:
+        if self._event.is_set():
+            raise Cancelled(self.reason)
+
+
+class Job:
+    """One job's progress callback, object stream and cancellation token."""
+
+    def __init__(self, progress: Progress | None = None, token: CancelToken | None = None,
+                 on_object: Callable[[dict, dict], None] | None = None):
+        self.progress = progress
+        self.token = token or CancelToken()
+        self._on_object = on_object
+
+    def check(self) -> None:
+        """Raise Cancelled when the job has been cancelled."""
+        self.token.check()
+
+    def report(self, stage: str, fraction: float, message: str = "") -> None:
+        """Stage ``stage`` is ``fraction`` (0–1) done; raises Cancelled when the job was cancelled."""
+        self.token.check()
+        if self.progress is not None:
+            lo, hi = STAGE_SHARE.get(stage, (0.0, 1.0))
+            self.progress(stage, lo + (hi - lo) * min(max(fraction, 0.0), 1.0), message)
+
+    def object_written(self, entry: dict, folder: Path) -> None:
+        """A scene.json entry whose files are now complete under ``folder`` (absolute paths sent along)."""
+        if self._on_object is None:
+            return
+        files = {"mesh": str(Path(folder, entry["mesh"]).absolute())}
+        if entry.get("physics", {}).get("collision_parts"):
+            files["collision_parts"] = [str(Path(folder, p).absolute()) for p in entry["physics"]["collision_parts"]]
+        self._on_object(entry, files)
+
+
+STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None)
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C (no ``except Exception`` swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"stopped by {signal.Signals(signum).name}; no output was written")
+        self.signum = signum
+
+
+@contextmanager
+def stop_on_signals(token: CancelToken) -> Iterator[None]:
+    """While the block runs, SIGTERM and SIGHUP cancel ``token`` and interrupt the main thread with
+    :class:`Stopped`, so the entry's output folder is cleaned up as on Ctrl-C; the previous
+    handlers come back afterwards. Only the main thread may install handlers; elsewhere this only
+    yields.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        token.cancel(f"stopped by {signal.Signals(signum).name}")
+        raise Stopped(signum)
+
+    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)

@@ -1,0 +1,31 @@
+"""Settings of meshing, decimation, UV unwrapping and texture baking."""
+
+from dataclasses import dataclass
+from typing import Literal
+
+from backend.settings import bounded
+
+
+@dataclass
+class MeshingConfig:
+    """How meshes are simplified, unwrapped and textured."""
+
+    max_faces: int = bounded(5000, 100, 1_000_000)
+    """Face budget per object after decimation."""
+    background_max_faces: int = bounded(20000, 100, 1_000_000)
+    """Face budget of the room shell."""
+    texture_size: Literal[512, 1024, 2048] = 1024
+    """Atlas edge in texels of every object's textures."""
+    background_texture_size: Literal[512, 1024, 2048, 4096] = 2048
+    """Atlas edge of the room shell, which covers far more surface than any object."""
+    uv_method: Literal["box", "xatlas"] = "box"
+    """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
+    uv_padding: int = bounded(3, 0, 64)
+    """Texels between charts."""
+    depth_tolerance: float = 0.02
+    """Metres a texel may differ from a frame's depth and still count as seen by it."""
+    depth_tolerance_rel: float = 0.01
+    """Extra tolerance per metre of depth."""
+    max_views: int = bounded(16, 0)
+    """Frames each object's texture is baked from: those that see it largest from well-spread
+    directions (0 = every frame that sees it; slower, rarely better)."""

@@ -1,0 +1,42 @@
+"""Settings of the reconstruction stage: the engine, and the geometric engine's carving and priors."""
+
+from dataclasses import dataclass
+from typing import Literal
+
+from backend.settings import bounded
+
+
+@dataclass
+class ReconstructionConfig:
+    """Which reconstruction engine runs, and the settings of the geometric (visibility-carving) one."""
+
+    engine: Literal["auto", "geometric", "learned"] = "auto"
+    """auto follows the job's engine."""
+    resolution: int = bounded(64, 8, 256)
+    """Samples along the longest side of each object's grid (other sides keep the voxel size)."""
+    min_voxel_size: float = 0.005
+    """Metres; small objects get coarser grids than ``resolution`` would give (finer than the
+    fused cloud adds samples, not detail)."""
+    padding_voxels: int = 2
+    """Empty samples kept around each box so every surface closes inside its grid."""
+    depth_margin: float = 0.015
+    """Metres of depth tolerance before a sample counts as seen through."""
+    depth_margin_per_m2: float = 0.004
+    """Extra tolerance per square metre of depth (sensor noise grows with z²)."""
+    free_fraction: float = bounded(0.0, 0.0, 1.0)
+    """A sample is empty when more than this share of the frames that saw it looked through it
+    (0: any one frame; raise it for captures with badly registered frames)."""
+    surface_band_voxels: float = 1.5
+    """Within this many voxels of an observed point the field is the point-to-plane distance."""
+    symmetry_agreement: float = 0.9
+    """Share of observed points whose mirror image must be uncarved to accept a symmetry plane."""
+    attribute_radius: float = 0.15
+    """Metres: samples farther than this from every observed point take default attributes (they
+    are deep inside or far outside, never on the surface). A constant, so an object's field does
+    not depend on which other objects share its batch."""
+    default_roughness: float = 0.6
+    """Roughness given to observed surfaces (no material estimate without a learned model)."""
+    default_metallic: float = 0.0
+    """Metallic given to observed surfaces."""
+    frame_stride: int = bounded(1, 1)
+    """Use every n-th frame for carving (all frames by default)."""
