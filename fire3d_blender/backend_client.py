@@ -6,8 +6,9 @@ without blocking (modal timer) or block with a timeout (background mode). ``Reco
 is one ``reconstruct`` request seen from the client: it turns a backend that died (``exit``) or
 went silent for too long into an ``error`` event with the tail of the backend's stderr, and
 a cancel that the backend does not honour in time into a killed process. A job that did not
-finish leaves no folder behind: the backend renames its temporary folder only on success,
-and the client removes that temporary folder itself when the backend could not.
+finish leaves no folder behind: the backend renames its temporary folder only on success and
+removes it otherwise; when the backend died or was killed, the client removes the temporary
+folder the backend announced (``started``), and nothing else.
 """
 
 import collections
@@ -38,18 +39,6 @@ def default_backend_python(extension_dir: Path = EXTENSION_DIR) -> Path | None:
     """The project's backend environment beside the extension (``build/venv-backend``), if it exists."""
     candidate = venv_python(extension_dir / "build" / "venv-backend")
     return candidate if candidate.is_file() else None
-
-
-def partial_folders(output: Path) -> list[Path]:
-    """Temporary siblings a job is written into before being renamed to ``output``.
-
-    ``.<name>.partial-*`` (the server's), and nested ``..<name>.partial-*.partial-*`` when a
-    stage inside writes its own folder atomically too (DESIGN: write temp, rename at the end).
-    """
-    output = Path(output)
-    if not output.parent.is_dir():
-        return []
-    return sorted(output.parent.glob(f".*{output.name}.partial-*"))
 
 
 class BackendProcess:
@@ -200,6 +189,9 @@ class ReconstructionJob:
         self.hang_timeout_s = hang_timeout_s
         self.cancel_grace_s = cancel_grace_s
         self.id: int | None = None
+        self.partial: Path | None = None
+        """The temporary folder the backend announced it writes into (``started``)."""
+        self._output_existed = self.output.exists()
         self.finished = False
         self.final_event: dict | None = None
         self.stage = ""
@@ -269,13 +261,24 @@ class ReconstructionJob:
         if kind == "done" and self.cancelling:
             self._finish(events, "cancelled", "cancelled by the user")
             return
-        if kind == "progress":
+        if kind == "started":
+            self.partial = self._announced_partial(event.get("partial"))
+        elif kind == "progress":
             self.stage = str(event.get("stage", ""))
             self.fraction = float(event.get("fraction", 0.0))
             self.message = str(event.get("message", ""))
         events.append(event)
         if kind in protocol.FINAL_EVENTS:
             self._end(event)
+
+    def _announced_partial(self, path) -> Path | None:
+        """The announced temporary folder, if it is what the protocol says: a hidden sibling of the output."""
+        if not isinstance(path, str):
+            return None
+        partial = Path(path)
+        if partial.parent != self.output.parent or not partial.name.startswith(f".{self.output.name}.partial-"):
+            return None
+        return partial
 
     def _check_deadlines(self, events: list) -> None:
         if self.finished:
@@ -307,8 +310,8 @@ class ReconstructionJob:
         self.final_event = event
         if event["event"] == "error":
             # A job that did not complete leaves nothing behind: the backend cleans its temporary
-            # folder when it can; when it died or was killed, the client does.
-            for folder in partial_folders(self.output):
-                shutil.rmtree(folder, ignore_errors=True)
-            if event.get("code") == "cancelled" and self.output.exists():
-                shutil.rmtree(self.output, ignore_errors=True)  # completed just as the cancel arrived
+            # folder when it can; when it died or was killed, the client removes the one it announced.
+            if self.partial is not None and self.partial.exists():
+                shutil.rmtree(self.partial, ignore_errors=True)
+            if event.get("code") == "cancelled" and self.output.exists() and not self._output_existed:
+                shutil.rmtree(self.output, ignore_errors=True)  # this job completed it just as the cancel arrived

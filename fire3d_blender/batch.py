@@ -1,12 +1,17 @@
-"""Headless FIRE3D: reconstruct a clip (or import a scene folder) and save a .blend.
+"""Headless FIRE3D: reconstruct clips (or import scene folders) and save .blend files.
 
     blender -b -P fire3d_blender/batch.py -- --input CLIP --output scene.blend [options]
+    blender -b -P fire3d_blender/batch.py -- --input A.mp4 B.mp4 ... --output FOLDER [options]
     python fire3d_blender/batch.py -- --input CLIP --output scene.blend [options]   (pip ``bpy``)
 
-Options: --engine, --device, --checkpoint, --texture-size, --max-faces, --job-folder,
---backend-python, --timeout, --preview out.png (a small Workbench render of the result),
-and --scene FOLDER instead of --input to import an existing scene folder. Exits 0 on success,
-1 with the backend's message on stderr on failure, 2 on bad arguments.
+Each .blend starts from an empty scene (or from ``--base FILE.blend``), so it holds only what
+the base file had, the reconstruction, and a camera and a sun light this script adds when the
+base has none. Options: --engine, --device, --checkpoint, --texture-size, --max-faces,
+--job-folder, --backend-python, --timeout, --base, --preview out.png (a small Workbench render;
+with several inputs, a folder), and --scene FOLDER... instead of --input to import existing
+scene folders. With several inputs, --output is a folder that receives <clip name>.blend each;
+one clip failing does not stop the others. Exits 0 when every clip succeeded, 1 with the
+backend's message on stderr when one failed, 2 on bad arguments.
 
 This file runs as a script, not as part of a package. It uses the FIRE3D extension already
 enabled in Blender when there is one, and otherwise enables the extension it belongs to
@@ -30,9 +35,11 @@ ALIAS = "fire3d_local"
 def parse_args(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="batch.py", description=__doc__.splitlines()[0])
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--input", help="clip: video, image folder or RGB-D capture folder")
-    source.add_argument("--scene", help="an existing FIRE3D scene folder to import instead")
-    parser.add_argument("--output", required=True, help=".blend file to write")
+    source.add_argument("--input", nargs="+", help="clips: videos, image folders or RGB-D capture folders")
+    source.add_argument("--scene", nargs="+", help="existing FIRE3D scene folders to import instead")
+    parser.add_argument("--output", required=True,
+                        help=".blend file to write; with several inputs, a folder for one .blend per clip")
+    parser.add_argument("--base", help=".blend file each result starts from (default: an empty scene)")
     parser.add_argument("--engine", choices=("auto", "geometric", "learned"))
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--checkpoint", help="checkpoint folder of the learned engine")
@@ -80,66 +87,122 @@ def configure(extension, args: argparse.Namespace) -> None:
                     else value)
 
 
-def render_preview(collection: bpy.types.Collection, path: str) -> None:
-    """A 480×360 Workbench render (works headless, no GPU) from a camera framing ``collection``."""
+def start_scene(base: str | None) -> None:
+    """An empty scene, or the base file: never Blender's default cube, camera and light."""
+    if base:
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(base))
+    else:
+        bpy.ops.wm.read_homefile(use_empty=True)
+
+
+def frame_collection(collection: bpy.types.Collection) -> tuple:
+    """Centre and radius of the bounding sphere of the collection's meshes, in world space."""
     import numpy as np
     from mathutils import Vector
 
-    scene = bpy.context.scene
     corners = np.array(
         [obj.matrix_world @ Vector(corner) for obj in collection.all_objects if obj.type == "MESH"
          for corner in obj.bound_box]
     )
     low, high = corners.min(axis=0), corners.max(axis=0)
-    centre, radius = (low + high) / 2, max(float(np.linalg.norm(high - low)) / 2, 0.5)
-    camera_data = bpy.data.cameras.new("FIRE3D preview")
-    camera = bpy.data.objects.new("FIRE3D preview", camera_data)
-    scene.collection.objects.link(camera)
-    direction = Vector((1.0, -1.2, 1.0)).normalized()
-    camera.location = Vector(centre) + direction * radius / math.sin(camera_data.angle / 2) * 1.1
-    camera.rotation_euler = (-direction).to_track_quat("-Z", "Y").to_euler()
-    camera_data.clip_end = radius * 10
-    previous_camera = scene.camera
-    scene.camera = camera
-    scene.render.engine = "BLENDER_WORKBENCH"
+    return Vector((low + high) / 2), max(float(np.linalg.norm(high - low)) / 2, 0.5)
+
+
+def add_camera_and_light(scene: bpy.types.Scene, collection: bpy.types.Collection) -> None:
+    """A camera framing the reconstruction and a sun, unless the scene already has its own."""
+    from mathutils import Vector
+
+    if scene.camera is None:
+        centre, radius = frame_collection(collection)
+        camera_data = bpy.data.cameras.new("FIRE3D camera")
+        camera = bpy.data.objects.new("FIRE3D camera", camera_data)
+        scene.collection.objects.link(camera)
+        direction = Vector((1.0, -1.2, 1.0)).normalized()
+        camera.location = centre + direction * radius / math.sin(camera_data.angle / 2) * 1.1
+        camera.rotation_euler = (-direction).to_track_quat("-Z", "Y").to_euler()
+        camera_data.clip_end = radius * 10
+        scene.camera = camera
+    if not any(obj.type == "LIGHT" for obj in scene.objects):
+        sun_data = bpy.data.lights.new("FIRE3D sun", type="SUN")
+        sun_data.energy = 3.0
+        sun = bpy.data.objects.new("FIRE3D sun", sun_data)
+        sun.rotation_euler = (math.radians(40), 0.0, math.radians(30))
+        scene.collection.objects.link(sun)
+
+
+def render_preview(path: str) -> None:
+    """A 480×360 Workbench render (works headless, no GPU) through the scene camera."""
+    scene = bpy.context.scene
+    render = scene.render
+    saved = (render.engine, render.resolution_x, render.resolution_y, render.resolution_percentage,
+             render.filepath, scene.display.shading.color_type)
+    render.engine = "BLENDER_WORKBENCH"
     scene.display.shading.color_type = "TEXTURE"
-    scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage = 480, 360, 100
-    scene.render.image_settings.file_format = "PNG"
-    scene.render.filepath = str(Path(path).absolute())
+    render.resolution_x, render.resolution_y, render.resolution_percentage = 480, 360, 100
+    render.image_settings.file_format = "PNG"
+    render.filepath = str(Path(path).absolute())
     try:
         bpy.ops.render.render(write_still=True)
     finally:
-        scene.camera = previous_camera
-        bpy.data.objects.remove(camera)
-        bpy.data.cameras.remove(camera_data)
+        (render.engine, render.resolution_x, render.resolution_y, render.resolution_percentage,
+         render.filepath, scene.display.shading.color_type) = saved
+
+
+def run_one(jobs, source: str, is_scene: bool, blend: Path, preview: Path | None, base: str | None) -> str | None:
+    """Reconstruct (or import) one clip into a fresh scene and save it; the error message, or None."""
+    start_scene(base)
+    scene = bpy.context.scene
+    try:
+        if is_scene:
+            result = bpy.ops.fire3d.import_scene(directory=os.path.abspath(source))
+        else:
+            result = bpy.ops.fire3d.reconstruct_scene(clip=os.path.abspath(source))
+    except RuntimeError as exc:  # the operator's ERROR report: the backend's message
+        return str(exc).removeprefix("Error: ").strip()
+    if result != {"FINISHED"}:
+        return scene.fire3d.error or scene.fire3d.stage or "the job did not finish"
+    collection = [c for c in scene.collection.children if c.name.startswith("FIRE3D ")][-1]
+    add_camera_and_light(scene, collection)
+    blend.parent.mkdir(parents=True, exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    if preview is not None:
+        render_preview(str(preview))
+    print(f"FIRE3D: {scene.fire3d.last_objects} objects from {scene.fire3d.last_scene} saved to {blend}")
+    return None
 
 
 def main(argv: list[str]) -> int:
     args = parse_args(argv)
+    sources, is_scene = (args.scene, True) if args.scene else (args.input, False)
+    output = Path(args.output).absolute()
+    several = len(sources) > 1
+    if several and output.suffix == ".blend":
+        print(f"FIRE3D: --output {args.output} must be a folder when several clips are given", file=sys.stderr)
+        return 2
+    if args.base and not Path(args.base).is_file():
+        print(f"FIRE3D: --base {args.base} does not exist: give an existing .blend file", file=sys.stderr)
+        return 2
     extension = enable_extension()
     configure(extension, args)
     jobs = sys.modules[f"{extension.__name__}.fire3d_blender.jobs"]
-    scene = bpy.context.scene
+    failed = []
     try:
-        if args.scene:
-            result = bpy.ops.fire3d.import_scene(directory=os.path.abspath(args.scene))
-        else:
-            result = bpy.ops.fire3d.reconstruct_scene(clip=os.path.abspath(args.input))
-    except RuntimeError as exc:  # the operator's ERROR report: the backend's message
-        print(f"FIRE3D failed: {str(exc).removeprefix('Error: ').strip()}", file=sys.stderr)
-        return 1
+        for source in sources:
+            name = Path(source.rstrip("/\\")).stem or "scene"
+            blend = output / f"{name}.blend" if several else output
+            preview = None
+            if args.preview:
+                preview = Path(args.preview).absolute() / f"{name}.png" if several else Path(args.preview).absolute()
+            error = run_one(jobs, source, is_scene, blend, preview, args.base)
+            if error is not None:
+                print(f"FIRE3D failed on {source}: {error}", file=sys.stderr)
+                failed.append(source)
     finally:
         jobs.stop_backend()
-    if result != {"FINISHED"}:
-        print(f"FIRE3D failed: {scene.fire3d.error or scene.fire3d.stage}", file=sys.stderr)
-        return 1
-    collection = [c for c in scene.collection.children if c.name.startswith("FIRE3D ")][-1]
-    Path(args.output).absolute().parent.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.output))
-    if args.preview:
-        render_preview(collection, args.preview)
-    print(f"FIRE3D: {scene.fire3d.last_objects} objects from {scene.fire3d.last_scene} saved to {args.output}")
-    return 0
+    if several:
+        print(f"FIRE3D: {len(sources) - len(failed)} of {len(sources)} clips saved to {output}"
+              + (f"; failed: {', '.join(failed)}" if failed else ""))
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -128,11 +128,12 @@ class SceneJob:
             props.progress = min(max(float(event.get("fraction", 0.0)), 0.0), 1.0)
         elif kind == "object" and not self.client.cancelling:
             entry = parse_object(event["object"], "object event")
-            folders = [Path(event["folder"])] if event.get("folder") else []
-            folders += [*backend_client.partial_folders(self.output), self.output]
-            if any((folder / entry.mesh).is_file() for folder in folders):
-                self._ensure_import().add_object(entry, folders)
-            # otherwise the file is not there yet: it is imported from the finished folder at "done"
+            # The backend sends the absolute path of each file, complete when the event is sent, in
+            # the temporary folder it announced; anything else waits for the finished folder at "done".
+            folder = self.client.partial
+            mesh = (event.get("files") or {}).get("mesh")
+            if folder is not None and mesh and Path(mesh) == folder / entry.mesh and Path(mesh).is_file():
+                self._ensure_import().add_object(entry, [folder])
         elif kind == "done":
             manifest = read_scene(Path(event["scene"]).parent)
             scene_import = self._ensure_import()

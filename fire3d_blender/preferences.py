@@ -2,7 +2,7 @@
 
 import bpy
 
-from . import backend_client
+from . import backend_client, config_schema
 
 ADDON_ID = __package__.rpartition(".")[0]
 """The extension's module name (``bl_ext.<repo>.fire3d`` when installed), the preferences' key."""
@@ -15,6 +15,10 @@ def default_job_folder() -> str:
     return str(Path(tempfile.gettempdir()) / "fire3d_jobs")
 
 
+ENGINE_LABELS = {"auto": "Auto", "geometric": "Geometric", "learned": "Learned"}
+DEVICE_LABELS = {"auto": "Auto", "cpu": "CPU", "cuda": "CUDA"}
+
+
 class FIRE3D_AddonPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_ID
 
@@ -24,31 +28,33 @@ class FIRE3D_AddonPreferences(bpy.types.AddonPreferences):
         "beside the extension (build/venv-backend)",
         subtype="FILE_PATH",
     )
+    # Defaults, choices and descriptions of backend settings come from the backend's own configuration
+    # (config_schema.json); only labels are written here.
     device: bpy.props.EnumProperty(
-        name="Device",
-        items=[("auto", "Auto", "CUDA when available, else CPU"), ("cpu", "CPU", ""), ("cuda", "CUDA", "")],
-        default="auto",
+        name="Device", description=config_schema.describe("device"),
+        items=config_schema.enum_items("device", DEVICE_LABELS), default=config_schema.default("device"),
     )
     engine: bpy.props.EnumProperty(
-        name="Engine",
-        items=[
-            ("auto", "Auto", "Learned when a checkpoint folder is set, else geometric"),
-            ("geometric", "Geometric", "Weight-free, CPU-friendly"),
-            ("learned", "Learned", "The FIRE3D networks; needs a checkpoint folder"),
-        ],
-        default="auto",
+        name="Engine", description=config_schema.describe("engine"),
+        items=config_schema.enum_items("engine", ENGINE_LABELS), default=config_schema.default("engine"),
     )
-    checkpoint_dir: bpy.props.StringProperty(name="Checkpoint Folder", subtype="DIR_PATH")
+    checkpoint_dir: bpy.props.StringProperty(
+        name="Checkpoint Folder", description=config_schema.describe("checkpoint"), subtype="DIR_PATH",
+    )
     job_folder: bpy.props.StringProperty(
         name="Job Folder",
         description="Where reconstructed scene folders are written; empty: the system temporary folder",
         subtype="DIR_PATH",
     )
     texture_size: bpy.props.EnumProperty(
-        name="Texture Size", description="Texture edge in texels of each object's atlas",
-        items=[("512", "512", ""), ("1024", "1024", ""), ("2048", "2048", "")], default="1024",
+        name="Texture Size", description=config_schema.describe("meshing.texture_size"),
+        items=config_schema.enum_items("meshing.texture_size"),
+        default=str(config_schema.default("meshing.texture_size")),
     )
-    max_faces: bpy.props.IntProperty(name="Face Budget", description="Faces per object", default=20000, min=100)
+    max_faces: bpy.props.IntProperty(
+        name="Face Budget", description=config_schema.describe("meshing.max_faces"),
+        default=config_schema.default("meshing.max_faces"), min=config_schema.minimum("meshing.max_faces"),
+    )
     hang_timeout_s: bpy.props.IntProperty(
         name="Backend Timeout", description="Seconds without any answer before the backend counts as hung",
         default=600, min=5, subtype="TIME_ABSOLUTE",
@@ -89,27 +95,26 @@ class FIRE3D_AddonPreferences(bpy.types.AddonPreferences):
 
 
 class Settings:
-    """The preferences as plain values; defaults when the add-on is not enabled (e.g. a test alias)."""
+    """The preferences as plain values; the backend's defaults when the add-on is not enabled."""
 
     def __init__(self, prefs: FIRE3D_AddonPreferences | None):
         self.backend_python = prefs.resolved_backend_python() if prefs else str(
             backend_client.default_backend_python() or ""
         )
-        self.device = prefs.device if prefs else "auto"
-        self.engine = prefs.engine if prefs else "auto"
+        self.device = prefs.device if prefs else config_schema.default("device")
+        self.engine = prefs.engine if prefs else config_schema.default("engine")
         self.checkpoint_dir = bpy.path.abspath(prefs.checkpoint_dir) if prefs and prefs.checkpoint_dir else ""
         self.job_folder = bpy.path.abspath(prefs.job_folder) if prefs and prefs.job_folder else default_job_folder()
-        self.texture_size = int(prefs.texture_size) if prefs else 1024
-        self.max_faces = prefs.max_faces if prefs else 20000
+        self.texture_size = int(prefs.texture_size) if prefs else config_schema.default("meshing.texture_size")
+        self.max_faces = prefs.max_faces if prefs else config_schema.default("meshing.max_faces")
         self.hang_timeout_s = float(prefs.hang_timeout_s) if prefs else 600.0
 
     def backend_options(self) -> dict:
-        """The ``options`` of a reconstruct request."""
-        options = {"engine": self.engine, "device": self.device, "texture_size": self.texture_size,
-                   "max_faces": self.max_faces}
-        if self.checkpoint_dir:
-            options["checkpoint"] = self.checkpoint_dir
-        return options
+        """The ``options`` of a reconstruct request: only what differs from the backend's defaults."""
+        return config_schema.changed_options({
+            "engine": self.engine, "device": self.device, "checkpoint": self.checkpoint_dir or None,
+            "meshing.texture_size": self.texture_size, "meshing.max_faces": self.max_faces,
+        })
 
 
 def settings(context=None) -> Settings:

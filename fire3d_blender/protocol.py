@@ -1,13 +1,14 @@
 """Messages of the backend protocol (DESIGN.md, "Backend protocol"): JSON objects, one per line.
 
 Client → backend ops: ``reconstruct``, ``cancel``, ``ping``, ``version``, ``shutdown``.
-Backend → client events: ``progress``, ``object``, ``done``, ``error``, ``version``, ``bye``.
+Backend → client events: ``started`` (the temporary folder a job writes into), ``progress``, ``object``
+(a scene.json entry and the absolute paths of its files), ``done``, ``error``, ``version``, ``bye``.
 The client adds ``exit`` (the process ended) and ``hang`` (no answer in time) itself.
 """
 
 import json
 
-EVENTS = ("progress", "object", "done", "error", "version", "bye")
+EVENTS = ("started", "progress", "object", "done", "error", "version", "bye")
 FINAL_EVENTS = ("done", "error")
 
 
@@ -30,8 +31,11 @@ def decode(line: str) -> dict:
     return message
 
 
-def reconstruct(job_id: int, input_path: str, output: str, options: dict) -> dict:
-    return {"id": job_id, "op": "reconstruct", "input": str(input_path), "output": str(output), "options": options}
+def reconstruct(job_id: int, input_path: str, output: str, options: dict, overwrite: bool = False) -> dict:
+    message = {"id": job_id, "op": "reconstruct", "input": str(input_path), "output": str(output), "options": options}
+    if overwrite:
+        message["overwrite"] = True
+    return message
 
 
 def cancel(job_id: int) -> dict:

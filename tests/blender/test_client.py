@@ -119,7 +119,7 @@ def test_real_backend_error_reaches_the_client_and_leaves_no_folder(real_backend
     events = run_job(job)
     assert events[-1]["event"] == "error" and events[-1]["code"] == "bad_input"
     assert "no_such_clip.mp4" in events[-1]["message"]
-    assert not output.exists() and not backend_client.partial_folders(output)
+    assert not output.exists() and not partial_folders(output)
     assert real_backend.running  # an error ends the job, not the backend
 
 
@@ -150,6 +150,7 @@ def test_cancel_kills_a_backend_that_ignores_it_and_removes_its_folder(tmp_path)
         "partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-x1')\n"
         "os.makedirs(os.path.join(partial, 'objects'))\n"
         "open(os.path.join(partial, 'objects', 'obj_000.glb'), 'wb').write(b'half')\n"
+        "print(json.dumps({'id': request['id'], 'event': 'started', 'partial': partial}), flush=True)\n"
         "print(json.dumps({'id': request['id'], 'event': 'progress', 'stage': 'perception', 'fraction': 0.2}),"
         " flush=True)\n"
         "time.sleep(600)"
@@ -162,12 +163,37 @@ def test_cancel_kills_a_backend_that_ignores_it_and_removes_its_folder(tmp_path)
     job.start()
     while job.stage != "perception":
         job.wait(0.5)
-    assert backend_client.partial_folders(output)
+    assert partial_folders(output)
     job.cancel()
     events = run_job_rest(job)
     assert events[-1]["code"] == "cancelled"
     assert not process.running
-    assert not output.exists() and not backend_client.partial_folders(output)
+    assert not output.exists() and not partial_folders(output)
+
+
+def partial_folders(output: Path) -> list[Path]:
+    return sorted(output.parent.glob(f".{output.name}.partial-*")) if output.parent.is_dir() else []
+
+
+def test_client_removes_only_the_folder_the_backend_announced(tmp_path):
+    """A backend that dies mid-job: its announced temporary folder goes, a look-alike the user made stays."""
+    body = (
+        "request = json.loads(sys.stdin.readline())\n"
+        "out = request['output']\n"
+        "partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-d1')\n"
+        "os.makedirs(partial)\n"
+        "print(json.dumps({'id': request['id'], 'event': 'started', 'partial': partial}), flush=True)\n"
+        "sys.exit(9)"
+    )
+    dying = misbehaving_backend(tmp_path, "dying", body)
+    output = tmp_path / "jobs" / "room"
+    output.parent.mkdir()
+    users = output.parent / f".{output.name}.partial-mine"
+    users.mkdir()
+    (users / "notes.txt").write_text("keep me")
+    events = run_job(backend_client.ReconstructionJob(backend_client.BackendProcess(dying), tmp_path, output, {}))
+    assert events[-1]["code"] == "backend_crashed"
+    assert partial_folders(output) == [users] and (users / "notes.txt").read_text() == "keep me"
 
 
 def run_job_rest(job, limit_s: float = 30.0) -> list[dict]:

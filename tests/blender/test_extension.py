@@ -227,9 +227,11 @@ out = request['output']
 partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-s1')
 import shutil
 shutil.copytree({str(scene_folder)!r}, partial)
+print(json.dumps({{'id': request['id'], 'event': 'started', 'partial': partial}}), flush=True)
 scene = json.load(open(os.path.join(partial, 'scene.json')))
 for entry in scene['objects'][:{n_objects}]:
-    print(json.dumps({{'id': request['id'], 'event': 'object', 'object': entry, 'folder': partial}}), flush=True)
+    files = {{'mesh': os.path.join(partial, entry['mesh'])}}
+    print(json.dumps({{'id': request['id'], 'event': 'object', 'object': entry, 'files': files}}), flush=True)
 time.sleep(600)
 """
     return misbehaving_backend(tmp_path, "streaming", body)
@@ -274,3 +276,23 @@ def test_real_backend_cancel_mid_job_leaves_nothing(extension, bpy_scene, tmp_pa
     assert user_data_snapshot() == before
     assert not job.output.exists()
     shutil.rmtree(tmp_path / "jobs", ignore_errors=True)
+
+
+def test_preferences_take_the_backends_defaults_and_send_only_what_changed(extension):
+    """One default per setting: the preferences read theirs from the backend's schema, and a request
+    carries only the settings the user changed."""
+    from fire3d_blender import config_schema
+
+    prefs = bpy.context.preferences.addons[extension.__name__].preferences
+    prefs_class = type(prefs)
+    for prop, path in (("engine", "engine"), ("device", "device"), ("texture_size", "meshing.texture_size"),
+                       ("max_faces", "meshing.max_faces")):
+        definition = prefs_class.bl_rna.properties[prop]
+        assert str(definition.default) == str(config_schema.default(path)), prop
+        if definition.type == "ENUM":
+            assert [item.identifier for item in definition.enum_items] == [str(c) for c in
+                                                                          config_schema.choices(path)], prop
+    settings = extension.fire3d_blender.preferences.Settings(None)
+    assert settings.backend_options() == {}
+    settings.max_faces, settings.engine = 20000, "geometric"
+    assert settings.backend_options() == {"engine": "geometric", "meshing": {"max_faces": 20000}}

@@ -17,6 +17,8 @@ from conftest import BACKEND_PYTHON, REPO, reference_world_vertices
 BLEND_REPORT = """
 import bpy, json, sys
 bpy.ops.wm.open_mainfile(filepath=sys.argv[-1])
+print("OTHERS " + json.dumps(sorted(o.name for o in bpy.data.objects if "fire3d_id" not in o and
+                                    "fire3d_collision_part_of" not in o)))
 objects = []
 for obj in bpy.data.objects:
     if "fire3d_id" not in obj:
@@ -38,16 +40,22 @@ def fresh_env(tmp_path: Path) -> dict:
     return dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "user"))
 
 
-def blend_report(blend: Path, tmp_path: Path) -> dict:
+def blend_report(blend: Path, tmp_path: Path) -> tuple[dict, list[str]]:
+    """The .blend's FIRE3D objects by id, and the names of every other object in it."""
     result = subprocess.run([sys.executable, "-c", BLEND_REPORT, str(blend)], capture_output=True, text=True,
                             env=fresh_env(tmp_path))
     assert result.returncode == 0, result.stderr
-    line = next(line for line in result.stdout.splitlines() if line.startswith("REPORT "))
-    return {entry["id"]: entry for entry in json.loads(line.removeprefix("REPORT "))}
+    lines = {line.split(" ", 1)[0]: line.split(" ", 1)[1] for line in result.stdout.splitlines()
+             if line.startswith(("REPORT ", "OTHERS "))}
+    return {entry["id"]: entry for entry in json.loads(lines["REPORT"])}, json.loads(lines["OTHERS"])
 
 
-def check_blend_matches_scene(blend: Path, scene_dir: Path, tmp_path: Path) -> None:
-    report = blend_report(blend, tmp_path)
+def check_blend_matches_scene(blend: Path, scene_dir: Path, tmp_path: Path,
+                              others: tuple[str, ...] = ("FIRE3D camera", "FIRE3D sun")) -> None:
+    """Every scene object is in the .blend where scene.json puts it, and besides them only ``others``
+    (never Blender's default cube, camera and light)."""
+    report, other_names = blend_report(blend, tmp_path)
+    assert other_names == sorted(others)
     scene = json.loads((scene_dir / "scene.json").read_text())
     reference = reference_world_vertices(scene_dir)
     assert sorted(report) == sorted(entry["id"] for entry in scene["objects"])
@@ -100,6 +108,36 @@ def test_batch_imports_a_scene_folder_into_a_blend_with_a_preview(tmp_path, hand
     assert result.returncode == 0, result.stderr
     check_blend_matches_scene(blend, handmade_scene, tmp_path)
     assert preview.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+BASE_FILE = """
+import bpy, sys
+bpy.ops.wm.read_homefile(use_empty=True)
+bpy.ops.mesh.primitive_monkey_add()
+bpy.context.active_object.name = "Stage prop"
+camera = bpy.data.objects.new("Shot camera", bpy.data.cameras.new("Shot camera"))
+bpy.context.scene.collection.objects.link(camera)
+bpy.context.scene.camera = camera
+bpy.ops.wm.save_as_mainfile(filepath=sys.argv[-1])
+"""
+
+
+@pytest.mark.slow
+def test_batch_of_several_scenes_starts_each_from_the_base_file(tmp_path, handmade_scene, exported_scene):
+    base = tmp_path / "base.blend"
+    made = subprocess.run([sys.executable, "-c", BASE_FILE, str(base)], capture_output=True, text=True,
+                          env=fresh_env(tmp_path))
+    assert made.returncode == 0, made.stderr
+    out = tmp_path / "blends"
+    result = run_batch(tmp_path, "--scene", str(handmade_scene), str(tmp_path / "not_a_scene"), str(exported_scene),
+                       "--output", str(out), "--base", str(base))
+    assert result.returncode == 1  # one of three failed; the other two were still saved
+    assert "not_a_scene" in result.stderr and "2 of 3 clips saved" in result.stdout
+    for scene_dir in (handmade_scene, exported_scene):
+        # the base file's own camera is kept and used, so only a sun is added
+        check_blend_matches_scene(out / f"{scene_dir.name}.blend", scene_dir, tmp_path,
+                                  others=("FIRE3D sun", "Shot camera", "Stage prop"))
+    assert not (out / "not_a_scene.blend").exists()
 
 
 def test_batch_fails_with_the_backends_message(tmp_path):

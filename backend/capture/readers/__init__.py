@@ -30,25 +30,22 @@ ORDER = [
 
 
 def _module(name: str):
-    return importlib.import_module(f"backend.capture.readers.{name}")
+    """The reader module ``name``; a missing dependency is an error that names it, never a silent skip."""
+    try:
+        return importlib.import_module(f"backend.capture.readers.{name}")
+    except ModuleNotFoundError as exc:
+        raise Fire3DError(f"the {name} capture reader cannot load: the Python package {exc.name!r} is missing from "
+                          "the backend environment. Run scripts/setup.sh (or Set up backend in Blender) again.",
+                          code="setup") from None
 
 
 def available() -> list[str]:
-    names = []
-    for name in ORDER:
-        try:
-            names.append(_module(name).NAME)
-        except ModuleNotFoundError:
-            continue
-    return names
+    return [_module(name).NAME for name in ORDER]
 
 
 def detect_format(path: Path) -> str:
     for name in ORDER:
-        try:
-            module = _module(name)
-        except ModuleNotFoundError:
-            continue
+        module = _module(name)
         if module.detect(path):
             return module.NAME
     raise Fire3DError(
@@ -62,12 +59,6 @@ def parse(path: str | Path, options: CaptureConfig) -> CaptureSource:
     if not path.exists():
         raise Fire3DError(f"{path} does not exist: give the path of a capture folder, video or image.")
     name = options.format or detect_format(path)
-    by_name = {}
-    for n in ORDER:
-        try:
-            by_name[_module(n).NAME] = _module(n)
-        except ModuleNotFoundError:
-            continue
-    if name not in by_name:
-        raise Fire3DError(f"unknown capture format {name!r}: choose one of {', '.join(by_name)}.")
-    return by_name[name].parse(path, options)
+    if name not in ORDER:
+        raise Fire3DError(f"unknown capture format {name!r}: choose one of {', '.join(ORDER)}.")
+    return _module(name).parse(path, options)
