@@ -3,10 +3,9 @@
 ``generate_scene(tier, seed, out_dir)`` lays out a procedural room (scene.py), walks a camera
 through it (cameras.py), renders exact depth and instance ids by raycasting (render_raycast.py)
 and colour by raycasting or Blender Cycles (render_cycles.py), adds sensor noise on the noisy
-tier (noise.py), and writes everything atomically.
+tier (noise.py), and writes everything atomically (:func:`backend.output.output_folder`).
 """
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +48,7 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     from backend.eval.synth.noise import noisy_depth
     from backend.eval.synth.render_raycast import BACKGROUND_VALUE, RaycastRenderer
     from backend.eval.synth.scene import build_scene
+    from backend.output import output_folder
 
     if tier not in TIER_NAMES:
         raise Fire3DError(f"unknown tier {tier!r}: choose one of {', '.join(TIER_NAMES)}.")
@@ -109,12 +109,11 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
              "background": {"instance_value": BACKGROUND_VALUE, "mesh": "gt/background.ply"},
              "cameras": [T.tolist() for T in poses]}
 
-    out_dir.absolute().parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=f".{out_dir.name}.gt-", dir=out_dir.absolute().parent) as tmp:
-        gt_dir = Path(tmp) / "gt"
-        write_ground_truth(gt_dir, objects, meshes, [r.instances for r in renders], extra)
+    # A benchmark capture replaces an earlier one at out_dir (never a folder of anything else).
+    with output_folder(out_dir, "capture", overwrite=True) as folder:
+        write_ground_truth(folder / "gt", objects, meshes, [r.instances for r in renders], extra)
         capture = Capture(frames=frames, up=np.array([0.0, 0.0, 1.0]), depth_scale=1000.0,
-                          source=f"synthetic:{tier}:{seed}", source_format="fire3d-synth", gt_dir=gt_dir)
-        write_capture(capture, out_dir)
+                          source=f"synthetic:{tier}:{seed}", source_format="fire3d-synth")
+        write_capture(capture, folder)
     return out_dir
 
