@@ -24,7 +24,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     """Reconstruct ``input_path`` into ``folder`` (absent or empty); return its scene.json path."""
     from backend.capture import read_capture
     from backend.engines import choose_engines
-    from backend.export.scene_writer import write_scene
+    from backend.export.scene_writer import camera_path, write_scene
     from backend.meshing.assets import build_assets
     from backend.perception.engines import ENGINES as PERCEPTION
     from backend.reconstruction.engines import ENGINES as RECONSTRUCTION
@@ -74,7 +74,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
                              capture_info=capture_info, timings=timings, physics=config.physics,
                              settle=config.export.settle, scene_glb=config.export.scene_glb,
-                             config=to_dict(config), job=job)
+                             config=to_dict(config), cameras=camera_path(capture), job=job)
     job.report("export", 1.0, "done")
     return scene_json
 

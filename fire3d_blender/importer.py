@@ -14,8 +14,8 @@ import bpy
 import numpy as np
 from mathutils import Matrix
 
-from . import glb, materials, physics
-from .scene_format import SceneManifest, SceneObject, read_scene
+from . import camera_path, glb, materials, physics
+from .scene_format import CameraPath, SceneManifest, SceneObject, read_scene
 
 
 def build_mesh(name: str, data: glb.MeshData) -> bpy.types.Mesh:
@@ -55,6 +55,8 @@ class SceneImport:
         self.objects_collection = self._new_collection("Objects", self.collection)
         self.background_collection = self._new_collection("Background", self.collection)
         self._created_world = False
+        self._scene_before: tuple | None = None
+        """Scene camera and frame range before this import set its own, restored by ``discard``."""
 
     def _new_collection(self, name: str, parent: bpy.types.Collection) -> bpy.types.Collection:
         collection = bpy.data.collections.new(name)
@@ -116,9 +118,30 @@ class SceneImport:
         self.objects[entry.id] = obj
         return obj
 
+    def add_camera_path(self, path: CameraPath | None, clip: bpy.types.MovieClip | None = None):
+        """The capture's animated camera (scene.json ``cameras``), in this import's collection.
+
+        It becomes the scene camera when the scene has none, or when the clip is a Movie Clip
+        (then its frame range is the scene's too, ready to render over the plate).
+        """
+        if path is None:
+            return None
+        name = f"{self.collection.name} camera"
+        camera = camera_path.build_camera(path, name, self.collection, self.created, clip)
+        self._scene_before = (self.scene.camera, self.scene.frame_start, self.scene.frame_end)
+        if self.scene.camera is None or clip is not None:
+            self.scene.camera = camera
+        if clip is not None:
+            self.scene.frame_start, self.scene.frame_end = clip.frame_start, clip.frame_start + clip.frame_duration - 1
+        return camera
+
     def discard(self) -> None:
         """Remove everything this import created (objects first, then their data)."""
-        for kind in (bpy.types.Object, bpy.types.Collection, bpy.types.Mesh, bpy.types.Material, bpy.types.Image):
+        if self._scene_before is not None:
+            self.scene.camera, self.scene.frame_start, self.scene.frame_end = self._scene_before
+            self._scene_before = None
+        for kind in (bpy.types.Object, bpy.types.Collection, bpy.types.Mesh, bpy.types.Material, bpy.types.Image,
+                     bpy.types.Camera, bpy.types.Action):
             for block in [b for b in self.created if isinstance(b, kind)]:
                 collection = {
                     bpy.types.Object: bpy.data.objects,
@@ -126,6 +149,8 @@ class SceneImport:
                     bpy.types.Mesh: bpy.data.meshes,
                     bpy.types.Material: bpy.data.materials,
                     bpy.types.Image: bpy.data.images,
+                    bpy.types.Camera: bpy.data.cameras,
+                    bpy.types.Action: bpy.data.actions,
                 }[kind]
                 collection.remove(block)
         self.created.clear()
@@ -146,6 +171,7 @@ def import_scene_folder(scene: bpy.types.Scene, folder: str | Path) -> tuple[Sce
     try:
         for entry in manifest.objects:
             job.add_object(entry, [manifest.folder])
+        job.add_camera_path(manifest.cameras)
     except BaseException:
         job.discard()
         raise

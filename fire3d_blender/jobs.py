@@ -89,6 +89,13 @@ class SceneJob:
         props = self.scene.fire3d
         props.running, props.stage, props.progress, props.error = True, "starting", 0.0, ""
 
+    def movie_clip(self) -> bpy.types.MovieClip | None:
+        """The loaded Movie Clip this job reconstructs, if the clip is one."""
+        for clip in bpy.data.movieclips:
+            if clip.filepath and Path(bpy.path.abspath(clip.filepath)).absolute() == Path(self.clip).absolute():
+                return clip
+        return None
+
     def cancel(self) -> None:
         if self.client is not None and not self.finished:
             self.client.cancel()
@@ -140,6 +147,7 @@ class SceneJob:
             for entry in manifest.objects:
                 if entry.id not in scene_import.objects:
                     scene_import.add_object(entry, [manifest.folder])
+            scene_import.add_camera_path(manifest.cameras, self.movie_clip())
             self.finished = True
             props.running, props.progress, props.stage = False, 1.0, "done"
             props.last_objects = sum(entry.kind == "object" for entry in manifest.objects)

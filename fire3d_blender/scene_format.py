@@ -51,12 +51,27 @@ class SceneObject:
 
 
 @dataclass
+class CameraPath:
+    """The capture's camera over the clip (scene.json ``cameras``), in Blender's world frame."""
+
+    width: int
+    height: int
+    K: np.ndarray
+    """(3, 3) pinhole intrinsics, OpenCV convention."""
+    sources: list[str]
+    """Per frame: the input image's file name, or ``<video>#<frame index>``."""
+    T_world_cam: np.ndarray
+    """(N, 4, 4) camera-to-world, OpenCV camera axes (x right, y down, z forward)."""
+
+
+@dataclass
 class SceneManifest:
     folder: Path
     engine: str
     capture_path: str
     timings_s: dict
     objects: list[SceneObject]
+    cameras: CameraPath | None = None
 
     @property
     def clip_name(self) -> str:
@@ -172,4 +187,23 @@ def read_scene(folder: str | Path) -> SceneManifest:
         capture_path=str(capture.get("path") or ""),
         timings_s=timings,
         objects=objects,
+        cameras=parse_cameras(data.get("cameras"), str(path)),
     )
+
+
+def parse_cameras(block, where: str) -> CameraPath | None:
+    """scene.json's optional ``cameras``; None when absent, an error naming the key when malformed."""
+    if block is None:
+        return None
+    try:
+        width, height = int(block["width"]), int(block["height"])
+        K = np.asarray(block["K"], dtype=np.float64)
+        frames = block["frames"]
+        sources = [str(f.get("source", "")) for f in frames]
+        poses = np.asarray([f["T_world_cam"] for f in frames], dtype=np.float64)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise SceneFormatError(f"{where}: cameras is malformed ({exc!r}); re-export the scene") from None
+    if (width < 1 or height < 1 or K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0
+            or poses.shape != (len(sources), 4, 4) or not np.all(np.isfinite(poses))):
+        raise SceneFormatError(f"{where}: cameras needs width, height, a 3x3 K and a 4x4 T_world_cam per frame")
+    return CameraPath(width, height, K, sources, poses)

@@ -98,6 +98,9 @@ class SceneManifest:
     """Why this engine ran (``auto`` resolved, or what was asked for); optional key."""
     config: dict | None = None
     """The full resolved configuration the job ran with (DESIGN.md's optional ``config``)."""
+    cameras: dict | None = None
+    """The capture's camera path in the scene's world frame (DESIGN.md's optional ``cameras``):
+    ``{"width", "height", "K", "frames": [{"source", "T_world_cam"}]}``."""
 
     @property
     def background(self) -> SceneObject:
@@ -141,6 +144,8 @@ class SceneManifest:
             d["engine_reason"] = self.engine_reason
         if self.config is not None:
             d["config"] = self.config
+        if self.cameras is not None:
+            d["cameras"] = self.cameras
         return d
 
 
@@ -170,7 +175,8 @@ def read_manifest(path: str | os.PathLike) -> SceneManifest:
         manifest = SceneManifest(engine=str(d["engine"]), capture=dict(d["capture"]),
                                  timings_s={k: float(d["timings_s"].get(k, 0.0)) for k in TIMING_KEYS},
                                  objects=[SceneObject.from_json(o) for o in d["objects"]],
-                                 engine_reason=d.get("engine_reason"), config=d.get("config"))
+                                 engine_reason=d.get("engine_reason"), config=d.get("config"),
+                                 cameras=d.get("cameras"))
     except (KeyError, TypeError, ValueError) as exc:
         raise Fire3DError(f"{path} is missing or has a malformed entry ({exc!r}): re-export the scene.") from exc
     manifest.validate(str(path))

@@ -78,12 +78,13 @@ def _empty_folder(out_dir: str | os.PathLike) -> Path:
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
                 timings: dict[str, float], physics: PhysicsConfig | None = None, settle: bool = True,
                 scene_glb: bool = True, engine_reason: str | None = None, config: dict | None = None,
-                job=None) -> Path:
+                cameras: dict | None = None, job=None) -> Path:
     """Write the scene folder ``out_dir`` (absent or empty) and return the path of its ``scene.json``.
 
     ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
     ``timings``: seconds per stage so far (keys of ``TIMING_KEYS``; export is measured here).
     ``config``: the job's full resolved configuration, recorded in scene.json.
+    ``cameras``: the capture's camera path (:func:`camera_path`), recorded in scene.json.
     """
     start = time.perf_counter()
     _check_assets(assets)
@@ -123,9 +124,24 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         write_assembled_glb(folder / "scene.glb", meshes, [e.pose for e in entries], pngs=pngs)
     manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
                              timings_s=_stage_timings(timings, time.perf_counter() - start),
-                             engine_reason=engine_reason, config=config)
+                             engine_reason=engine_reason, config=config, cameras=cameras)
     write_manifest(manifest, folder / "scene.json")
     return folder.absolute() / "scene.json"
+
+
+def camera_path(capture) -> dict | None:
+    """scene.json's ``cameras``: every frame's pose in the (levelled) world frame and where it came from,
+    so Blender can rebuild the capture's camera as an animated camera. None when frames differ in
+    size or intrinsics (one Blender camera cannot follow them)."""
+    frames = capture.frames
+    if not frames or any(f.K is None or f.T_world_cam is None for f in frames):
+        return None
+    first = frames[0]
+    if any(f.width != first.width or f.height != first.height or not np.allclose(f.K, first.K) for f in frames):
+        return None
+    return {"width": first.width, "height": first.height, "K": np.asarray(first.K, dtype=np.float64).tolist(),
+            "frames": [{"source": Path(f.name).name,
+                        "T_world_cam": np.asarray(f.T_world_cam, dtype=np.float64).tolist()} for f in frames]}
 
 
 def read_scene(path: str | os.PathLike) -> SceneManifest:

@@ -162,9 +162,16 @@ def make_exported_scene(out: Path, n_objects: int, texture: int) -> int:
         assets.append(asset_from_mesh(_object_mesh(kind, extents), pose, f"obj_{i:03d}",
                                       color=tuple(int(c) for c in rng.integers(40, 220, 3)), texture_size=texture,
                                       confidence=float(rng.uniform(0.6, 1.0))))
-    write_scene(assets, out, engine="geometric", capture_info={"path": "/captures/exported_room", "frames": 0},
+    from backend.geometry import look_at
+
+    # A video's camera circling the room, every 10th frame of it (what scene.json's "cameras" records).
+    eyes = [(3.0 * np.cos(a), 3.0 * np.sin(a), 1.5) for a in np.linspace(0, np.pi, 5)]
+    cameras = {"width": 320, "height": 240, "K": [[250.0, 0, 150.0], [0, 250.0, 125.0], [0, 0, 1]],
+               "frames": [{"source": f"exported_room.mp4#{10 * i}", "T_world_cam": look_at(eye, [0, 0, 0.3]).tolist()}
+                          for i, eye in enumerate(eyes)]}
+    write_scene(assets, out, engine="geometric", capture_info={"path": "/captures/exported_room", "frames": 5},
                 timings={"capture": 0.1, "perception": 0.2, "reconstruction": 0.3, "meshing": 0.1, "uv": 0.1,
-                         "baking": 0.1})
+                         "baking": 0.1}, cameras=cameras)
     return 0
 
 

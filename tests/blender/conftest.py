@@ -58,7 +58,7 @@ def bpy_scene(extension):
 
     def clear():
         for datablocks in (bpy.data.objects, bpy.data.meshes, bpy.data.materials, bpy.data.images,
-                           bpy.data.collections, bpy.data.cameras, bpy.data.lights):
+                           bpy.data.collections, bpy.data.cameras, bpy.data.lights, bpy.data.actions):
             for block in list(datablocks):
                 datablocks.remove(block)
         scene = bpy.context.scene

@@ -122,6 +122,27 @@ def test_import_of_the_real_exporters_scene(bpy_scene, exported_scene):
     check_imported_scene(bpy_scene, exported_scene)
 
 
+def test_the_captures_camera_comes_back_animated_over_its_frames(extension, bpy_scene, exported_scene):
+    """scene.json's camera path becomes a keyframed camera: the video's frame k shows frame k's pose,
+    looking the way the OpenCV camera looked, with the lens of its intrinsics; discard removes it."""
+    from fire3d_blender import importer
+
+    cameras = json.loads((exported_scene / "scene.json").read_text())["cameras"]
+    scene_import, _ = importer.import_scene_folder(bpy_scene, exported_scene)
+    camera = bpy_scene.camera
+    assert camera is not None and camera.name.endswith("camera") and camera.type == "CAMERA"
+    assert camera.data.lens == pytest.approx(250.0 / 320 * 36.0)
+    for i, frame in enumerate(cameras["frames"]):
+        bpy_scene.frame_set(1 + 10 * i)  # "exported_room.mp4#10i" is Blender frame 10i + 1
+        T = np.array(frame["T_world_cam"])
+        world = np.array(camera.matrix_world)
+        np.testing.assert_allclose(world[:3, 3], T[:3, 3], atol=1e-4)
+        np.testing.assert_allclose(-world[:3, 2], T[:3, 2], atol=1e-4)  # Blender looks down -Z, OpenCV along +z
+        np.testing.assert_allclose(world[:3, 1], -T[:3, 1], atol=1e-4)  # Blender's up is OpenCV's -y
+    scene_import.discard()
+    assert bpy_scene.camera is None and not bpy.data.cameras and not bpy.data.actions
+
+
 def test_importing_twice_gives_two_collections_and_keeps_user_data(bpy_scene, handmade_scene):
     chair = add_user_content(bpy_scene)
     before = user_data_snapshot()

@@ -133,10 +133,12 @@ def test_batch_of_several_scenes_starts_each_from_the_base_file(tmp_path, handma
                        "--output", str(out), "--base", str(base))
     assert result.returncode == 1  # one of three failed; the other two were still saved
     assert "not_a_scene" in result.stderr and "2 of 3 clips saved" in result.stdout
-    for scene_dir in (handmade_scene, exported_scene):
-        # the base file's own camera is kept and used, so only a sun is added
-        check_blend_matches_scene(out / f"{scene_dir.name}.blend", scene_dir, tmp_path,
-                                  others=("FIRE3D sun", "Shot camera", "Stage prop"))
+    # The base file's own camera is kept and stays the scene camera, so only a sun is added (and the
+    # exported scene's capture camera path, which that scene.json records).
+    base_content = ("FIRE3D sun", "Shot camera", "Stage prop")
+    check_blend_matches_scene(out / f"{handmade_scene.name}.blend", handmade_scene, tmp_path, others=base_content)
+    check_blend_matches_scene(out / f"{exported_scene.name}.blend", exported_scene, tmp_path,
+                              others=(*base_content, "FIRE3D exported_room camera"))
     assert not (out / "not_a_scene.blend").exists()
 
 
@@ -158,4 +160,5 @@ def test_batch_end_to_end_on_a_generated_benchmark_capture(tmp_path, synth_captu
                        "--backend-python", str(BACKEND_PYTHON))
     assert result.returncode == 0, result.stderr[-3000:]
     (scene_dir,) = [p for p in jobs.iterdir() if not p.name.startswith(".")]
-    check_blend_matches_scene(blend, scene_dir, tmp_path)
+    # the capture's own camera path comes back and is the scene camera, so batch adds only a sun
+    check_blend_matches_scene(blend, scene_dir, tmp_path, others=("FIRE3D sun", f"FIRE3D {synth_capture.name} camera"))
