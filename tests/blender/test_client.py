@@ -143,19 +143,26 @@ def test_silent_backend_counts_as_hung_and_is_stopped(tmp_path):
     assert not process.running
 
 
-def test_cancel_kills_a_backend_that_ignores_it_and_removes_its_folder(tmp_path):
+def announcing_backend(tmp_path: Path, name: str, then: str) -> Path:
+    """A stand-in that takes one request, makes its temporary job folder with a half-written GLB,
+    announces it (``started``) as the real server does, then runs ``then``."""
     body = (
         "request = json.loads(sys.stdin.readline())\n"
         "out = request['output']\n"
-        "partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-x1')\n"
+        f"partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-{name}')\n"
         "os.makedirs(os.path.join(partial, 'objects'))\n"
         "open(os.path.join(partial, 'objects', 'obj_000.glb'), 'wb').write(b'half')\n"
         "print(json.dumps({'id': request['id'], 'event': 'started', 'partial': partial}), flush=True)\n"
+        + then
+    )
+    return misbehaving_backend(tmp_path, name, body)
+
+
+def test_cancel_kills_a_backend_that_ignores_it_and_removes_its_folder(tmp_path):
+    stubborn = announcing_backend(tmp_path, "stubborn", (
         "print(json.dumps({'id': request['id'], 'event': 'progress', 'stage': 'perception', 'fraction': 0.2}),"
         " flush=True)\n"
-        "time.sleep(600)"
-    )
-    stubborn = misbehaving_backend(tmp_path, "stubborn", body)
+        "time.sleep(600)"))
     output = tmp_path / "jobs" / "room"
     output.parent.mkdir()
     process = backend_client.BackendProcess(stubborn)
@@ -177,15 +184,7 @@ def partial_folders(output: Path) -> list[Path]:
 
 def test_client_removes_only_the_folder_the_backend_announced(tmp_path):
     """A backend that dies mid-job: its announced temporary folder goes, a look-alike the user made stays."""
-    body = (
-        "request = json.loads(sys.stdin.readline())\n"
-        "out = request['output']\n"
-        "partial = os.path.join(os.path.dirname(out), '.' + os.path.basename(out) + '.partial-d1')\n"
-        "os.makedirs(partial)\n"
-        "print(json.dumps({'id': request['id'], 'event': 'started', 'partial': partial}), flush=True)\n"
-        "sys.exit(9)"
-    )
-    dying = misbehaving_backend(tmp_path, "dying", body)
+    dying = announcing_backend(tmp_path, "dying", "sys.exit(9)")
     output = tmp_path / "jobs" / "room"
     output.parent.mkdir()
     users = output.parent / f".{output.name}.partial-mine"
