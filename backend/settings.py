@@ -7,8 +7,7 @@ a config dataclass nest. From that one declaration this module derives
 
 - strict construction from nested dicts (:func:`from_dict`: unknown keys, wrong types, values off
   a choice list or out of range are a :class:`Fire3DError` naming the dotted field);
-- the full resolved configuration as JSON-ready dicts (:func:`to_dict`) and the fields a client
-  changed (:func:`changed`);
+- the full resolved configuration as JSON-ready dicts (:func:`to_dict`);
 - a flat schema by dotted path (:func:`schema`) for other front ends (Blender's preferences);
 - command-line flags for every field (:func:`add_arguments` / :func:`overrides_from_arguments`).
 
@@ -174,11 +173,8 @@ def to_dict(config) -> dict:
     return out
 
 
-def from_dict(cls: type, overrides: dict | None = None, prefix: str = "", base=None):
-    """A ``cls`` (or a copy of ``base``) with the nested ``overrides`` applied, every value checked.
-
-    A config class may define ``check(self)`` for rules across its fields; it runs once built.
-    """
+def from_dict(cls: type, overrides: dict | None = None, prefix: str = ""):
+    """A ``cls`` with the nested ``overrides`` applied over its defaults, every value checked."""
     if overrides is None:
         overrides = {}
     if not isinstance(overrides, dict):
@@ -194,20 +190,13 @@ def from_dict(cls: type, overrides: dict | None = None, prefix: str = "", base=N
     for name, f in fields.items():
         path = prefix + name
         tp = hints(cls)[name]
-        current = getattr(base, name) if base is not None else None
         if is_config(tp):
-            values[name] = from_dict(tp, overrides.get(name), f"{path}.", current)
+            values[name] = from_dict(tp, overrides.get(name), f"{path}.")
         elif name in overrides:
             value = coerce(overrides[name], tp, f"option {path}")
             check_range(value, f, f"option {path}")
             values[name] = value
-        elif base is not None:
-            values[name] = current
-    config = cls(**values)
-    check = getattr(config, "check", None)
-    if callable(check):
-        check()
-    return config
+    return cls(**values)
 
 
 def merge(base: dict, overrides: dict) -> dict:
@@ -215,21 +204,6 @@ def merge(base: dict, overrides: dict) -> dict:
     out = dict(base)
     for key, value in overrides.items():
         out[key] = merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-    return out
-
-
-def changed(config, defaults=None) -> dict:
-    """The nested dict of the fields whose value differs from the defaults."""
-    defaults = defaults if defaults is not None else type(config)()
-    out = {}
-    for f in dataclasses.fields(config):
-        a, b = getattr(config, f.name), getattr(defaults, f.name)
-        if dataclasses.is_dataclass(a):
-            sub = changed(a, b)
-            if sub:
-                out[f.name] = sub
-        elif a != b:
-            out[f.name] = list(a) if isinstance(a, tuple) else a
     return out
 
 

@@ -84,8 +84,8 @@ def test_resolved_configuration_round_trips_through_json():
     cfg = load_config({"resize": [320, 240], "perception": {"engine": "ground_truth"}, "max_faces": 2500})
     again = settings.from_dict(ReconstructConfig, json.loads(json.dumps(settings.to_dict(cfg))))
     assert again == cfg
-    assert settings.changed(cfg) == {"capture": {"resize": [320, 240]}, "perception": {"engine": "ground_truth"},
-                                     "meshing": {"max_faces": 2500}}
+    assert (again.capture.resize, again.perception.engine, again.meshing.max_faces) == ((320, 240), "ground_truth",
+                                                                                       2500)
 
 
 def test_an_unknown_engine_lists_the_registered_ones(tmp_path):
