@@ -94,7 +94,8 @@ def check_output_target(target: str | os.PathLike, kind: str, overwrite: bool = 
     foreign = [n for n in entries if n not in spec.names]
     shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4 else "")
     if spec.marker not in entries:
-        raise Fire3DError(f"{raw} is not empty ({len(entries)} entries, e.g. {shown or entries[0]}) and is not a "
+        count = f"{len(entries)} entr{'y' if len(entries) == 1 else 'ies'}"
+        raise Fire3DError(f"{raw} is not empty ({count}, e.g. {shown or entries[0]}) and is not a "
                           f"FIRE3D {spec.what}: nothing was written. Give a new or empty folder.", code="bad_output")
     if not overwrite:
         raise Fire3DError(f"{raw} already holds a FIRE3D {spec.what} ({spec.marker}): pass --overwrite to replace "
