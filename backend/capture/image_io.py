@@ -1,9 +1,9 @@
 """Reading and writing the images of a capture, with errors that name the file."""
 
 import os
-from pathlib import Path
-
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")  # before cv2 is imported: float depth in .exr
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
@@ -12,14 +12,101 @@ from backend.errors import Fire3DError  # noqa: E402
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
+RAW_SUFFIXES = (".depth", ".conf")
+"""Record3D's per-frame buffers: LZFSE-compressed row-major float32 depth (metres) / uint8 confidence."""
 
 
-def read_rgb(path: str | os.PathLike) -> np.ndarray:
+@dataclass(frozen=True)
+class ArchiveMember:
+    """A file inside a zip archive (Record3D's ``.r3d``), read without unpacking the archive."""
+
+    archive: Path
+    name: str
+
+    @property
+    def suffix(self) -> str:
+        return PurePosixPath(self.name).suffix
+
+    def __str__(self) -> str:
+        return f"{self.archive}:{self.name}"
+
+    def read_bytes(self) -> bytes:
+        try:
+            with zipfile.ZipFile(self.archive) as archive:
+                return archive.read(self.name)
+        except KeyError:
+            raise Fire3DError(f"{self} is missing: the archive lacks a file the capture lists; re-export it.") \
+                from None
+        except (OSError, zipfile.BadZipFile) as exc:
+            raise Fire3DError(f"{self.archive} cannot be read as a zip archive ({exc}): re-export it.") from None
+
+
+ImagePath = Path | ArchiveMember
+"""A file on disk or inside an archive."""
+
+
+def _exists(path: ImagePath) -> bool:
+    if isinstance(path, ArchiveMember):
+        return True  # read_bytes names a missing member
+    return path.is_file()
+
+
+def _imread(path: ImagePath) -> np.ndarray | None:
+    if isinstance(path, ArchiveMember):
+        return cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_UNCHANGED)
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+
+def read_raw_buffer(path: ImagePath, dtype, shape: tuple[int, int] | None) -> np.ndarray:
+    """A Record3D ``.depth`` / ``.conf`` file: LZFSE-compressed row-major pixels of ``shape`` (H, W)."""
+    try:
+        import lzfse
+    except ImportError:
+        raise Fire3DError(f"{path} is LZFSE-compressed and the 'lzfse' package is not installed: run "
+                          "pip install -r requirements/backend.txt in the backend environment.") from None
+    data = path.read_bytes()
+    try:
+        pixels = np.frombuffer(lzfse.decompress(data), dtype=dtype)
+    except Exception as exc:  # the binding raises a bare error for damaged streams
+        raise Fire3DError(f"{path} is not a valid LZFSE stream ({exc}): re-export that frame.") from None
+    if shape is None or pixels.size != shape[0] * shape[1]:
+        raise Fire3DError(f"{path} holds {pixels.size} pixels but the metadata says the depth map is "
+                          f"{'unknown' if shape is None else f'{shape[1]}x{shape[0]}'}: the file and its "
+                          "metadata do not match; re-export the recording.")
+    return pixels.reshape(shape).copy()
+
+
+EXR_DEPTH_CHANNELS = ("R", "Y", "Z", "depth", "Depth")
+"""Where depth exporters put metres in an EXR: Record3D writes red; others write luminance or Z."""
+
+
+def read_exr_depth(path: Path) -> np.ndarray:
+    """The depth channel of an OpenEXR image as (H, W) float32 (OpenCV's wheels are built without EXR)."""
+    try:
+        import OpenEXR
+    except ImportError:
+        raise Fire3DError(f"{path} is an EXR image and the 'openexr' package is not installed: run "
+                          "pip install -r requirements/backend.txt in the backend environment.") from None
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            channels = {name: channel.pixels for name, channel in exr.channels().items()}
+    except Exception as exc:  # the binding raises RuntimeError / OSError for damaged files
+        raise Fire3DError(f"{path} cannot be read as an EXR image ({exc}): re-export that frame.") from None
+    name = next((n for n in EXR_DEPTH_CHANNELS if n in channels), None)
+    if name is None and len(channels) == 1:
+        name = next(iter(channels))
+    if name is None:
+        raise Fire3DError(f"{path} has channels {', '.join(sorted(channels))} but none holds depth "
+                          f"(expected one of {', '.join(EXR_DEPTH_CHANNELS)}): re-export the depth as EXR.")
+    return np.asarray(channels[name], dtype=np.float32)
+
+
+def read_rgb(path: str | os.PathLike | ArchiveMember) -> np.ndarray:
     """An 8-bit sRGB image as (H, W, 3) uint8 RGB."""
-    path = Path(path)
-    if not path.is_file():
+    path = path if isinstance(path, ArchiveMember) else Path(path)
+    if not _exists(path):
         raise Fire3DError(f"{path} is missing: every frame listed in the capture needs its colour image.")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    img = _imread(path)
     if img is None or img.size == 0:
         raise Fire3DError(f"{path} cannot be read as an image (truncated or corrupt?): re-export that frame.")
     if img.dtype == np.uint16:
@@ -35,23 +122,28 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def read_depth(path: str | os.PathLike, depth_scale: float, invalid_value: int | None = None) -> np.ndarray:
+def read_depth(path: str | os.PathLike | ArchiveMember, depth_scale: float, invalid_value: int | None = None,
+               raw_shape: tuple[int, int] | None = None) -> np.ndarray:
     """Metric z-depth as (H, W) float32; 0 where invalid.
 
     Integer images are divided by ``depth_scale`` (stored value per metre); float images
-    (.npy, .exr, float TIFF) are taken as metres already. ``invalid_value`` is a stored value
-    that means "no reading" (e.g. 65535 in 7-Scenes).
+    (.npy, .exr, float TIFF, Record3D .depth of ``raw_shape``) are taken as metres already.
+    ``invalid_value`` is a stored value that means "no reading" (e.g. 65535 in 7-Scenes).
     """
-    path = Path(path)
-    if not path.is_file():
+    path = path if isinstance(path, ArchiveMember) else Path(path)
+    if not _exists(path):
         raise Fire3DError(f"{path} is missing: every frame listed in the capture needs its depth image.")
-    if path.suffix.lower() == ".npy":
+    if path.suffix.lower() == ".depth":
+        raw = read_raw_buffer(path, np.float32, raw_shape)
+    elif path.suffix.lower() == ".exr":
+        raw = read_exr_depth(path)
+    elif path.suffix.lower() == ".npy":
         try:
             raw = np.load(path, allow_pickle=False)
         except Exception as exc:  # numpy raises several types for a damaged file
             raise Fire3DError(f"{path} cannot be read as a depth array ({exc}): re-export that frame.") from None
     else:
-        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        raw = _imread(path)
         if raw is None or raw.size == 0:
             raise Fire3DError(f"{path} cannot be read as a depth image (truncated or corrupt?): re-export it.")
     if raw.ndim == 3:
@@ -71,12 +163,14 @@ def read_depth(path: str | os.PathLike, depth_scale: float, invalid_value: int |
     return depth
 
 
-def read_confidence(path: str | os.PathLike) -> np.ndarray:
-    """A per-pixel depth confidence map (Stray/ARKit: 0 low, 1 medium, 2 high) as (H, W) uint8."""
-    path = Path(path)
-    if not path.is_file():
+def read_confidence(path: str | os.PathLike | ArchiveMember, raw_shape: tuple[int, int] | None = None) -> np.ndarray:
+    """A per-pixel depth confidence map as stored (ARKit levels: 0 low, 1 medium, 2 high) as (H, W) uint8."""
+    path = path if isinstance(path, ArchiveMember) else Path(path)
+    if not _exists(path):
         raise Fire3DError(f"{path} is missing: the depth confidence map of this frame is expected there.")
-    conf = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if path.suffix.lower() == ".conf":
+        return read_raw_buffer(path, np.uint8, raw_shape)
+    conf = _imread(path)
     if conf is None or conf.size == 0:
         raise Fire3DError(f"{path} cannot be read as a confidence image (truncated or corrupt?): re-export it.")
     if conf.ndim == 3:

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from backend.capture import image_io
+from backend.capture.image_io import ImagePath
 from backend.capture.types import Capture, CaptureConfig, Frame
 from backend.errors import Fire3DError
 
@@ -21,9 +22,9 @@ from backend.errors import Fire3DError
 class FrameSource:
     """Where one frame's data lives."""
 
-    rgb_path: Path
+    rgb_path: ImagePath
     """Colour image, or the video holding the frame (then ``rgb_index`` is set)."""
-    depth_path: Path | None = None
+    depth_path: ImagePath | None = None
     K: np.ndarray | None = None
     T_world_cam: np.ndarray | None = None
     """Camera-to-world, OpenCV camera axes, in the source's world frame."""
@@ -34,8 +35,12 @@ class FrameSource:
     """Per-frame override of the capture's stored depth value per metre."""
     depth_invalid_value: int | None = None
     """A stored depth value that means "no reading" (7-Scenes writes 65535)."""
-    confidence_path: Path | None = None
+    confidence_path: ImagePath | None = None
     """Per-pixel depth confidence (Stray/ARKit: 0 low, 1 medium, 2 high); low pixels are dropped."""
+    confidence_step: int = 1
+    """Stored confidence value per ARKit level (Polycam writes 0 / 127 / 255: 127)."""
+    raw_shape: tuple[int, int] | None = None
+    """(H, W) of raw depth / confidence buffers (Record3D ``.depth`` / ``.conf``), which carry no size."""
     resize_rgb_to_depth: bool = False
     """Colour is stored larger than depth (ScanNet, Stray): resample it to the depth image's size."""
     K_scales_with_rgb: bool = True
@@ -154,7 +159,7 @@ def _keyframe_sources(source: CaptureSource, options: CaptureConfig) -> list[Fra
 
 
 def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, options: CaptureConfig) -> np.ndarray:
-    depth = image_io.read_depth(fs.depth_path, scale, invalid_value=fs.depth_invalid_value)
+    depth = image_io.read_depth(fs.depth_path, scale, invalid_value=fs.depth_invalid_value, raw_shape=fs.raw_shape)
     if depth.shape != rgb_shape and not fs.resize_rgb_to_depth:
         raise Fire3DError(
             f"{fs.depth_path} is {depth.shape[1]}x{depth.shape[0]} but its colour image "
@@ -162,7 +167,7 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, optio
             "registered at the same size (re-export aligned depth)."
         )
     if fs.confidence_path is not None:
-        confidence = image_io.read_confidence(fs.confidence_path)
+        confidence = image_io.read_confidence(fs.confidence_path, raw_shape=fs.raw_shape) // fs.confidence_step
         if confidence.shape != depth.shape:
             confidence = cv2.resize(confidence, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_NEAREST)
         depth[confidence < options.min_confidence] = 0.0

@@ -75,8 +75,8 @@ class Capture:
         return Path(self.source).name if self.source else "capture"
 
 
-ReaderName = Literal["fire3d", "nerfstudio", "tum", "scannet", "replica", "stray", "seven_scenes", "open3d_log",
-                     "images", "video"]
+ReaderName = Literal["fire3d", "nerfstudio", "tum", "scannet", "replica", "stray", "record3d", "polycam",
+                     "scanner3d", "seven_scenes", "open3d_log", "images", "video"]
 """The capture readers, in detection order (``backend.capture.readers``)."""
 
 
@@ -101,6 +101,7 @@ class CaptureConfig:
     min_frames: int = bounded(1, 1)
     """Refuse captures with fewer frames than this after frame selection."""
     min_confidence: int = bounded(2, 0, 2)
-    """Depth pixels whose confidence (Stray/ARKit: 0 low, 1 medium, 2 high) is below this are dropped."""
+    """Depth pixels whose LiDAR confidence (ARKit levels: 0 low, 1 medium, 2 high; Stray, Record3D, Polycam,
+    3D Scanner App) is below this are dropped."""
     level: bool = True
     """Level a capture whose up direction is unknown (floor plane, else the mean camera up)."""
