@@ -39,6 +39,8 @@ KINDS = {
         "instances.npz", "topdown.png", "capture_check.json", "capture_check.png"}), "scene folder"),
     "capture": OutputKind("capture.json", frozenset({
         "capture.json", "rgb", "depth", "gt", "capture_check.json", "capture_check.png"}), "capture folder"),
+    "check": OutputKind("capture_check.json", frozenset({"capture_check.json", "capture_check.png"}),
+                        "capture check folder"),
 }
 """Output kinds by name. A stage that writes a new top-level file adds its name here."""
 

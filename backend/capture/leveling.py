@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from backend.capture.observations import fuse_point_cloud
-from backend.capture.types import Capture, Frame
+from backend.capture.types import Capture
 
 
 @dataclass
@@ -136,10 +136,7 @@ def level_capture(capture: Capture, options: LevelingOptions | None = None) -> C
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
-    frames = [
-        Frame(rgb=f.rgb, depth=f.depth, K=f.K, T_world_cam=T @ f.T_world_cam, name=f.name, timestamp=f.timestamp)
-        for f in capture.frames
-    ]
+    frames = [replace(f, T_world_cam=T @ f.T_world_cam) for f in capture.frames]
     previous_R = np.asarray(capture.leveling_rotation, dtype=np.float64)
     previous_t = np.asarray(capture.leveling_translation, dtype=np.float64)
     return replace(capture, frames=frames, up=np.array([0.0, 0.0, 1.0]), leveling_rotation=R @ previous_R,

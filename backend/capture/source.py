@@ -104,13 +104,12 @@ def _resize(frame: Frame, size: tuple[int, int] | int) -> Frame:
         return frame
     sx, sy = w / frame.width, h / frame.height
     rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
-    depth = None
-    if frame.depth is not None:
-        # Nearest keeps depth edges sharp: no blended foreground/background "flying pixels".
-        depth = cv2.resize(frame.depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    # Nearest keeps depth edges sharp: no blended foreground/background "flying pixels".
+    depth, confidence = (None if a is None else cv2.resize(a, (w, h), interpolation=cv2.INTER_NEAREST)
+                         for a in (frame.depth, frame.confidence))
     K = None if frame.K is None else scale_intrinsics(frame.K, sx, sy)
     return Frame(rgb=rgb, depth=depth, K=K, T_world_cam=frame.T_world_cam, name=frame.name,
-                 timestamp=frame.timestamp)
+                 timestamp=frame.timestamp, confidence=confidence)
 
 
 THUMB_WIDTH = 160
@@ -158,7 +157,9 @@ def _keyframe_sources(source: CaptureSource, options: CaptureConfig) -> list[Fra
     return [candidates[i] for i in select_keyframes(thumbs, options.max_frames or None)]
 
 
-def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, options: CaptureConfig) -> np.ndarray:
+def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float,
+                options: CaptureConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """Metric depth with the configured range and confidence applied, and the confidence levels if any."""
     depth = image_io.read_depth(fs.depth_path, scale, invalid_value=fs.depth_invalid_value, raw_shape=fs.raw_shape)
     if depth.shape != rgb_shape and not fs.resize_rgb_to_depth:
         raise Fire3DError(
@@ -166,6 +167,7 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, optio
             f"{fs.rgb_path} is {rgb_shape[1]}x{rgb_shape[0]}: depth and colour must be "
             "registered at the same size (re-export aligned depth)."
         )
+    confidence = None
     if fs.confidence_path is not None:
         confidence = image_io.read_confidence(fs.confidence_path, raw_shape=fs.raw_shape) // fs.confidence_step
         if confidence.shape != depth.shape:
@@ -175,7 +177,7 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float, optio
         depth[depth < options.depth_min] = 0.0
     if options.depth_max is not None:
         depth[depth > options.depth_max] = 0.0
-    return depth
+    return depth, confidence
 
 
 def load(source: CaptureSource, options: CaptureConfig) -> Capture:
@@ -201,9 +203,10 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
     for fs in chosen:
         rgb = videos[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None else image_io.read_rgb(fs.rgb_path)
         K = None if fs.K is None else np.asarray(fs.K, dtype=np.float64)
-        depth = None
+        depth = confidence = None
         if fs.depth_path is not None:
-            depth = _load_depth(fs, rgb.shape[:2], options.depth_scale or fs.depth_scale or depth_scale, options)
+            scale = options.depth_scale or fs.depth_scale or depth_scale
+            depth, confidence = _load_depth(fs, rgb.shape[:2], scale, options)
             if depth.shape != rgb.shape[:2]:  # only when fs.resize_rgb_to_depth (checked on loading)
                 h, w = depth.shape
                 sx, sy = w / rgb.shape[1], h / rgb.shape[0]
@@ -212,7 +215,7 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
                 rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
         frame = Frame(rgb=rgb, depth=depth, K=K,
                       T_world_cam=None if fs.T_world_cam is None else np.asarray(fs.T_world_cam, np.float64),
-                      name=fs.name, timestamp=fs.timestamp)
+                      name=fs.name, timestamp=fs.timestamp, confidence=confidence)
         if options.resize is not None:
             frame = _resize(frame, options.resize)
         frames.append(frame)

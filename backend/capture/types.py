@@ -29,6 +29,9 @@ class Frame:
     """Where the frame came from (its colour file), for messages."""
     timestamp: float | None = None
     """Seconds, when the source format has them."""
+    confidence: np.ndarray | None = None
+    """(H, W) uint8 LiDAR confidence level (0 low, 1 medium, 2 high) where the source records one; the
+    capture check reports it (depth below ``min_confidence`` is already dropped)."""
 
     @property
     def width(self) -> int:
