@@ -57,6 +57,8 @@ class MeshData:
     material_indices: np.ndarray
     """(F,) int32 into ``materials``"""
     materials: list[Material] = field(default_factory=list)
+    observed: np.ndarray | None = None
+    """(V,) float32 from the custom attribute ``_OBSERVED`` (1 seen by a camera, 0 completed), or None"""
 
 
 def _chunks(path: Path, blob: bytes) -> tuple[dict, bytes]:
@@ -180,7 +182,7 @@ def read_glb(path: str | Path) -> MeshData:
     if not placed:
         raise GLBError(f"{path} contains no mesh")
 
-    vertices, triangles, uvs, normals, mat_ids = [], [], [], [], []
+    vertices, triangles, uvs, normals, mat_ids, observed = [], [], [], [], [], []
     materials: list[Material] = []
     material_slot: dict = {}
     base = 0
@@ -205,6 +207,7 @@ def read_glb(path: str | Path) -> MeshData:
                 normals.append(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12))
             else:
                 normals.append(None)
+            observed.append(reader.accessor(attrs["_OBSERVED"]).reshape(-1) if "_OBSERVED" in attrs else None)
             key = prim.get("material")
             if key not in material_slot:
                 material_slot[key] = len(materials)
@@ -219,4 +222,5 @@ def read_glb(path: str | Path) -> MeshData:
         normals=None if any(n is None for n in normals) else np.concatenate(normals).astype(np.float32),
         material_indices=np.concatenate(mat_ids),
         materials=materials,
+        observed=None if any(o is None for o in observed) else np.concatenate(observed).astype(np.float32),
     )

@@ -17,6 +17,9 @@ from mathutils import Matrix
 from . import camera_path, glb, materials, physics
 from .scene_format import CameraPath, SceneManifest, SceneObject, read_scene
 
+OBSERVED_ATTRIBUTE = "fire3d_observed"
+"""Colour attribute of every imported mesh whose GLB carries ``_OBSERVED``: white seen, black completed."""
+
 
 def build_mesh(name: str, data: glb.MeshData) -> bpy.types.Mesh:
     """A Blender mesh from triangles through ``foreach_set`` (no per-vertex Python)."""
@@ -36,6 +39,12 @@ def build_mesh(name: str, data: glb.MeshData) -> bpy.types.Mesh:
         mesh.uv_layers.new(name="UVMap").data.foreach_set("uv", uv.ravel())
     mesh.update(calc_edges=True)
     mesh.validate(clean_customdata=False)
+    if data.observed is not None and len(mesh.vertices) == n_vertices:
+        # Seen (white) vs completed (black), for the viewport's Attribute colour mode.
+        grey = np.repeat(np.clip(data.observed, 0.0, 1.0)[:, None], 4, axis=1)
+        grey[:, 3] = 1.0
+        mesh.color_attributes.new(OBSERVED_ATTRIBUTE, "FLOAT_COLOR", "POINT").data.foreach_set(
+            "color", grey.astype(np.float32).ravel())
     if data.normals is not None and len(mesh.vertices) == n_vertices:
         mesh.normals_split_custom_set_from_vertices(data.normals)
     else:
@@ -92,6 +101,8 @@ class SceneImport:
         obj["fire3d_id"] = entry.id
         obj["fire3d_kind"] = entry.kind
         obj["fire3d_confidence"] = entry.confidence
+        if entry.observed_share is not None:
+            obj["fire3d_observed_share"] = entry.observed_share
         obj["fire3d_job"] = self.source_job
         if entry.obb:
             obj["fire3d_obb_center"] = [float(v) for v in entry.obb.get("center", ())]

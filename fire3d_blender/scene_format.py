@@ -45,6 +45,8 @@ class SceneObject:
     obb: dict | None
     confidence: float
     physics: Physics
+    observed_share: float | None = None
+    """Share (0–1) of the surface a camera saw; absent in scenes written before it existed."""
 
     def mesh_path(self, folder: Path) -> Path:
         return Path(folder) / self.mesh
@@ -143,6 +145,8 @@ def parse_object(entry: dict, where: str) -> SceneObject:
         obb=entry.get("obb"),
         confidence=_number(entry.get("confidence", 1.0), "confidence", where),
         physics=physics,
+        observed_share=(_number(entry["observed_share"], "observed_share", where)
+                        if entry.get("observed_share") is not None else None),
     )
 
 

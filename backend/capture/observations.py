@@ -305,9 +305,11 @@ class DepthMargin:
     """Metres of tolerance at any depth."""
     per_m2: float = 0.005
     """Extra tolerance per square metre of depth (structured-light/ToF noise grows with z²)."""
+    per_m: float = 0.0
+    """Extra tolerance per metre of depth (the baking tolerance's form, MeshingConfig.depth_tolerance_rel)."""
 
     def at(self, depth: np.ndarray) -> np.ndarray:
-        return self.base + self.per_m2 * depth * depth
+        return self.base + self.per_m * depth + self.per_m2 * depth * depth
 
 
 def _classify_planar(frame: Frame, xyz: tuple[np.ndarray, np.ndarray, np.ndarray], margin: DepthMargin) -> np.ndarray:

@@ -41,6 +41,30 @@ def surface_metrics(pred: trimesh.Trimesh, gt: trimesh.Trimesh, n_samples: int =
                           normal_consistency=float(nc))
 
 
+def split_chamfer(pred: trimesh.Trimesh, observed: np.ndarray, gt: trimesh.Trimesh, n_samples: int = 20000,
+                  seed: int = 0) -> tuple[float, float]:
+    """Chamfer (cm) of the observed and of the completed (guessed) part of ``pred``.
+
+    ``observed`` is ``pred``'s per-vertex flag (the GLB's ``_OBSERVED``); a surface sample belongs to the
+    observed part when its face's corners are mostly observed. Each ground-truth sample goes with the
+    part of its nearest predicted sample, so both directions of each Chamfer stay within one part. NaN
+    for a part with no samples.
+    """
+    points, face = trimesh.sample.sample_surface(pred, n_samples, seed=seed)
+    seen = np.asarray(observed, np.float64)[np.asarray(pred.faces)[face]].mean(axis=1) >= 0.5
+    g, _ = _samples(gt, n_samples, seed + 1)
+    d_pred, _ = cKDTree(g).query(points, workers=-1)
+    d_gt, nearest = cKDTree(points).query(g, workers=-1)
+    out = []
+    for part in (seen, ~seen):
+        gt_part = part[nearest]
+        if not part.any() or not gt_part.any():
+            out.append(float("nan"))
+            continue
+        out.append(float(50.0 * (d_pred[part].mean() + d_gt[gt_part].mean())))
+    return out[0], out[1]
+
+
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     """PSNR in dB of two uint8 colour arrays of the same shape."""
     mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)

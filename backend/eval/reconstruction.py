@@ -1,7 +1,8 @@
 """``python -m backend eval reconstruction``: complete textured objects against ground truth.
 
-Per matched object: Chamfer distance (cm, mean of both directions), F1 at 2 and 5 cm, normal
-consistency against the GT mesh, and colour PSNR of the re-rendered textured objects against
+Per matched object: Chamfer distance (cm, mean of both directions) over the whole surface and
+separately over its observed and its completed (guessed) parts (the GLB's ``_OBSERVED``), F1 at 2 and
+5 cm, normal consistency against the GT mesh, and colour PSNR of the re-rendered textured objects against
 the capture on that object's pixels. Per scene: seconds per stage (perception, shape, meshing,
 UV, baking; total and per object). ``--scaling`` reconstructs scenes of 2, 4, 8 and 16 objects
 to show how the cost grows with the object count.
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from backend.eval.mesh_metrics import SurfaceMetrics, psnr, surface_metrics
+from backend.eval.mesh_metrics import SurfaceMetrics, psnr, split_chamfer, surface_metrics
 from backend.eval.perception import benchmark_captures, parse_seeds
 from backend.geometry import transform_points
 
@@ -33,6 +34,11 @@ class ObjectResult:
     pred_id: str
     metrics: SurfaceMetrics
     watertight: bool
+    chamfer_observed_cm: float = float("nan")
+    """Chamfer of the part a camera saw."""
+    chamfer_guessed_cm: float = float("nan")
+    """Chamfer of the completed part."""
+    observed_share: float = float("nan")
 
 
 @dataclass
@@ -121,8 +127,13 @@ def evaluate_scene(capture_dir: Path, scene_dir: Path) -> SceneResult:
     for p, g in matches:
         local, world, tm = loaded[p]
         gt_obj = gt.objects[g]
-        results.append(ObjectResult(gt_obj.id, preds[p].id, surface_metrics(world, gt_obj.load_mesh()),
-                                    bool(local.is_watertight)))
+        gt_mesh = gt_obj.load_mesh()
+        result = ObjectResult(gt_obj.id, preds[p].id, surface_metrics(world, gt_mesh), bool(local.is_watertight))
+        if tm.observed is not None:
+            as_written = trimesh.Trimesh(transform_points(preds[p].pose, tm.vertices), tm.faces, process=False)
+            result.chamfer_observed_cm, result.chamfer_guessed_cm = split_chamfer(as_written, tm.observed, gt_mesh)
+            result.observed_share = preds[p].observed_share if preds[p].observed_share is not None else float("nan")
+        results.append(result)
         pairs.append((tm, preds[p].pose, gt_obj.instance_value))
     capture = read_capture(capture_dir, CaptureConfig(max_frames=manifest.capture.get("frames")))
     return SceneResult(name=capture_dir.name, objects=results, n_gt=len(gt.objects),
@@ -141,6 +152,9 @@ def summarise(results: list[SceneResult]) -> dict[str, float]:
         "objects matched": float(len(objs)),
         "objects in GT": float(sum(r.n_gt for r in results)),
         "chamfer_cm": mean([o.metrics.chamfer_cm for o in objs]),
+        "chamfer_observed_cm": mean([o.chamfer_observed_cm for o in objs]),
+        "chamfer_guessed_cm": mean([o.chamfer_guessed_cm for o in objs]),
+        "observed_share": mean([o.observed_share for o in objs]),
         "F1@2cm": mean([o.metrics.f1_2cm for o in objs]),
         "F1@5cm": mean([o.metrics.f1_5cm for o in objs]),
         "normal_consistency": mean([o.metrics.normal_consistency for o in objs]),

@@ -50,6 +50,8 @@ class TexturedMesh:
     normals: np.ndarray | None = None
     """(V, 3) unit normals, +Z up; None: area-weighted from the faces. Meshes whose vertices are
     split along UV seams pass the normals of the closed surface, so shading stays smooth there."""
+    observed: np.ndarray | None = None
+    """(V,) float32 in [0, 1], stored as the custom attribute ``_OBSERVED``: 1 seen by a camera, 0 completed."""
 
     def base_color_at(self, face_ids: np.ndarray, barycentric: np.ndarray) -> np.ndarray:
         """(N, 3) uint8 base-colour texels at surface points given as faces and the (u, v) weights of
@@ -160,6 +162,11 @@ class _GltfBuilder:
             "NORMAL": self._accessor(normals, _FLOAT, "VEC3", _ARRAY_BUFFER),
             "TEXCOORD_0": self._accessor(uvs, _FLOAT, "VEC2", _ARRAY_BUFFER),
         }
+        if mesh.observed is not None:
+            observed = np.asarray(mesh.observed, np.float32).reshape(-1, 1)
+            if len(observed) != len(vertices):
+                raise ValueError(f"mesh {mesh.name!r} has {len(observed)} observed flags for {len(vertices)} vertices")
+            attributes["_OBSERVED"] = self._accessor(observed, _FLOAT, "SCALAR", _ARRAY_BUFFER)
         indices = self._accessor(faces.reshape(-1), _UINT32, "SCALAR", _ELEMENT_ARRAY_BUFFER)
         self.doc["materials"].append({
             "name": mesh.name,
@@ -291,6 +298,8 @@ def read_glb(path: str | os.PathLike) -> list[TexturedMesh]:
             base_color=_read_texture(doc, blob, material.get("baseColorTexture"), path),
             metallic_roughness=_read_texture(doc, blob, material.get("metallicRoughnessTexture"), path),
             normals=_read_normals(doc, blob, attributes),
+            observed=(_read_accessor(doc, blob, attributes["_OBSERVED"]).reshape(-1).astype(np.float32)
+                      if "_OBSERVED" in attributes else None),
         ))
     if not meshes:
         raise Fire3DError(f"{path} contains no mesh: re-export the scene.")

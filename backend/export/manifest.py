@@ -67,19 +67,25 @@ class SceneObject:
     physics: Physics
     settle_offset_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     """World translation the settle pass applied to the reconstructed pose (extra key)."""
+    observed_share: float | None = None
+    """Share (0–1) of the surface a camera saw; the rest was completed (optional key)."""
 
     def to_json(self) -> dict:
-        return {"id": self.id, "kind": self.kind, "name": self.name, "mesh": self.mesh,
-                "pose": np.asarray(self.pose, dtype=np.float64).tolist(), "obb": self.obb.to_json(),
-                "confidence": float(self.confidence), "physics": self.physics.to_json(),
-                "settle_offset_m": np.asarray(self.settle_offset_m, dtype=np.float64).tolist()}
+        out = {"id": self.id, "kind": self.kind, "name": self.name, "mesh": self.mesh,
+               "pose": np.asarray(self.pose, dtype=np.float64).tolist(), "obb": self.obb.to_json(),
+               "confidence": float(self.confidence), "physics": self.physics.to_json(),
+               "settle_offset_m": np.asarray(self.settle_offset_m, dtype=np.float64).tolist()}
+        if self.observed_share is not None:
+            out["observed_share"] = float(self.observed_share)
+        return out
 
     @classmethod
     def from_json(cls, d: dict) -> "SceneObject":
         return cls(id=str(d["id"]), kind=str(d["kind"]), name=str(d["name"]), mesh=str(d["mesh"]),
                    pose=np.asarray(d["pose"], dtype=np.float64), obb=OBB.from_json(d["obb"]),
                    confidence=float(d["confidence"]), physics=Physics.from_json(d["physics"]),
-                   settle_offset_m=np.asarray(d.get("settle_offset_m", [0.0, 0.0, 0.0]), dtype=np.float64))
+                   settle_offset_m=np.asarray(d.get("settle_offset_m", [0.0, 0.0, 0.0]), dtype=np.float64),
+                   observed_share=float(d["observed_share"]) if d.get("observed_share") is not None else None)
 
 
 @dataclass

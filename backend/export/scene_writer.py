@@ -27,6 +27,7 @@ from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, rea
 from backend.export.physics import background_physics, object_physics
 from backend.export.settle import settle_offsets
 from backend.geometry import OBB, is_rigid
+from backend.meshing.observed import observed_share
 from backend.meshing.types import ObjectAsset
 
 _SAFE_ID = re.compile(r"^[A-Za-z0-9_\-]+$")
@@ -109,13 +110,15 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         name = _display_name(asset)
         mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
         mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
-                            asset.metallic_roughness, asset.normals)
+                            asset.metallic_roughness, asset.normals, observed=asset.observed)
         write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(asset.vertices, asset.faces, asset.obb.extents, physics))
         entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
                             obb=OBB(asset.obb.center + offset, asset.obb.rotation, asset.obb.extents),
-                            confidence=float(asset.confidence), physics=body, settle_offset_m=offset)
+                            confidence=float(asset.confidence), physics=body, settle_offset_m=offset,
+                            observed_share=None if asset.observed is None else round(
+                                observed_share(asset.vertices, asset.faces, asset.observed), 4))
         entries.append(entry)
         meshes.append(mesh)
         if job is not None:

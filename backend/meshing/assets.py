@@ -15,6 +15,7 @@ from backend.capture.types import Capture
 from backend.errors import Fire3DError
 from backend.geometry import OBB, vertex_normals
 from backend.meshing.config import MeshingConfig
+from backend.meshing.observed import observed_vertices
 from backend.meshing.types import ObjectAsset
 from backend.meshing.uv import box_charts, xatlas_charts
 from backend.reconstruction.room import RoomShell
@@ -180,4 +181,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
                     obb=m.obb, normals=m.normals, confidence=m.confidence, name=m.name)
         for m, tex in zip(items, textures)
     ]
+    observed = observed_vertices(capture, [a.vertices for a in assets], [a.normals for a in assets],
+                                 [a.pose for a in assets], cfg)
+    for asset, seen in zip(assets, observed):
+        asset.observed = seen
     return assets, timings

@@ -31,4 +31,7 @@ class ObjectAsset:
     """(V, 3) float32 unit normals of the closed surface (smooth across UV seams); None: from faces."""
     confidence: float = 1.0
     name: str = ""
+    observed: np.ndarray | None = None
+    """(V,) float32: 1 where a camera saw the surface within the depth tolerance, 0 where it was completed
+    (backend.meshing.observed); exported as the GLB attribute ``_OBSERVED``."""
     extras: dict = field(default_factory=dict)

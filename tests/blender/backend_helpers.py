@@ -162,6 +162,7 @@ def make_exported_scene(out: Path, n_objects: int, texture: int) -> int:
         assets.append(asset_from_mesh(_object_mesh(kind, extents), pose, f"obj_{i:03d}",
                                       color=tuple(int(c) for c in rng.integers(40, 220, 3)), texture_size=texture,
                                       confidence=float(rng.uniform(0.6, 1.0))))
+        assets[-1].observed = (assets[-1].vertices[:, 2] > extents[2] / 2).astype(np.float32)  # "seen" top half
     from backend.geometry import look_at
 
     # A video's camera circling the room, every 10th frame of it (what scene.json's "cameras" records).
