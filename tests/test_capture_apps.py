@@ -271,3 +271,30 @@ def test_scanner3d_missing_pose_key_names_the_file(tmp_path, recording):
     (root / "frame_00002.json").write_text(json.dumps(frame))
     with pytest.raises(Fire3DError, match="frame_00002.json 'cameraPoseARFrame'"):
         read(root)
+
+
+@pytest.mark.parametrize("app,text_file", [("record3d_exr", "metadata.json"),
+                                           ("polycam", "keyframes/corrected_cameras/638476835.json"),
+                                           ("scanner3d", "frame_00001.json")])
+def test_fuzz_app_text_files(tmp_path, recording, app, text_file):
+    """Damaged metadata gives a Fire3DError naming a file or a valid capture, never another exception."""
+    write, name, *_ = APPS[app]
+    path = write(tmp_path / name, recording)
+    target = path / text_file
+    original = target.read_text()
+    rng = np.random.default_rng(len(text_file))
+    refused = 0
+    for trial in range(12):
+        chars = list(original)
+        if trial % 2:
+            chars = chars[: int(rng.integers(1, len(chars)))]  # truncated
+        else:
+            for pos in rng.integers(0, len(chars), 3):
+                chars[pos] = "x[}\"-0."[int(rng.integers(7))]
+        target.write_text("".join(chars))
+        try:
+            read(path)
+        except Fire3DError as exc:
+            refused += 1
+            assert str(path) in str(exc) or name in str(exc)
+    assert refused >= 6
