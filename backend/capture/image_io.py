@@ -5,15 +5,13 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from backend.errors import Fire3DError  # noqa: E402
+from backend.errors import Fire3DError
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
-RAW_SUFFIXES = (".depth", ".conf")
-"""Record3D's per-frame buffers: LZFSE-compressed row-major float32 depth (metres) / uint8 confidence."""
 
 
 @dataclass(frozen=True)

@@ -102,15 +102,15 @@ def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     else:
         meta_path = path / ("metadata.json" if exr else "metadata")
         metadata, where = read_json(meta_path, "Record3D metadata"), str(meta_path)
-        names = [str(p.relative_to(path)) for p in (path / ("rgb" if exr else "rgbd")).iterdir()]
+        names = [] if exr else [str(p.relative_to(path)) for p in (path / "rgbd").iterdir()]
 
-    w, h = _size(metadata, "w", "h", where)
+    _size(metadata, "w", "h", where)  # the colour size K describes; the loader checks K against the images
     dw, dh = _size(metadata, "dw", "dh", where)
     K = matrix(metadata.get("K"), (9,), f"{where} 'K'").reshape(3, 3).T  # stored column-major
     poses = _poses(metadata, where)
 
     if exr:
-        numbers = [int(p.stem) for p in numbered_files(path / "rgb", "*.jpg") if p.stem.isdigit()]
+        numbers = _frame_numbers([p.name for p in numbered_files(path / "rgb", "*.jpg")], path / "rgb", ".jpg")
         conf_dir = next((path / d for d in ("conf", "confidence") if (path / d).is_dir()), None)
 
         def files(i):
