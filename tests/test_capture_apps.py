@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -211,6 +212,9 @@ def test_app_export_round_trips_at_depth_resolution(tmp_path, recording, app):
         assert np.abs(frame.rgb.astype(int) - expected).mean() < 4
     agreement = neighbour_agreement(capture)
     assert max(agreement) < 0.02, agreement
+    # The measure has teeth: keeping ARKit's camera axes (no flip to OpenCV) tears the frames apart.
+    unflipped = replace(capture, frames=[replace(f, T_world_cam=f.T_world_cam @ GL_TO_CV) for f in capture.frames])
+    assert min(neighbour_agreement(unflipped)) > 0.1
     points, _, _ = backproject(capture.frames[0])
     on_surface = recording.room.distance(points @ world_from_arkit[:3, :3].T)
     assert np.percentile(on_surface, 99) < 0.01  # every wall lands where it is: no sliding
