@@ -72,7 +72,7 @@ def test_rgb_only_frames_without_texture_are_reported(good):
     blank = Capture(frames=[type(f)(rgb=np.full_like(f.rgb, 128), name=f.name) for f in good.frames[:4]])
     check = check_capture(blank)
     assert check.rgb_only
-    assert [f.code for f in check.findings] == ["blurred", "few_features"]
+    assert [f.code for f in check.findings] == ["blurred", "few_features", "rgb_only"]
 
 
 def test_cli_check_writes_report_and_picture(tmp_path, bad, repo_root):

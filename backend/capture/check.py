@@ -227,13 +227,13 @@ def _top_down(capture: Capture) -> TopDownMap | None:
     if len(points) < 10:
         return None
     floor = float(np.percentile(points[:, 2], 1))
-    origin = points[:, :2].min(0) - FLOOR_CELL_M
-    size = np.ceil((points[:, :2].max(0) + FLOOR_CELL_M - origin) / FLOOR_CELL_M).astype(int) + 1
-    cells = np.floor((points[:, :2] - origin) / FLOOR_CELL_M).astype(np.int32)
     # The room is what was seen plus where the camera stood; the floor under the camera counts.
     centres = np.stack([f.T_world_cam[:2, 3] for f in capture.frames])
-    centre_cells = np.clip(np.floor((centres - origin) / FLOOR_CELL_M), 0, size - 1).astype(np.int32)
-    outline = np.concatenate([cells, centre_cells])
+    extent = np.concatenate([points[:, :2], centres])
+    origin = extent.min(0) - FLOOR_CELL_M
+    size = np.ceil((extent.max(0) + FLOOR_CELL_M - origin) / FLOOR_CELL_M).astype(int) + 1
+    cells = np.floor((points[:, :2] - origin) / FLOOR_CELL_M).astype(np.int32)
+    outline = np.concatenate([cells, np.floor((centres - origin) / FLOOR_CELL_M).astype(np.int32)])
     footprint = np.zeros((size[1], size[0]), np.uint8)
     cv2.fillConvexPoly(footprint, cv2.convexHull(outline.reshape(-1, 1, 2)), 1)
     seen = np.zeros_like(footprint, dtype=bool)
@@ -269,6 +269,13 @@ def check_capture(capture: Capture) -> CaptureCheck:
     rgb_only = not (capture.has_depth and capture.has_poses)
     check = CaptureCheck(source=capture.source, format=capture.source_format, frames=frames,
                          findings=_per_frame_findings(frames, rgb_only), rgb_only=rgb_only)
+    if rgb_only:
+        check.findings.append(Finding(
+            "rgb_only", "problem",
+            "This capture has no depth or no camera poses, and estimating them from colour alone is not "
+            "available yet, so it cannot be reconstructed.",
+            "Record with a LiDAR app (Record3D, Polycam, 3D Scanner App or Stray Scanner) or give a posed RGB-D "
+            "format."))
     if not capture.has_poses or len(capture.frames) < 2:
         return check
     travel, turn, median_depth = _motion(capture)
