@@ -133,9 +133,6 @@ class TopDownMap:
     seen: np.ndarray
     """(H, W) bool: some floor or furniture point was observed in the cell."""
 
-    def cell(self, xy: np.ndarray) -> np.ndarray:
-        return np.floor((np.asarray(xy)[..., :2] - self.origin) / FLOOR_CELL_M).astype(int)
-
 
 # ---------------------------------------------------------------------------------------------- per frame
 

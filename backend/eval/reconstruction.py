@@ -39,6 +39,7 @@ class ObjectResult:
     chamfer_guessed_cm: float = float("nan")
     """Chamfer of the completed part."""
     observed_share: float = float("nan")
+    """scene.json's ``observed_share`` of the object."""
 
 
 @dataclass

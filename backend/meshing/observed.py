@@ -1,10 +1,10 @@
 """Seen vs guessed: which parts of each finished mesh a camera actually observed.
 
-A vertex is *observed* when some frame has it in view, facing the camera (not at a grazing angle), within
-the baking depth tolerance (``MeshingConfig.depth_tolerance`` + ``depth_tolerance_rel`` × depth) of the
-depth that frame measured there; everything else was completed (guessed). The result travels as the GLB vertex attribute
-``_OBSERVED`` and the object's ``observed_share`` in scene.json (DESIGN.md), so artists and robots can
-tell measured surface from invented surface.
+A vertex is *observed* when some frame has it in view, facing the camera (not at a grazing angle),
+within the baking depth tolerance (``MeshingConfig.depth_tolerance`` + ``depth_tolerance_rel`` × depth)
+of the depth that frame measured there; everything else was completed (guessed). The result travels as
+the GLB vertex attribute ``_OBSERVED`` and the object's ``observed_share`` in scene.json (DESIGN.md), so
+artists and robots can tell measured surface from invented surface.
 """
 
 import numpy as np
