@@ -115,6 +115,16 @@ def write_record3d_exr(root: Path, rec: Recording) -> Path:
     return root
 
 
+def write_record3d_exr_flat(root: Path, rec: Recording) -> Path:
+    """The EXR export with frames side by side next to metadata.json."""
+    write_record3d_exr(root, rec)
+    for sub in ("rgb", "depth"):
+        for p in (root / sub).iterdir():
+            p.rename(root / p.name)
+        (root / sub).rmdir()
+    return root
+
+
 def write_polycam(root: Path, rec: Recording) -> Path:
     k = root / "keyframes"
     T = rec.arkit_poses()
@@ -157,6 +167,7 @@ APPS = {
     "r3d": (write_r3d, "room.r3d", "record3d", False, True),
     "r3d_unzipped": (write_r3d_unzipped, "room_r3d", "record3d", False, True),
     "record3d_exr": (write_record3d_exr, "room_exr", "record3d", False, False),
+    "record3d_exr_flat": (write_record3d_exr_flat, "room_exr_flat", "record3d", False, False),
     "polycam": (write_polycam, "polycam_raw", "polycam", True, True),
     "scanner3d": (write_scanner3d, "scanner_all_data", "scanner3d", True, True),
 }

@@ -6,7 +6,8 @@
   ``.depth`` needs the ``lzfse`` package.
 - the same, unzipped: a folder with ``metadata`` and ``rgbd/``;
 - "EXR + JPG": a folder with ``metadata.json``, ``rgb/<i>.jpg`` and ``depth/<i>.exr`` (float32 metres
-  in the red channel), plus ``conf/<i>.png`` where the app wrote confidence.
+  in the red channel), plus ``conf/<i>.png`` where the app wrote confidence; ``<i>.jpg`` and ``<i>.exr``
+  side by side next to ``metadata.json`` are read too.
 
 ``metadata`` gives ``w``, ``h`` (colour size), ``dw``, ``dh`` (depth size), ``K`` (the colour image's
 3x3 intrinsics stored column-major, as Apple's simd matrices are) and ``poses``: one
@@ -31,8 +32,15 @@ from backend.errors import Fire3DError
 NAME = "record3d"
 
 
-def _is_exr_export(path: Path) -> bool:
-    return (path / "metadata.json").is_file() and (path / "rgb").is_dir() and (path / "depth").is_dir()
+def _exr_folders(path: Path) -> tuple[Path, Path] | None:
+    """(colour folder, depth folder) of an EXR + JPG export, or None when ``path`` is not one."""
+    if not (path / "metadata.json").is_file():
+        return None
+    if (path / "rgb").is_dir() and (path / "depth").is_dir():
+        return path / "rgb", path / "depth"
+    if next(path.glob("*.exr"), None) is not None:
+        return path, path
+    return None
 
 
 def _is_unzipped_r3d(path: Path) -> bool:
@@ -42,7 +50,7 @@ def _is_unzipped_r3d(path: Path) -> bool:
 def detect(path: Path) -> bool:
     if path.is_file():
         return path.suffix.lower() == ".r3d"
-    return path.is_dir() and (_is_unzipped_r3d(path) or _is_exr_export(path))
+    return path.is_dir() and (_is_unzipped_r3d(path) or _exr_folders(path) is not None)
 
 
 def _archive_metadata(path: Path) -> tuple[dict, list[str]]:
@@ -90,7 +98,7 @@ def _frame_numbers(names: list[str], where: str, suffix: str) -> list[int]:
 
 
 def parse(path: Path, options: CaptureConfig) -> CaptureSource:
-    exr = path.is_dir() and _is_exr_export(path)
+    exr = _exr_folders(path) if path.is_dir() else None
     if path.is_file():
         try:
             import lzfse  # noqa: F401  (decoded later, per frame; refuse now rather than after reading)
@@ -110,11 +118,12 @@ def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     poses = _poses(metadata, where)
 
     if exr:
-        numbers = _frame_numbers([p.name for p in numbered_files(path / "rgb", "*.jpg")], path / "rgb", ".jpg")
+        rgb_dir, depth_dir = exr
+        numbers = _frame_numbers([p.name for p in numbered_files(rgb_dir, "*.jpg")], rgb_dir, ".jpg")
         conf_dir = next((path / d for d in ("conf", "confidence") if (path / d).is_dir()), None)
 
         def files(i):
-            return (path / "rgb" / f"{i}.jpg", path / "depth" / f"{i}.exr",
+            return (rgb_dir / f"{i}.jpg", depth_dir / f"{i}.exr",
                     conf_dir / f"{i}.png" if conf_dir is not None else None)
     else:
         numbers = _frame_numbers(names, path, ".jpg")
