@@ -48,10 +48,15 @@ class Job:
     """One job's progress callback, object stream and cancellation token."""
 
     def __init__(self, progress: Progress | None = None, token: CancelToken | None = None,
-                 on_object: Callable[[dict, dict], None] | None = None):
+                 on_object: Callable[[dict, dict], None] | None = None,
+                 on_check: Callable[[dict, str, bool], None] | None = None,
+                 confirm: Callable[[], None] | None = None):
         self.progress = progress
         self.token = token or CancelToken()
         self._on_object = on_object
+        self._on_check = on_check
+        self._confirm = confirm
+        """Blocks until the client says go on (returns) or cancel (raises Cancelled); None: nobody to ask."""
 
     def check(self) -> None:
         """Raise Cancelled when the job has been cancelled."""
@@ -63,6 +68,16 @@ class Job:
         if self.progress is not None:
             lo, hi = STAGE_SHARE.get(stage, (0.0, 1.0))
             self.progress(stage, lo + (hi - lo) * min(max(fraction, 0.0), 1.0), message)
+
+    def capture_checked(self, report: dict, picture: Path, ask: bool) -> None:
+        """The capture check's report (``capture_check.json``). With ``ask``, a capture with a problem
+        waits here for the client's decision before the long stages run."""
+        waiting = ask and not report.get("ok", True) and self._confirm is not None
+        if self._on_check is not None:
+            self._on_check(report, str(picture), waiting)
+        if waiting:
+            self._confirm()
+        self.token.check()
 
     def object_written(self, entry: dict, folder: Path) -> None:
         """A scene.json entry whose files are now complete under ``folder`` (absolute paths sent along)."""

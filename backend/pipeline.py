@@ -43,6 +43,15 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
         raise Fire3DError(f"{input_path} has no depth or camera poses; reconstruction needs an RGB-D capture "
                           "with poses (RGB-only pose and depth estimation is not available yet).",
                           code="bad_input")
+    capture_check = None
+    if config.capture.check != "off":
+        from backend.capture.check import check_capture, write_check
+
+        job.report("capture", 0.8, "checking the capture")
+        check = check_capture(capture)
+        write_check(capture, check, folder)
+        capture_check = {"ok": check.ok, "findings": [f.sentence() for f in check.findings]}
+        job.capture_checked(check.to_json(), Path(folder) / "capture_check.png", ask=config.capture.check == "ask")
     timings["capture"] = time.perf_counter() - start
 
     t = time.perf_counter()
@@ -74,7 +83,8 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
                              capture_info=capture_info, timings=timings, physics=config.physics,
                              settle=config.export.settle, scene_glb=config.export.scene_glb,
-                             config=to_dict(config), cameras=camera_path(capture), job=job)
+                             config=to_dict(config), cameras=camera_path(capture), capture_check=capture_check,
+                             job=job)
     job.report("export", 1.0, "done")
     return scene_json
 

@@ -2,12 +2,15 @@
 
 Reads one JSON object per line on stdin and answers one JSON object per line on stdout.
 Ops: ``reconstruct`` (id, input, output, options; optional ``overwrite``), ``cancel`` (id),
-``ping`` / ``version`` (interpreter, library versions and compute device), ``shutdown``.
+``continue`` (id: go on after a capture check that waits), ``ping`` / ``version`` (interpreter,
+library versions and compute device), ``shutdown``.
 
 A reconstruction runs in a worker thread and streams ``started`` (``partial``: the temporary
 folder the job writes into, so a client can remove it should this process die), ``progress``,
-``object`` (with ``files``: the absolute paths of the entry's GLBs, complete when the event is
-sent), then ``done`` or ``error``. The output folder follows :mod:`backend.output`: checked
+``check`` (the capture check's ``report`` and ``picture``; with ``waiting`` true the job waits for
+``continue`` or ``cancel``: options ``capture.check = "ask"`` and a problem found), ``object`` (with
+``files``: the absolute paths of the entry's GLBs, complete when the event is sent), then ``done``
+or ``error``. The output folder follows :mod:`backend.output`: checked
 before the job starts, filled in a temporary sibling, renamed into place only when complete.
 
 Every line gets an answer or is ignored with a logged reason; no input makes the server exit.
@@ -111,6 +114,8 @@ class ServerJob:
         self.overwrite = overwrite
         self.writer = writer
         self.token = CancelToken()
+        self.go_on = threading.Event()
+        """Set by ``continue`` (and by ``cancel``, which also sets the token) while a check waits."""
         self.thread = threading.Thread(target=self._run, name=f"fire3d-job-{job_id}", daemon=True)
 
     def _send(self, event: str, **fields) -> None:
@@ -139,9 +144,17 @@ class ServerJob:
         def on_object(entry: dict, files: dict) -> None:
             self._send("object", object=entry, files=files)
 
+        def on_check(report: dict, picture: str, waiting: bool) -> None:
+            self._send("check", report=report, picture=picture, waiting=waiting)
+
+        def confirm() -> None:
+            self.go_on.wait()
+            self.token.check()
+
         with output_folder(self.output, "scene", overwrite=self.overwrite, inputs=[self.input_path]) as partial:
             self._send("started", partial=str(partial), output=str(self.output))
-            reconstruct_scene(self.input_path, partial, self.config, Job(progress, self.token, on_object))
+            reconstruct_scene(self.input_path, partial, self.config,
+                              Job(progress, self.token, on_object, on_check, confirm))
             self.token.check()  # a cancel that came in during the last write still wins
         return self.output / "scene.json"
 
@@ -172,14 +185,19 @@ class Server:
                 job = self.jobs.get(job_id)
                 if job is not None and job.thread.is_alive():
                     job.token.cancel()
+                    job.go_on.set()
+            elif op == "continue":
+                job = self.jobs.get(job_id)
+                if job is not None and job.thread.is_alive():
+                    job.go_on.set()
             elif op == "shutdown":
                 self.stop_jobs()
                 self.writer.send({"id": job_id, "event": "bye"})
                 return False
             else:
                 shown = op if isinstance(op, str) and len(op) < 40 else type(op).__name__
-                self._error(job_id, "protocol", f"unknown op {shown!r}: use reconstruct, cancel, ping, version "
-                                                "or shutdown")
+                self._error(job_id, "protocol", f"unknown op {shown!r}: use reconstruct, cancel, continue, ping, "
+                                                "version or shutdown")
         except Fire3DError as exc:
             self._error(job_id, exc.code, str(exc))
         except Exception as exc:  # a bug while answering: report it, keep serving
@@ -191,6 +209,7 @@ class Server:
         """Cancel every running job and wait until each has removed its temporary folder."""
         for job in self.jobs.values():
             job.token.cancel(reason)
+            job.go_on.set()
         for job in self.jobs.values():
             job.thread.join()
 

@@ -192,6 +192,9 @@ class ReconstructionJob:
         self.partial: Path | None = None
         """The temporary folder the backend announced it writes into (``started``)."""
         self._output_existed = self.output.exists()
+        self.waiting = False
+        """The backend's capture check found a problem and waits for :meth:`go_on` or :meth:`cancel`;
+        the hang timeout does not run meanwhile (a person is deciding)."""
         self.finished = False
         self.final_event: dict | None = None
         self.stage = ""
@@ -215,7 +218,15 @@ class ReconstructionJob:
         if self.finished or self.cancelling:
             return
         self._cancel_deadline = time.monotonic() + self.cancel_grace_s
+        self.waiting = False
         self.backend.send(protocol.cancel(self.id))
+
+    def go_on(self) -> None:
+        """Let a job that waits after its capture check continue."""
+        if self.waiting and not self.finished:
+            self.waiting = False
+            self._last_event = time.monotonic()
+            self.backend.send(protocol.go_on(self.id))
 
     def poll(self) -> list[dict]:
         """The events that arrived since the last call, without blocking."""
@@ -245,7 +256,7 @@ class ReconstructionJob:
 
     def _seconds_to_deadline(self) -> float:
         now = time.monotonic()
-        deadlines = [self._last_event + self.hang_timeout_s]
+        deadlines = [self._last_event + self.hang_timeout_s] if not self.waiting else [now + 3600.0]
         if self._cancel_deadline is not None:
             deadlines.append(self._cancel_deadline)
         return max(0.0, min(deadlines) - now)
@@ -263,6 +274,8 @@ class ReconstructionJob:
             return
         if kind == "started":
             self.partial = self._announced_partial(event.get("partial"))
+        elif kind == "check":
+            self.waiting = bool(event.get("waiting"))
         elif kind == "progress":
             self.stage = str(event.get("stage", ""))
             self.fraction = float(event.get("fraction", 0.0))
@@ -287,7 +300,7 @@ class ReconstructionJob:
         if self._cancel_deadline is not None and now >= self._cancel_deadline:
             self.backend.kill()
             self._finish(events, "cancelled", "cancelled by the user (the backend was stopped)")
-        elif now - self._last_event >= self.hang_timeout_s:
+        elif not self.waiting and now - self._last_event >= self.hang_timeout_s:
             self.backend.kill()
             message = f"the FIRE3D backend did not answer for {self.hang_timeout_s:.0f} s"
             if self.stage:

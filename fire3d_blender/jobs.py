@@ -88,6 +88,13 @@ class SceneJob:
         _active = self
         props = self.scene.fire3d
         props.running, props.stage, props.progress, props.error = True, "starting", 0.0, ""
+        props.check_findings, props.check_waiting = "", False
+
+    def go_on(self) -> None:
+        """Continue a job that waits after its capture check."""
+        if self.client is not None:
+            self.client.go_on()
+            self.scene.fire3d.check_waiting = False
 
     def movie_clip(self) -> bpy.types.MovieClip | None:
         """The loaded Movie Clip this job reconstructs, if the clip is one."""
@@ -130,7 +137,17 @@ class SceneJob:
     def _handle(self, event: dict) -> None:
         kind = event["event"]
         props = self.scene.fire3d
-        if kind == "progress":
+        if kind == "check":
+            report = event.get("report") or {}
+            props.check_findings = "\n".join(
+                f"{f.get('severity', '')}: {f.get('message', '')} {f.get('advice', '')}".strip()
+                for f in report.get("findings", []) if isinstance(f, dict))
+            props.check_waiting = bool(event.get("waiting"))
+            if props.check_waiting:
+                props.stage = "capture check: waiting for Go on or Cancel"
+                if bpy.app.background:  # nobody to ask: the findings stay in the scene and in scene.json
+                    self.go_on()
+        elif kind == "progress":
             props.stage = f"{event.get('stage', '')}: {event.get('message', '')}".strip(": ")
             props.progress = min(max(float(event.get("fraction", 0.0)), 0.0), 1.0)
         elif kind == "object" and not self.client.cancelling:
@@ -163,6 +180,6 @@ class SceneJob:
         self.finished = True
         self.error_code, self.error = code, message
         props = self.scene.fire3d
-        props.running, props.progress = False, 0.0
+        props.running, props.progress, props.check_waiting = False, 0.0, False
         props.stage = "cancelled" if code == "cancelled" else "failed"
         props.error = "" if code == "cancelled" else message

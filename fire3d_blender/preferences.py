@@ -114,6 +114,8 @@ class Settings:
         return config_schema.changed_options({
             "engine": self.engine, "device": self.device, "checkpoint": self.checkpoint_dir or None,
             "meshing.texture_size": self.texture_size, "meshing.max_faces": self.max_faces,
+            # An artist at the panel is asked before a flawed capture's long stages run; a batch run is not.
+            "capture.check": "report" if bpy.app.background else "ask",
         })
 
 

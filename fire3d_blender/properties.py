@@ -24,6 +24,10 @@ class FIRE3D_SceneProperties(bpy.types.PropertyGroup):
     last_objects: bpy.props.IntProperty(name="Objects", default=-1)
     last_scene: bpy.props.StringProperty(name="Scene Folder", subtype="DIR_PATH")
     last_timings: bpy.props.StringProperty(name="Timings", description="stage=seconds pairs, comma separated")
+    check_findings: bpy.props.StringProperty(name="Capture Check",
+                                             description="The capture check's findings, one per line")
+    check_waiting: bpy.props.BoolProperty(
+        name="Waiting", description="The capture check found a problem: the job waits for Go on or Cancel")
 
     def clip_path(self) -> str:
         """Absolute path of the chosen clip, or "" when none is chosen."""

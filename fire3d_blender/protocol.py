@@ -1,14 +1,16 @@
 """Messages of the backend protocol (DESIGN.md, "Backend protocol"): JSON objects, one per line.
 
 Client → backend ops: ``reconstruct``, ``cancel``, ``ping``, ``version``, ``shutdown``.
-Backend → client events: ``started`` (the temporary folder a job writes into), ``progress``, ``object``
+Client → backend also ``continue`` (go on after a capture check that waits).
+Backend → client events: ``started`` (the temporary folder a job writes into), ``check`` (the
+capture check's report; ``waiting`` when the job waits for ``continue`` or ``cancel``), ``progress``, ``object``
 (a scene.json entry and the absolute paths of its files), ``done``, ``error``, ``version``, ``bye``.
 The client adds ``exit`` (the process ended) and ``hang`` (no answer in time) itself.
 """
 
 import json
 
-EVENTS = ("started", "progress", "object", "done", "error", "version", "bye")
+EVENTS = ("started", "check", "progress", "object", "done", "error", "version", "bye")
 FINAL_EVENTS = ("done", "error")
 
 
@@ -40,6 +42,10 @@ def reconstruct(job_id: int, input_path: str, output: str, options: dict, overwr
 
 def cancel(job_id: int) -> dict:
     return {"id": job_id, "op": "cancel"}
+
+
+def go_on(job_id: int) -> dict:
+    return {"id": job_id, "op": "continue"}
 
 
 def version(request_id: int) -> dict:

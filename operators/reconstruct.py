@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..fire3d_blender import backend_client, jobs, preferences
+from ..fire3d_blender import backend_client, importer, jobs, preferences
 
 
 class FIRE3D_OT_reconstruct_scene(bpy.types.Operator):
@@ -95,5 +95,43 @@ class FIRE3D_OT_cancel(bpy.types.Operator):
         return {"FINISHED"}
 
 
-classes = (FIRE3D_OT_reconstruct_scene, FIRE3D_OT_cancel)
+class FIRE3D_OT_go_on(bpy.types.Operator):
+    """Reconstruct this capture despite what the capture check found"""
+
+    bl_idname = "fire3d.go_on"
+    bl_label = "Go On"
+
+    @classmethod
+    def poll(cls, context):
+        job = jobs.active_job()
+        return job is not None and context.scene.fire3d.check_waiting
+
+    def execute(self, context):
+        jobs.active_job().go_on()
+        return {"FINISHED"}
+
+
+class FIRE3D_OT_show_observed(bpy.types.Operator):
+    """Show which surfaces of the reconstructed objects a camera saw (white) and which were completed (black)"""
+
+    bl_idname = "fire3d.show_observed"
+    bl_label = "Seen vs Guessed"
+
+    def execute(self, context):
+        shading = context.space_data.shading if context.space_data and context.space_data.type == "VIEW_3D" else None
+        if shading is None:
+            self.report({"ERROR"}, "Use this from a 3D Viewport")
+            return {"CANCELLED"}
+        if shading.type == "SOLID" and shading.color_type == "VERTEX":
+            shading.color_type = "TEXTURE"  # the second click goes back to the textures
+            return {"FINISHED"}
+        for obj in context.scene.objects:
+            attributes = getattr(obj.data, "color_attributes", None)
+            if "fire3d_id" in obj and attributes is not None and importer.OBSERVED_ATTRIBUTE in attributes:
+                attributes.active_color = attributes[importer.OBSERVED_ATTRIBUTE]
+        shading.type, shading.color_type = "SOLID", "VERTEX"
+        return {"FINISHED"}
+
+
+classes = (FIRE3D_OT_reconstruct_scene, FIRE3D_OT_cancel, FIRE3D_OT_go_on, FIRE3D_OT_show_observed)
 register, unregister = bpy.utils.register_classes_factory(classes)

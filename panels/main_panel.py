@@ -37,12 +37,23 @@ class FIRE3D_PT_reconstruct(bpy.types.Panel):
         row.operator("fire3d.cancel", text="", icon="CANCEL")
         if props.running:
             layout.progress(factor=props.progress, text=props.stage or "working")
+        if props.check_findings:
+            box = layout.box()
+            box.label(text="Capture check", icon="ERROR" if props.check_waiting else "INFO")
+            for line in props.check_findings.splitlines()[:6]:
+                box.label(text=line)
+            if props.check_waiting:
+                row = box.row(align=True)
+                row.operator("fire3d.go_on", icon="PLAY")
+                row.operator("fire3d.cancel", icon="CANCEL")
         if props.error:
             box = layout.box()
             box.alert = True
             for index, line in enumerate(props.error.splitlines()[:8]):
                 box.label(text=line, icon="ERROR" if index == 0 else "BLANK1")
-        layout.operator("fire3d.import_scene", icon="IMPORT")
+        row = layout.row(align=True)
+        row.operator("fire3d.import_scene", icon="IMPORT")
+        row.operator("fire3d.show_observed", icon="HIDE_OFF")
         if props.last_objects >= 0:
             box = layout.box()
             box.label(text=f"Last job: {props.last_objects} objects", icon="INFO")

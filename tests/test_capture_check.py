@@ -90,3 +90,59 @@ def test_cli_check_writes_report_and_picture(tmp_path, bad, repo_root):
     again = subprocess.run([sys.executable, "-m", "backend", "capture", str(tmp_path / "bad"), "--check", "-o",
                             str(out)], cwd=repo_root, capture_output=True, text=True)
     assert again.returncode == 2 and "--overwrite" in again.stderr  # never replaces a report silently
+
+
+class ServerProcess:
+    """The real backend server over its real stdin/stdout."""
+
+    def __init__(self, repo_root):
+        self.process = subprocess.Popen([sys.executable, "-m", "backend.server"], cwd=repo_root, stdin=subprocess.PIPE,
+                                        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+    def send(self, message: dict) -> None:
+        self.process.stdin.write(json.dumps(message) + "\n")
+        self.process.stdin.flush()
+
+    def until(self, *events: str) -> list[dict]:
+        seen = []
+        for line in self.process.stdout:
+            seen.append(json.loads(line))
+            if seen[-1]["event"] in events:
+                return seen
+        raise AssertionError(f"the server ended before {events}: {seen}")
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        assert self.process.wait(timeout=60) == 0
+
+
+def test_a_job_that_asks_waits_after_a_failed_check_until_told(tmp_path, bad, repo_root):
+    """options capture.check = ask: the job stops after the capture stage with the findings, and goes no
+    further until the client says go on (then scene.json records the verdict) or cancel (then nothing is left)."""
+    write_capture(bad, tmp_path / "bad")
+    server = ServerProcess(repo_root)
+    try:
+        options = {"capture": {"check": "ask", "level": False}, "texture_size": 512}
+        server.send({"id": 1, "op": "reconstruct", "input": str(tmp_path / "bad"), "output": str(tmp_path / "a"),
+                     "options": options})
+        events = server.until("check")
+        check = events[-1]
+        assert check["waiting"] is True and check["report"]["ok"] is False
+        assert "pure_rotation" in {f["code"] for f in check["report"]["findings"]}
+        assert not [e for e in events if e["event"] == "progress" and e["stage"] != "capture"]
+        server.send({"id": 1, "op": "cancel"})
+        assert server.until("error")[-1]["code"] == "cancelled"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["bad"]  # no scene, no temporary folder
+
+        server.send({"id": 2, "op": "reconstruct", "input": str(tmp_path / "bad"), "output": str(tmp_path / "b"),
+                     "options": options})
+        assert server.until("check")[-1]["waiting"] is True
+        server.send({"id": 2, "op": "continue"})
+        done = server.until("done", "error")[-1]
+        assert done["event"] == "done", done
+        scene = json.loads((tmp_path / "b" / "scene.json").read_text())
+        assert scene["capture_check"]["ok"] is False
+        assert any("move sideways while filming" in s.lower() for s in scene["capture_check"]["findings"])
+        assert (tmp_path / "b" / "capture_check.json").is_file() and (tmp_path / "b" / "capture_check.png").is_file()
+    finally:
+        server.close()

@@ -108,3 +108,8 @@ class CaptureConfig:
     3D Scanner App) is below this are dropped."""
     level: bool = True
     """Level a capture whose up direction is unknown (floor plane, else the mean camera up)."""
+    check: Literal["off", "report", "ask"] = "report"
+    """The capture check before the long stages of a job (blur, exposure, depth, parallax, floor seen):
+    report writes capture_check.json/png into the scene folder and its findings into scene.json; ask
+    does the same and, when it finds a problem, waits for the client to go on or cancel (the Blender
+    panel's Go on / Cancel); off skips it."""

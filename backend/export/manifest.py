@@ -107,6 +107,9 @@ class SceneManifest:
     cameras: dict | None = None
     """The capture's camera path in the scene's world frame (DESIGN.md's optional ``cameras``):
     ``{"width", "height", "K", "frames": [{"source", "T_world_cam"}]}``."""
+    capture_check: dict | None = None
+    """The capture check's verdict, ``{"ok": bool, "findings": [sentence, ...]}`` (the full report is
+    capture_check.json beside scene.json); optional key."""
 
     @property
     def background(self) -> SceneObject:
@@ -152,6 +155,8 @@ class SceneManifest:
             d["config"] = self.config
         if self.cameras is not None:
             d["cameras"] = self.cameras
+        if self.capture_check is not None:
+            d["capture_check"] = self.capture_check
         return d
 
 
@@ -182,7 +187,7 @@ def read_manifest(path: str | os.PathLike) -> SceneManifest:
                                  timings_s={k: float(d["timings_s"].get(k, 0.0)) for k in TIMING_KEYS},
                                  objects=[SceneObject.from_json(o) for o in d["objects"]],
                                  engine_reason=d.get("engine_reason"), config=d.get("config"),
-                                 cameras=d.get("cameras"))
+                                 cameras=d.get("cameras"), capture_check=d.get("capture_check"))
     except (KeyError, TypeError, ValueError) as exc:
         raise Fire3DError(f"{path} is missing or has a malformed entry ({exc!r}): re-export the scene.") from exc
     manifest.validate(str(path))

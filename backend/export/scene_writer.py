@@ -68,24 +68,26 @@ def _display_name(asset: ObjectAsset) -> str:
     return "background" if asset.kind == "background" else asset.id.replace("obj_", "object_", 1)
 
 
-def _empty_folder(out_dir: str | os.PathLike) -> Path:
+def _existing_folder(out_dir: str | os.PathLike) -> Path:
+    """``out_dir``, created if absent; it may hold only what earlier stages of the job wrote (the capture check)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if any(out_dir.iterdir()):
-        raise ValueError(f"{out_dir} is not empty; write_scene writes into an absent or empty folder")
+    if (out_dir / "scene.json").exists() or (out_dir / "objects").exists():
+        raise ValueError(f"{out_dir} already holds a scene; write_scene writes a new one into a job's own folder")
     return out_dir
 
 
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
                 timings: dict[str, float], physics: PhysicsConfig | None = None, settle: bool = True,
                 scene_glb: bool = True, engine_reason: str | None = None, config: dict | None = None,
-                cameras: dict | None = None, job=None) -> Path:
+                cameras: dict | None = None, capture_check: dict | None = None, job=None) -> Path:
     """Write the scene folder ``out_dir`` (absent or empty) and return the path of its ``scene.json``.
 
     ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
     ``timings``: seconds per stage so far (keys of ``TIMING_KEYS``; export is measured here).
     ``config``: the job's full resolved configuration, recorded in scene.json.
     ``cameras``: the capture's camera path (:func:`camera_path`), recorded in scene.json.
+    ``capture_check``: ``{"ok", "findings"}`` of the capture check, recorded in scene.json.
     """
     start = time.perf_counter()
     _check_assets(assets)
@@ -96,7 +98,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                   dtype=np.float64)}
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
 
-    folder = _empty_folder(out_dir)
+    folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
     pngs = PngCache()
     pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
@@ -127,7 +129,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         write_assembled_glb(folder / "scene.glb", meshes, [e.pose for e in entries], pngs=pngs)
     manifest = SceneManifest(engine=engine, capture=capture, objects=entries,
                              timings_s=_stage_timings(timings, time.perf_counter() - start),
-                             engine_reason=engine_reason, config=config, cameras=cameras)
+                             engine_reason=engine_reason, config=config, cameras=cameras,
+                             capture_check=capture_check)
     write_manifest(manifest, folder / "scene.json")
     return folder.absolute() / "scene.json"
 

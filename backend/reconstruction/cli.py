@@ -42,6 +42,13 @@ class TerminalProgress:
             self.last = line
         self.stream.flush()
 
+    def findings(self, report: dict) -> None:
+        """The capture check's findings, each on its own line, between progress updates."""
+        for finding in report.get("findings", []):
+            self.stream.write(("\n" if self.tty else "") + f"capture check {finding['severity']}: "
+                              f"{finding['message']} {finding['advice']}\n")
+        self.last = ""
+
     def close(self) -> None:
         if self.tty:
             self.stream.write("\n")
@@ -58,9 +65,9 @@ def run(args: argparse.Namespace) -> int:
     token = CancelToken()
     try:
         with stop_on_signals(token):
-            scene_json = run_reconstruction(args.input, args.output, settings,
-                                            Job(bar, token, lambda entry, files: objects.append(entry)),
-                                            overwrite=args.overwrite)
+            job = Job(bar, token, lambda entry, files: objects.append(entry),
+                      on_check=lambda report, picture, waiting: bar.findings(report))
+            scene_json = run_reconstruction(args.input, args.output, settings, job, overwrite=args.overwrite)
     finally:
         bar.close()
     n = sum(1 for o in objects if o.get("kind") == "object")

@@ -243,3 +243,29 @@ def test_set_up_backend_installs_the_pinned_requirements_or_says_what_is_missing
     assert steps["creating the environment"][-1] == str(REPO / "build" / "venv-backend")
     with pytest.raises(FileNotFoundError, match="requirements/backend.txt is missing"):
         setup_env.setup_steps(tmp_path)
+
+
+def test_a_job_waiting_on_its_capture_check_is_not_hung_and_goes_on_when_told(tmp_path):
+    """While a person reads the capture check's findings no hang timeout runs; Go on sends ``continue``."""
+    waiting = announcing_backend(tmp_path, "waiting", (
+        "print(json.dumps({'id': request['id'], 'event': 'check', 'waiting': True,"
+        " 'report': {'ok': False, 'findings': [{'severity': 'problem', 'message': 'turned on the spot',"
+        " 'advice': 'move sideways'}]}}), flush=True)\n"
+        "answer = json.loads(sys.stdin.readline())\n"
+        "print(json.dumps({'id': request['id'], 'event': 'error', 'code': 'test', 'message': answer['op']}),"
+        " flush=True)\n"
+        "time.sleep(600)"))
+    process = backend_client.BackendProcess(waiting)
+    job = backend_client.ReconstructionJob(process, tmp_path, tmp_path / "jobs" / "room", {}, hang_timeout_s=1.0)
+    (tmp_path / "jobs").mkdir()
+    job.start()
+    deadline = time.monotonic() + 30
+    while not job.waiting:
+        assert time.monotonic() < deadline
+        job.wait(0.2)
+    time.sleep(2.5)  # longer than the hang timeout
+    assert job.wait(0.2) == [] and not job.finished and process.running
+    job.go_on()
+    events = run_job_rest(job)
+    assert events[-1]["code"] == "test" and events[-1]["message"] == "continue"
+    process.kill()
