@@ -17,6 +17,8 @@ COMMANDS = {
     "capture": ("backend.capture.cli", "read any supported capture and write a capture v1 folder"),
     "perceive": ("backend.perception.cli", "find the objects of a capture and write a scene folder"),
     "reconstruct": ("backend.reconstruction.cli", "reconstruct a capture into a complete scene folder"),
+    "export": ("backend.export.cli", "write a scene folder in another format (USD with physics)"),
+    "batch": ("backend.batch_cli", "reconstruct many clips, in worker processes or on a Ray cluster"),
     "config": ("backend.config_cli", "print the default (or a resolved) configuration, or its schema"),
     "eval": ("backend.eval.cli", "benchmarks against ground truth"),
 }

@@ -61,6 +61,7 @@ ALIASES: dict[str, str] = {
     "uv": "meshing.uv_method",
     "settle": "export.settle",
     "scene-glb": "export.scene_glb",
+    "usd": "export.usd",
 }
 """Short names of the most used settings: ``--max-faces`` stands for ``--meshing.max-faces``, and
 ``{"max_faces": 20000}`` in ``options`` or a ``--config`` file for ``{"meshing": {"max_faces": 20000}}``."""

@@ -83,8 +83,8 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
                              capture_info=capture_info, timings=timings, physics=config.physics,
                              settle=config.export.settle, scene_glb=config.export.scene_glb,
-                             config=to_dict(config), cameras=camera_path(capture), capture_check=capture_check,
-                             job=job)
+                             usd=config.export.usd, config=to_dict(config), cameras=camera_path(capture),
+                             capture_check=capture_check, job=job)
     job.report("export", 1.0, "done")
     return scene_json
 

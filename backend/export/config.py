@@ -1,6 +1,7 @@
 """Settings of the export stage: what the scene folder holds, and the rigid-body physics it records."""
 
 from dataclasses import dataclass
+from typing import Literal
 
 from backend.settings import bounded
 
@@ -13,6 +14,9 @@ class ExportConfig:
     """Rest every object on its support and separate interpenetrations before writing."""
     scene_glb: bool = True
     """Also write scene.glb, every object assembled in world space."""
+    usd: Literal["none", "usdc", "usdz"] = "none"
+    """Also write the scene as one USD stage with UsdPhysics rigid bodies: scene.usdc with its textures in
+    textures/, or one packed scene.usdz (the same as ``python -m backend export usd``)."""
 
 
 @dataclass

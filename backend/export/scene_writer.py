@@ -80,7 +80,8 @@ def _existing_folder(out_dir: str | os.PathLike) -> Path:
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
                 timings: dict[str, float], physics: PhysicsConfig | None = None, settle: bool = True,
                 scene_glb: bool = True, engine_reason: str | None = None, config: dict | None = None,
-                cameras: dict | None = None, capture_check: dict | None = None, job=None) -> Path:
+                cameras: dict | None = None, capture_check: dict | None = None, usd: str = "none",
+                job=None) -> Path:
     """Write the scene folder ``out_dir`` (absent or empty) and return the path of its ``scene.json``.
 
     ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
@@ -88,6 +89,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     ``config``: the job's full resolved configuration, recorded in scene.json.
     ``cameras``: the capture's camera path (:func:`camera_path`), recorded in scene.json.
     ``capture_check``: ``{"ok", "findings"}`` of the capture check, recorded in scene.json.
+    ``usd``: ``usdc`` or ``usdz`` also writes the scene as a USD stage (:mod:`backend.export.usd`).
     """
     start = time.perf_counter()
     _check_assets(assets)
@@ -132,6 +134,10 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                              engine_reason=engine_reason, config=config, cameras=cameras,
                              capture_check=capture_check)
     write_manifest(manifest, folder / "scene.json")
+    if usd != "none":
+        from backend.export.usd import write_usd
+
+        write_usd(folder, folder / f"scene.{usd}")
     return folder.absolute() / "scene.json"
 
 
