@@ -27,13 +27,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _target(args: argparse.Namespace) -> Path:
     from backend.errors import Fire3DError
-    from backend.export.usd import TEXTURE_SUFFIXES
+    from backend.export.usd import STAGE_SUFFIXES, TEXTURE_SUFFIXES
 
     scene = Path(args.scene)
     if not (scene / "scene.json").is_file():
         raise Fire3DError(f"{scene} is not a scene folder (it has no scene.json): give the folder "
                           "`python -m backend reconstruct` wrote.")
     target = Path(args.output) if args.output else scene / ("scene.usdz" if args.usdz else "scene.usdc")
+    if target.suffix not in STAGE_SUFFIXES:
+        raise Fire3DError(f"{target}: a USD stage's name ends in {', '.join(STAGE_SUFFIXES)}; e.g. -o scene.usdc, "
+                          "or scene.usdz for one packed file.", code="bad_output")
     if args.usdz and target.suffix != ".usdz":
         raise Fire3DError(f"--usdz writes one packed file: name it {target.with_suffix('.usdz')}, not {target}.",
                           code="bad_output")
