@@ -116,7 +116,7 @@ def test_stage_holds_every_object_with_its_mesh_material_and_physics(scene):
         np.testing.assert_allclose(world, entry.pose, atol=1e-9)
 
         glb = load_object_glb(scene / entry.mesh)
-        mesh = UsdGeom.Mesh(prim.GetChild("mesh"))
+        mesh = UsdGeom.Mesh(next(c for c in prim.GetChildren() if c.IsA(UsdGeom.Mesh)))
         np.testing.assert_array_equal(np.asarray(mesh.GetPointsAttr().Get()), glb.vertices)
         np.testing.assert_array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()), glb.faces.ravel())
         assert set(mesh.GetFaceVertexCountsAttr().Get()) == {3}

@@ -4,10 +4,10 @@
 /World                         Xform, the default prim (upAxis Z, metersPerUnit 1, kilogramsPerUnit 1)
   PhysicsScene                 UsdPhysics.Scene: gravity −Z, 9.81 m/s²
   Objects/<name>               Xform placed by the object's pose; RigidBodyAPI + MassAPI (scene.json's mass)
-    mesh                       Mesh in the object frame: primvars:normals, primvars:st; CollisionAPI +
+    <name>                     Mesh in the object frame: primvars:normals, primvars:st; CollisionAPI +
                                MeshCollisionAPI (convexHull, boundingCube, ...)
     collision/part_<k>         only for convex_decomposition with parts: one invisible convex-hull collider each
-  Background                   Xform + mesh: a static collider (no rigid body) with approximation "none"
+  Background                   Xform + Mesh "background": a static collider (no rigid body) with approximation "none"
   Looks/<name>                 UsdPreviewSurface: diffuseColor from the base-colour texture (sRGB), roughness
                                and metallic from the G and B channels of the metallic-roughness texture (raw)
   PhysicsMaterials/<name>      UsdPhysics MaterialAPI: friction (static = dynamic) and restitution
@@ -173,7 +173,9 @@ def _write_stage(scene_dir: Path, stage_path: Path, texture_dir: str = "textures
         xform.AddTransformOp().Set(Gf.Matrix4d(np.asarray(entry.pose, dtype=np.float64).T.tolist()))
         prim = xform.GetPrim()
         prim.SetCustomDataByKey("fire3d:id", entry.id)
-        mesh = _define_mesh(stage, f"{path}/mesh", glb.vertices, glb.faces, glb.normals, glb.uvs)
+        # the mesh prim carries the object's name too: importers that merge an Xform with its only
+        # Mesh child (Blender's) name the object after the mesh
+        mesh = _define_mesh(stage, f"{path}/{name}", glb.vertices, glb.faces, glb.normals, glb.uvs)
         look = _preview_material(stage, f"/World/Looks/{name}", *files)
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(look)
         body = entry.physics
