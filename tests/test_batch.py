@@ -17,7 +17,7 @@ from backend.config import load_config
 from backend.errors import Fire3DError
 from backend.settings import to_dict
 
-SMALL = ["--gt-perception", "--texture-size", "512", "--max-faces", "2000"]
+SMALL = ["--gt-perception", "--texture-size", "512", "--max-faces", "2000", "--usd", "usdc"]
 
 
 @pytest.fixture(scope="module")
@@ -59,6 +59,7 @@ def local_batch(clips, tmp_path_factory):
 
 
 def test_batch_reconstructs_every_good_clip_and_reports_the_bad_one(local_batch, clips, capsys):
+    Usd = pytest.importorskip("pxr.Usd")
     out, code, bad = local_batch
     assert code == 2  # one clip failed: a problem the user can fix
     summary = json.loads((out / SUMMARY_NAME).read_text())
@@ -71,6 +72,8 @@ def test_batch_reconstructs_every_good_clip_and_reports_the_bad_one(local_batch,
         scene = json.loads((out / clip.name / "scene.json").read_text())
         gt = json.loads((clip / "gt" / "scene_gt.json").read_text())
         assert row["objects"] == sum(o["kind"] == "object" for o in scene["objects"]) == len(gt["objects"])
+        stage = Usd.Stage.Open(str(out / clip.name / "scene.usdc"))  # reconstruct --usd, through the batch
+        assert len(stage.GetPrimAtPath("/World/Objects").GetChildren()) == row["objects"]
     assert sorted(p.name for p in out.iterdir()) == [SUMMARY_NAME, "room_0", "room_1"]  # the stale partial is gone
 
 
@@ -120,7 +123,8 @@ def test_ray_tasks_write_the_same_scenes_as_local_workers(local_batch, clips, tm
         pytest.skip(f"a local Ray cannot start here: {exc}")
     try:
         out = tmp_path / "ray_out"
-        config = load_config({"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_faces": 2000})
+        config = load_config({"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_faces": 2000,
+                              "usd": "usdc"})
         results = run_batch([Clip("room_0", clips[0]), Clip("missing", tmp_path / "missing")], out, to_dict(config),
                             ray_address="auto")
     finally:

@@ -193,91 +193,17 @@ def test_export_refuses_to_replace_files_and_leaves_nothing_half_written(scene, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.usdc", "textures"]
 
 
-def _obj_file(vertices: np.ndarray, faces: np.ndarray, path: Path) -> str:
-    trimesh.Trimesh(vertices, faces, process=False).export(path)
-    return str(path)
+def test_exported_physics_holds_still_in_pybullet(scene):
+    """pybullet built from what the USD says alone: >= 90 % of objects move < 2 cm in 2 s."""
+    from backend.eval.usd_physics import read_bodies, simulate_usd
 
-
-def _bodies_from_usd(stage_path: Path, tmp: Path) -> list[dict]:
-    """Every collider of the stage as pybullet needs it, read with usd-core only: body pose, mass,
-    convex pieces (or a static triangle mesh), friction and restitution."""
-    stage = Usd.Stage.Open(str(stage_path))
-    time = Usd.TimeCode.Default()
-    bodies = {}
-    for prim in stage.Traverse():
-        if not prim.HasAPI(UsdPhysics.CollisionAPI):
-            continue
-        owner = prim
-        while owner.IsValid() and not owner.HasAPI(UsdPhysics.RigidBodyAPI):
-            owner = owner.GetParent()
-        owner = owner if owner.IsValid() else prim
-        world = np.asarray(UsdGeom.Xformable(owner).ComputeLocalToWorldTransform(time)).T
-        local = np.asarray(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time)).T
-        to_body = np.linalg.inv(world) @ local
-        mesh = UsdGeom.Mesh(prim)
-        points = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64) @ to_body[:3, :3].T + to_body[:3, 3]
-        faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
-        material = UsdPhysics.MaterialAPI(UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial("physics")[0]
-                                          .GetPrim())
-        body = bodies.setdefault(str(owner.GetPath()), {
-            "pose": world, "dynamic": owner.HasAPI(UsdPhysics.RigidBodyAPI),
-            "mass": UsdPhysics.MassAPI(owner).GetMassAttr().Get() if owner.HasAPI(UsdPhysics.MassAPI) else 0.0,
-            "friction": material.GetDynamicFrictionAttr().Get(),
-            "restitution": material.GetRestitutionAttr().Get(), "pieces": []})
-        approximation = UsdPhysics.MeshCollisionAPI(prim).GetApproximationAttr().Get()
-        body["pieces"].append((points, faces, approximation))
-    return list(bodies.values())
-
-
-def test_exported_physics_holds_still_in_pybullet(scene, tmp_path):
-    """pybullet builds the scene from what the USD says alone; >= 90 % of objects move < 2 cm in 2 s."""
-    import pybullet
-
-    bodies = _bodies_from_usd(scene / "scene.usdc", tmp_path)
-    assert sum(b["dynamic"] for b in bodies) == 6 and sum(not b["dynamic"] for b in bodies) == 1
-    client = pybullet.connect(pybullet.DIRECT)
-    try:
-        pybullet.setGravity(0, 0, -9.81, physicsClientId=client)
-        pybullet.setTimeStep(1 / 240, physicsClientId=client)
-        tracked = []
-        for k, body in enumerate(bodies):
-            if body["dynamic"]:
-                hull = trimesh.util.concatenate([trimesh.Trimesh(p, f).convex_hull for p, f, _ in body["pieces"]])
-                com = hull.center_mass
-                files = [_obj_file(p - com, f, tmp_path / f"body{k}_{j}.obj") for j, (p, f, a) in
-                         enumerate(body["pieces"])]
-                assert {a for _, _, a in body["pieces"]} == {"convexHull"}
-                shape = pybullet.createCollisionShapeArray([pybullet.GEOM_MESH] * len(files), fileNames=files,
-                                                           physicsClientId=client)
-                mass = body["mass"]
-            else:
-                (points, faces, approximation), = body["pieces"]
-                assert approximation == "none"
-                com = np.zeros(3)
-                shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=points.tolist(),
-                                                      indices=faces.ravel().tolist(),
-                                                      flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
-                                                      physicsClientId=client)
-                mass = 0.0
-            position = body["pose"][:3, :3] @ com + body["pose"][:3, 3]
-            w, x, y, z = trimesh.transformations.quaternion_from_matrix(body["pose"])
-            handle = pybullet.createMultiBody(mass, shape, basePosition=position.tolist(),
-                                              baseOrientation=[x, y, z, w], physicsClientId=client)
-            pybullet.changeDynamics(handle, -1, lateralFriction=body["friction"], restitution=body["restitution"],
-                                    physicsClientId=client)
-            if body["dynamic"]:
-                local = np.vstack([p for p, _, _ in body["pieces"]]) - com
-                tracked.append((handle, local, local @ body["pose"][:3, :3].T + position))
-        for _ in range(480):
-            pybullet.stepSimulation(physicsClientId=client)
-        moved = []
-        for handle, local, start in tracked:
-            position, orientation = pybullet.getBasePositionAndOrientation(handle, physicsClientId=client)
-            rotation = np.asarray(pybullet.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-            end = local @ rotation.T + np.asarray(position)
-            moved.append(float(np.linalg.norm(end - start, axis=1).max()))
-    finally:
-        pybullet.disconnect(physicsClientId=client)
+    gravity, bodies = read_bodies(scene / "scene.usdc")
+    np.testing.assert_allclose(gravity, [0, 0, -9.81])
+    assert sorted(bodies) == ["/World/Background/background"] + [f"/World/Objects/{n}" for n in
+                                                      ["L_shelf"] + [f"object_{i:03d}" for i in range(1, 6)]]
+    assert len(bodies["/World/Objects/L_shelf"]["colliders"]) == 2  # the compound's convex parts
+    assert not bodies["/World/Background/background"]["dynamic"]  # a static collider of its own
+    moved = [m.displacement_m for m in simulate_usd(scene / "scene.usdc", 2.0).values()]
     still = sum(m < 0.02 for m in moved)
     print(f"USD physics in pybullet: {still}/{len(moved)} objects moved < 2 cm in 2 s (largest {max(moved):.4f} m)")
-    assert still >= 0.9 * len(moved), f"displacements (m): {np.round(moved, 4)}"
+    assert len(moved) == 6 and still >= 0.9 * len(moved), f"displacements (m): {np.round(moved, 4)}"
