@@ -54,6 +54,8 @@ class ClipResult:
     """Objects in the scene (background not counted); None when it failed."""
     seconds: float = 0.0
     """Wall time of this clip's reconstruction (0 when skipped)."""
+    cpu_s: float = 0.0
+    """CPU time its worker process spent on it, all threads (0 when skipped)."""
     message: str = ""
     """Why it failed."""
 
@@ -108,20 +110,24 @@ def plan(clips: list[Clip], out_root: Path) -> tuple[list[Clip], list[ClipResult
 
 def reconstruct_clip(clip_path: str, target: str, config: dict, progress=None, token=None) -> dict:
     """One clip into ``target`` with the configuration ``config`` (a full nested dict); the result
-    fields of :class:`ClipResult` that the worker knows (status, objects, seconds, message)."""
+    fields of :class:`ClipResult` that the worker knows (status, objects, seconds, cpu_s, message)."""
     from backend.config import load_config
     from backend.job import Job
     from backend.pipeline import run_reconstruction
 
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
+
+    def spent() -> dict:
+        return {"seconds": time.perf_counter() - start, "cpu_s": time.process_time() - cpu}
+
     try:
         scene_json = run_reconstruction(clip_path, target, load_config(config), Job(progress, token))
     except Fire3DError as exc:
-        return {"status": "failed", "seconds": time.perf_counter() - start, "message": str(exc)}
+        return {"status": "failed", "message": str(exc), **spent()}
     except Exception as exc:  # a bug: reported for this clip, with the traceback on stderr
         traceback.print_exc()
-        return {"status": "failed", "seconds": time.perf_counter() - start, "message": f"internal error: {exc!r}"}
-    return {"status": "done", "objects": _object_count(scene_json), "seconds": time.perf_counter() - start}
+        return {"status": "failed", "message": f"internal error: {exc!r}", **spent()}
+    return {"status": "done", "objects": _object_count(scene_json), **spent()}
 
 
 def _worker(conn, threads: int) -> None:
@@ -251,7 +257,8 @@ def run_batch(clips: list[Clip], out_root: str | Path, config: dict, *, workers:
     def record(kind: str, name: str, data: dict) -> None:
         if kind == "result":
             results[name] = ClipResult(name, inputs[name], data["status"], data.get("objects"),
-                                       float(data.get("seconds", 0.0)), data.get("message", ""))
+                                       float(data.get("seconds", 0.0)), float(data.get("cpu_s", 0.0)),
+                                       data.get("message", ""))
         if events is not None:
             events(kind, name, data)
 

@@ -3,9 +3,10 @@
 Generates ``--clips`` small benchmark rooms (``backend.eval.synth``), then reconstructs all of them
 with ground-truth perception one at a time (``--workers 1``), in two worker processes
 (``--workers 2``) and as Ray tasks on a local Ray started here with two CPUs (``--ray``), each
-into its own folder. Prints wall time, clips per minute, Ray's overhead per clip (its wall time
-over the two-worker run's, per clip) and whether every scene folder is identical byte for byte
-to the one-at-a-time run's, scene.json's timings aside.
+into its own folder. Prints wall time, clips per minute, the clips' own wall and CPU seconds, the
+overhead per clip (time a worker slot or Ray CPU held no clip: wall × slots − clip seconds, per
+clip) and whether every scene folder is identical byte for byte to the one-at-a-time run's,
+scene.json's timings aside.
 """
 
 import argparse
@@ -74,18 +75,20 @@ def main(argv: list[str] | None = None) -> int:
             ray.shutdown()
             shutil.rmtree(ray_dir, ignore_errors=True)
         failed = [r.clip for r in results if r.status != "done"]
-        runs[label] = (out, wall, sum(r.seconds for r in results), failed)
+        runs[label] = (out, wall, sum(r.seconds for r in results), sum(r.cpu_s for r in results), failed,
+                       kwargs.get("workers", 2))
 
     base_out = runs["one at a time"][0]
     print(f"{len(clips)} clips {args.size}, {args.frames} frames, 3 objects each, ground-truth perception, "
           "512² textures")
-    print(f"{'run':<24}{'wall s':>8}{'clips/min':>11}{'sum of clip s':>15}{'same bytes':>12}")
-    for label, (out, wall, clip_s, failed) in runs.items():
+    print(f"{'run':<24}{'wall s':>8}{'clips/min':>11}{'clip wall s':>13}{'clip CPU s':>12}{'idle s/clip':>13}"
+          f"{'same bytes':>12}")
+    for label, (out, wall, clip_s, cpu_s, failed, slots) in runs.items():
         same = all(_files(out / c.name) == _files(base_out / c.name) for c in clips)
-        print(f"{label:<24}{wall:8.1f}{60 * len(clips) / wall:11.2f}{clip_s:15.1f}{'yes' if same else 'NO':>12}"
-              + (f"  failed: {failed}" if failed else ""))
-    ray_wall, workers_wall = runs["--ray (local, 2 CPUs)"][1], runs["--workers 2"][1]
-    print(f"Ray overhead per clip vs --workers 2: {(ray_wall - workers_wall) / len(clips):+.2f} s")
+        # the time a slot (worker or Ray CPU) held no clip: start-up, scheduling, hand-over, the tail
+        idle = (wall * slots - clip_s) / len(clips)
+        print(f"{label:<24}{wall:8.1f}{60 * len(clips) / wall:11.2f}{clip_s:13.1f}{cpu_s:12.1f}{idle:13.2f}"
+              f"{'yes' if same else 'NO':>12}" + (f"  failed: {failed}" if failed else ""))
     return 0
 
 
