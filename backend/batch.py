@@ -320,5 +320,7 @@ class BatchProgress:
         self.stream.flush()
 
     def close(self) -> None:
+        """End the progress line (once)."""
         if self.tty:
             self.stream.write("\n")
+            self.tty = False

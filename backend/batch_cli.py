@@ -1,6 +1,8 @@
 """``python -m backend batch CLIP... -o OUT_ROOT [--list FILE] [--workers N] [--ray auto|ADDRESS]``."""
 
 import argparse
+import signal
+import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,14 +27,22 @@ def run(args: argparse.Namespace) -> int:
     from backend import config
     from backend.batch import BatchProgress, clips_from, run_batch, summary_table
     from backend.errors import Fire3DError
+    from backend.job import CancelToken, stop_on_signals
     from backend.settings import to_dict
 
     settings = config.from_arguments(args, {"perception": {"engine": "ground_truth"}} if args.gt_perception else None)
     clips = clips_from(args.clips, args.list_file)
     progress = BatchProgress(len(clips))
     try:
-        results = run_batch(clips, args.output, to_dict(settings), workers=args.workers, ray_address=args.ray,
-                            events=progress)
+        with stop_on_signals(CancelToken()):  # SIGTERM/SIGHUP unwind like Ctrl-C: workers stopped, partials removed
+            results = run_batch(clips, args.output, to_dict(settings), workers=args.workers, ray_address=args.ray,
+                                events=progress)
+    except KeyboardInterrupt as exc:
+        progress.close()
+        what = f"stopped by {signal.Signals(exc.signum).name}" if hasattr(exc, "signum") else "interrupted"
+        print(f"cancelled ({what}): finished scenes are kept, the clips that were running left "
+              "nothing behind; run the same command again to go on.", file=sys.stderr)
+        return 128 + getattr(exc, "signum", 2)
     finally:
         progress.close()
     print(summary_table(results))
