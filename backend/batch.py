@@ -195,6 +195,8 @@ def _run_local(todo: list[Clip], out_root: Path, config: dict, workers: int, eve
                 if entry[1] is not None and not process.is_alive():
                     events("result", entry[1].name, {"status": "failed", "message": "the worker process died "
                                                      f"(exit code {process.exitcode}) while reconstructing it"})
+                    for stale in out_root.glob(f".{entry[1].name}.partial-*"):  # it could not clean up itself
+                        shutil.rmtree(stale, ignore_errors=True)
                     entry[0].close()
                     del running[process]
                     if queue:

@@ -46,10 +46,11 @@ def _target(args: argparse.Namespace) -> Path:
     existing = [target] if target.exists() else []
     textures = target.parent / "textures"
     if target.suffix != ".usdz" and textures.exists():
-        foreign = [p.name for p in textures.iterdir() if not p.name.endswith(TEXTURE_SUFFIXES)]
-        if foreign or not textures.is_dir():
-            raise Fire3DError(f"{textures} holds files FIRE3D did not write (e.g. {(foreign or [textures.name])[0]}): "
-                              "move them away, or write the stage into another folder with -o.", code="bad_output")
+        foreign = ([p.name for p in textures.iterdir() if not p.name.endswith(TEXTURE_SUFFIXES)]
+                   if textures.is_dir() else [textures.name])
+        if foreign:
+            raise Fire3DError(f"{textures} holds files FIRE3D did not write (e.g. {foreign[0]}): move them away, "
+                              "or write the stage into another folder with -o.", code="bad_output")
         existing.append(textures)
     if existing and not args.overwrite:
         raise Fire3DError(f"{existing[0]} already exists: pass --overwrite to replace it, or give another -o.",
