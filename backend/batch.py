@@ -213,7 +213,8 @@ def _ray_task(clip_path: str, target: str, config: dict) -> dict:
     return reconstruct_clip(clip_path, target, config)
 
 
-def _run_ray(todo: list[Clip], out_root: Path, config: dict, address: str, events: Events) -> None:
+def _connect_ray(address: str):
+    """The ray module, connected to the cluster at ``address`` (or to the one this process already started)."""
     try:
         import ray
     except ImportError:
@@ -226,20 +227,29 @@ def _run_ray(todo: list[Clip], out_root: Path, config: dict, address: str, event
         except (ConnectionError, ValueError, RuntimeError) as exc:
             raise Fire3DError(f"cannot connect to a Ray cluster at {address!r} ({exc}): start one with "
                               "`ray start --head`, or give its address (host:port).", code="bad_input") from None
+    return ray
+
+
+def _run_ray(todo: list[Clip], out_root: Path, config: dict, ray, events: Events) -> None:
     task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
     pending = {}
     for clip in todo:
         pending[task.remote(str(clip.path), str(out_root / clip.name), config)] = clip
         events("start", clip.name, {})
-    while pending:
-        (ref,), _ = ray.wait(list(pending), num_returns=1)
-        clip = pending.pop(ref)
-        try:
-            result = ray.get(ref)
-        except ray.exceptions.RayError as exc:  # the task's worker died, or the cluster lost it
-            result = {"status": "failed", "message": f"the Ray task failed: {type(exc).__name__}: "
-                                                     f"{str(exc).splitlines()[0] if str(exc) else ''}"}
-        events("result", clip.name, result)
+    try:
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            clip = pending.pop(ref)
+            try:
+                result = ray.get(ref)
+            except ray.exceptions.RayError as exc:  # the task's worker died, or the cluster lost it
+                result = {"status": "failed", "message": f"the Ray task failed: {type(exc).__name__}: "
+                                                         f"{str(exc).splitlines()[0] if str(exc) else ''}"}
+            events("result", clip.name, result)
+    except BaseException:  # Ctrl-C or SIGTERM: the cluster must not go on with this batch's clips
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
 
 
 def run_batch(clips: list[Clip], out_root: str | Path, config: dict, *, workers: int = 1,
@@ -251,8 +261,9 @@ def run_batch(clips: list[Clip], out_root: str | Path, config: dict, *, workers:
         raise Fire3DError(f"{out_root} is a file: give a folder for the batch's scene folders.", code="bad_output")
     if workers < 1:
         raise Fire3DError(f"--workers must be at least 1, got {workers}.")
-    out_root.mkdir(parents=True, exist_ok=True)
     todo, skipped = plan(clips, out_root)
+    ray = _connect_ray(ray_address) if ray_address and todo else None
+    out_root.mkdir(parents=True, exist_ok=True)
     results = {r.clip: r for r in skipped}
     inputs = {c.name: str(c.path) for c in clips}
 
@@ -266,8 +277,8 @@ def run_batch(clips: list[Clip], out_root: str | Path, config: dict, *, workers:
 
     start = time.perf_counter()
     try:
-        if todo and ray_address:
-            _run_ray(todo, out_root, config, ray_address, record)
+        if ray is not None:
+            _run_ray(todo, out_root, config, ray, record)
         elif todo:
             _run_local(todo, out_root, config, workers, record)
     finally:

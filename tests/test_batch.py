@@ -133,3 +133,14 @@ def test_ray_tasks_write_the_same_scenes_as_local_workers(local_batch, clips, tm
     assert [(r.clip, r.status) for r in results] == [("room_0", "done"), ("missing", "failed")]
     assert "missing" in results[1].message
     assert scene_files(out / "room_0") == scene_files(local_batch[0] / "room_0")
+
+
+def test_ray_without_a_cluster_is_a_clear_error_and_writes_nothing(tmp_path, capsys):
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    code = main(["batch", str(tmp_path / "missing_clip"), "-o", str(out), "--ray", "auto"])
+    err = capsys.readouterr().err
+    if "cannot connect to a Ray cluster" not in err:
+        pytest.skip("a Ray cluster is running on this machine")
+    assert code == 2 and "ray start --head" in err and "Traceback" not in err
+    assert not out.exists()
