@@ -31,6 +31,13 @@ from backend.export.gltf import PngCache
 from backend.export.manifest import SceneObject
 from backend.export.scene_writer import load_object_glb, read_scene
 
+try:
+    from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt
+except ImportError as exc:  # said when a stage is to be written, with the fix
+    _PXR_MISSING: ImportError | None = exc
+else:
+    _PXR_MISSING = None
+
 GRAVITY_M_S2 = 9.81
 APPROXIMATION = {"convex_hull": "convexHull", "convex_decomposition": "convexDecomposition", "box": "boundingCube",
                  "mesh": "none"}
@@ -40,19 +47,8 @@ TEXTURE_SUFFIXES = ("_base_color.png", "_metallic_roughness.png")
 """Ends of the texture file names (``textures/<prim name><suffix>``): nothing else there is ever replaced."""
 
 
-def _pxr():
-    try:
-        from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt
-    except ImportError as exc:
-        raise Fire3DError(f"USD export needs usd-core ({exc}): run scripts/setup.sh to install "
-                          "requirements/backend.txt.", code="missing_dependency") from None
-    return Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt
-
-
 def prim_names(objects: list[SceneObject]) -> dict[str, str]:
     """A valid, unique USD prim name per object id, from its display name."""
-    from pxr import Tf
-
     names, used = {}, set()
     for entry in objects:
         base = Tf.MakeValidIdentifier(entry.name or entry.id)
@@ -67,7 +63,6 @@ def prim_names(objects: list[SceneObject]) -> dict[str, str]:
 
 def _define_mesh(stage, path: str, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None,
                  uvs: np.ndarray | None = None):
-    Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt = _pxr()
     mesh = UsdGeom.Mesh.Define(stage, path)
     vertices = np.ascontiguousarray(vertices, dtype=np.float32)
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(vertices))
@@ -88,7 +83,6 @@ def _define_mesh(stage, path: str, vertices: np.ndarray, faces: np.ndarray, norm
 
 def _preview_material(stage, path: str, base_color_file: str, metallic_roughness_file: str):
     """UsdPreviewSurface fed by the two textures through one st primvar reader."""
-    Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt = _pxr()
     material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
     surface.CreateIdAttr("UsdPreviewSurface")
@@ -120,7 +114,6 @@ def _preview_material(stage, path: str, base_color_file: str, metallic_roughness
 
 
 def _physics_material(stage, path: str, friction: float, restitution: float):
-    Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt = _pxr()
     material = UsdShade.Material.Define(stage, path)
     api = UsdPhysics.MaterialAPI.Apply(material.GetPrim())
     api.CreateStaticFrictionAttr(float(friction))
@@ -130,7 +123,6 @@ def _physics_material(stage, path: str, friction: float, restitution: float):
 
 
 def _collider(prim, approximation: str, physics_material) -> None:
-    Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt = _pxr()
     UsdPhysics.CollisionAPI.Apply(prim)
     UsdPhysics.MeshCollisionAPI.Apply(prim).CreateApproximationAttr(approximation)
     UsdShade.MaterialBindingAPI.Apply(prim).Bind(physics_material, UsdShade.Tokens.weakerThanDescendants,
@@ -139,7 +131,6 @@ def _collider(prim, approximation: str, physics_material) -> None:
 
 def _write_stage(scene_dir: Path, stage_path: Path, texture_dir: str = "textures") -> None:
     """Write the stage and its textures (``texture_dir`` beside it)."""
-    Gf, Sdf, Tf, Usd, UsdGeom, UsdPhysics, UsdShade, UsdUtils, Vt = _pxr()
     manifest = read_scene(scene_dir)
     names = prim_names(manifest.objects)
     stage = Usd.Stage.CreateNew(str(stage_path))
@@ -203,7 +194,9 @@ def write_usd(scene_dir: str | os.PathLike, stage_path: str | os.PathLike) -> Pa
     Writes plainly: ``stage_path`` and, unless it is a ``.usdz`` (which packs them), ``textures/``
     beside it; the caller owns atomicity. Returns ``stage_path``.
     """
-    _pxr()
+    if _PXR_MISSING is not None:
+        raise Fire3DError(f"USD export needs usd-core ({_PXR_MISSING}): run scripts/setup.sh to install "
+                          "requirements/backend.txt.", code="missing_dependency")
     scene_dir, stage_path = Path(scene_dir), Path(stage_path)
     if stage_path.suffix not in STAGE_SUFFIXES:
         raise Fire3DError(f"{stage_path}: a USD stage's name ends in {', '.join(STAGE_SUFFIXES)}; "
@@ -211,8 +204,6 @@ def write_usd(scene_dir: str | os.PathLike, stage_path: str | os.PathLike) -> Pa
     if stage_path.suffix != ".usdz":
         _write_stage(scene_dir, stage_path)
         return stage_path
-    from pxr import Sdf, UsdUtils
-
     work = Path(tempfile.mkdtemp(prefix=".usdz-", dir=stage_path.parent))
     try:
         _write_stage(scene_dir, work / "scene.usdc")
