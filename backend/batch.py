@@ -275,6 +275,9 @@ def run_batch(clips: list[Clip], out_root: str | Path, config: dict, *, workers:
         if events is not None:
             events(kind, name, data)
 
+    for result in skipped:  # finished by an earlier run: counted in the overall progress at once
+        if events is not None:
+            events("result", result.clip, {"status": "skipped"})
     start = time.perf_counter()
     try:
         if ray is not None:
