@@ -333,6 +333,47 @@ def test_bake_batched_equals_one_at_a_time():
             assert got.tobytes() == want.tobytes()
 
 
+def _dilate_reference(colour, mr, filled, rounds):
+    """The padding contract by full sweeps: each round every empty texel with filled 8-neighbours takes
+    their rounded integer mean; then what is still empty takes the mean of the filled texels."""
+    colour, mr, filled = colour.astype(np.int64), mr.astype(np.int64), filled.copy()
+    T = len(filled)
+    for _ in range(rounds):
+        pad_f = np.pad(filled, 1)
+        pad_c, pad_m = np.pad(colour * filled[..., None], ((1, 1), (1, 1), (0, 0))), np.pad(
+            mr * filled[..., None], ((1, 1), (1, 1), (0, 0)))
+        n = sum(pad_f[1 + dy:1 + dy + T, 1 + dx:1 + dx + T].astype(np.int64)
+                for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+        sc = sum(pad_c[1 + dy:1 + dy + T, 1 + dx:1 + dx + T] for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+        sm = sum(pad_m[1 + dy:1 + dy + T, 1 + dx:1 + dx + T] for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+        grow = ~filled & (n > 0)
+        if not grow.any():
+            break
+        safe = np.maximum(n, 1)[..., None]
+        colour[grow] = ((sc + safe // 2) // safe)[grow]
+        mr[grow] = ((sm + safe // 2) // safe)[grow]
+        filled = filled | grow
+    count = filled.sum()
+    colour[~filled] = (colour[filled].sum(axis=0) + count // 2) // count
+    mr[~filled] = (mr[filled].sum(axis=0) + count // 2) // count
+    return colour.astype(np.uint8), mr.astype(np.uint8)
+
+
+def test_bake_padding_matches_full_sweep_dilation():
+    poses = cameras_above(n=6, radius=1.2, height=1.0)
+    rgb, depth = render_box(poses)
+    vertices, faces, uvs = box_mesh()
+    attrs = np.tile([0.25, 0.5, 0.75, 0.5, 0.0], (len(vertices), 1))
+    args = ([(vertices, faces, uvs)], [attrs], pose_at(BOX_CENTRE)[None], 128, rgb, depth,
+            K[None].repeat(len(poses), 0), poses)
+    (unpadded,) = fn.bake_textures(*args, padding_iterations=0, device="cpu")
+    for rounds in (3, 16):
+        (padded,) = fn.bake_textures(*args, padding_iterations=rounds, device="cpu")
+        colour, mr = _dilate_reference(unpadded.base_colour, unpadded.metallic_roughness, unpadded.source > 0, rounds)
+        np.testing.assert_array_equal(padded.base_colour, colour)
+        np.testing.assert_array_equal(padded.metallic_roughness, mr)
+
+
 # ---- CPU and CUDA agree -------------------------------------------------------------------------
 
 @pytest.mark.gpu

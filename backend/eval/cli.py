@@ -12,6 +12,8 @@ BENCHMARKS = {
     "perception": ("backend.eval.perception", "boxes (AP25/AP50), pixel mIoU and speed, ours vs a DBSCAN baseline"),
     "reconstruction": ("backend.eval.reconstruction",
                        "Chamfer, F1, normal consistency, PSNR and seconds per stage against GT meshes"),
+    "speed": ("backend.eval.speed", "seconds, CPU seconds and peak memory per stage on the demo room, a 4- and a "
+              "40-object room and a real capture, ours vs the plain Open3D pipeline"),
 }
 
 

@@ -32,21 +32,36 @@ def _native():
 
 
 def _closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    import trimesh
-
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+    """Watertight, consistently wound and enclosing a positive volume: every directed edge occurs
+    once and so does its reverse (each edge joins exactly two faces, oriented oppositely)."""
+    faces = np.asarray(faces, np.int64)
+    if len(faces) == 0 or np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
+                                 | (faces[:, 2] == faces[:, 0])):
+        return False
+    edges = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    n = int(faces.max()) + 1
+    forward = np.sort(edges[:, 0] * n + edges[:, 1])
+    if np.any(forward[1:] == forward[:-1]) or not np.array_equal(forward, np.sort(edges[:, 1] * n + edges[:, 0])):
+        return False
+    tri = np.asarray(vertices, np.float64)[faces]
+    return bool(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() > 0)
 
 
 def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
     """Quadric decimation to at most ``max_faces`` faces, keeping the mesh closed and manifold.
 
-    Open3D's quadric decimation kept every reconstructed mesh we measured closed, where
-    fast-simplification often left a pinched edge; the latter is the fallback.
+    fast-simplification (Fast-Quadric-Mesh-Simplification, milliseconds per object) first; when it
+    pinches an edge (a few meshes in a hundred) Open3D's quadric decimation (ten times slower,
+    closed on every reconstructed mesh we measured) takes over.
     """
     if len(faces) <= max_faces:
         return vertices, faces
     import fast_simplification
+
+    v, f = fast_simplification.simplify(np.asarray(vertices, np.float32), np.asarray(faces, np.int64),
+                                        target_reduction=1.0 - max_faces / len(faces), agg=3)
+    if len(f) <= max_faces and _closed(v, f):
+        return v.astype(np.float32), f.astype(np.int32)
     import open3d as o3d
 
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
@@ -56,10 +71,6 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[n
     v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.triangles, np.int32)
     if len(f) <= max_faces and _closed(v, f):
         return v, f
-    v, f = fast_simplification.simplify(np.asarray(vertices, np.float32), np.asarray(faces, np.int64),
-                                        target_reduction=1.0 - max_faces / len(faces), agg=3)
-    if _closed(v, f):
-        return v.astype(np.float32), f.astype(np.int32)
     # Rare: both pinched the surface. A closed mesh over budget beats a broken one.
     return vertices, faces
 

@@ -144,6 +144,47 @@ void fill_remaining(uint8_t* col, uint8_t* mr, const uint8_t* filled, int64_t n_
 
 namespace {
 
+// Empty 8-neighbours of texel t not queued yet, appended to out (and marked queued).
+void push_empty_neighbours(const uint8_t* filled, uint8_t* queued, int T, int64_t t, std::vector<int64_t>& out) {
+    const int x = (int)(t % T), y = (int)(t / T);
+    for (int dy = -1; dy <= 1; ++dy) {
+        const int yy = y + dy;
+        if (yy < 0 || yy >= T) continue;
+        for (int dx = -1; dx <= 1; ++dx) {
+            const int xx = x + dx;
+            if (xx < 0 || xx >= T) continue;
+            const int64_t q = (int64_t)yy * T + xx;
+            if (filled[q] || queued[q]) continue;
+            queued[q] = 1;
+            out.push_back(q);
+        }
+    }
+}
+
+// Empty texels with at least one filled 8-neighbour, in texel order.
+std::vector<int64_t> dilation_frontier(const uint8_t* filled, int T) {
+    std::vector<int64_t> out;
+    for (int y = 0; y < T; ++y)
+        for (int x = 0; x < T; ++x) {
+            const int64_t t = (int64_t)y * T + x;
+            if (filled[t]) continue;
+            bool near = false;
+            for (int dy = -1; dy <= 1 && !near; ++dy) {
+                const int yy = y + dy;
+                if (yy < 0 || yy >= T) continue;
+                for (int dx = -1; dx <= 1; ++dx) {
+                    const int xx = x + dx;
+                    if (xx >= 0 && xx < T && filled[(int64_t)yy * T + xx]) {
+                        near = true;
+                        break;
+                    }
+                }
+            }
+            if (near) out.push_back(t);
+        }
+    return out;
+}
+
 inline void atomic_min(int32_t* addr, int32_t value) {
     int32_t cur = __atomic_load_n(addr, __ATOMIC_RELAXED);
     while (value < cur && !__atomic_compare_exchange_n(addr, &cur, value, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
@@ -222,20 +263,26 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
         }
     }
 
-    // 3. Pad across UV seams: dilate into empty texels, then fill what is left with the mean.
-    std::vector<uint8_t> next(filled);
-    for (int it = 0; it < prm.padding_iterations; ++it) {
-        int changed = 0;
-#pragma omp parallel for schedule(static) reduction(| : changed)
-        for (int64_t t = 0; t < n_texels; ++t) {
-            if (filled[t]) continue;
-            if (bk_dilate(col, mr, filled.data(), T, (int)(t % T), (int)(t / T), col + 3 * t, mr + 3 * t)) {
-                next[t] = 1;
-                changed = 1;
-            }
+    // 3. Pad across UV seams: dilate into empty texels, then fill what is left with the mean. Only
+    // the frontier (empty texels next to ones filled in the previous round) can change in a round,
+    // so each round visits those instead of the whole atlas; the result is that of a full sweep.
+    std::vector<int64_t> frontier = dilation_frontier(filled.data(), T);
+    std::vector<uint8_t> queued(n_texels, 0);
+    std::vector<uint8_t> grew;
+    for (int it = 0; it < prm.padding_iterations && !frontier.empty(); ++it) {
+        const int64_t n_front = (int64_t)frontier.size();
+        grew.assign((size_t)n_front, 0);
+#pragma omp parallel for schedule(static)
+        for (int64_t i = 0; i < n_front; ++i) {
+            const int64_t t = frontier[i];
+            grew[i] = bk_dilate(col, mr, filled.data(), T, (int)(t % T), (int)(t / T), col + 3 * t, mr + 3 * t);
         }
-        if (!changed) break;
-        std::memcpy(filled.data(), next.data(), (size_t)n_texels);
+        std::vector<int64_t> next;
+        for (int64_t i = 0; i < n_front; ++i)
+            if (grew[i]) filled[frontier[i]] = 1;
+        for (int64_t i = 0; i < n_front; ++i)
+            if (grew[i]) push_empty_neighbours(filled.data(), queued.data(), T, frontier[i], next);
+        frontier.swap(next);
     }
     fill_remaining(col, mr, filled.data(), n_texels);
 }
