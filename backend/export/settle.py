@@ -18,7 +18,7 @@ Objects are assumed watertight (signed distance uses inside/outside). The backgr
 open; its faces must face the free space of the room (the side the cameras saw).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import open3d as o3d
@@ -47,14 +47,25 @@ class _Body:
     """(N, 3) world-space surface points (vertices and area-uniform samples) at the reconstructed pose."""
     volume: float
     offset: np.ndarray
+    _scene: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False)
+    _bounds: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def bounds(self) -> np.ndarray:
-        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)]) + self.offset
+        """(2, 3) world-space box (min, max) at the current offset."""
+        if self._bounds is None:
+            self._bounds = np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+        return self._bounds + self.offset
 
-    def add_to(self, scene: o3d.t.geometry.RaycastingScene) -> None:
-        scene.add_triangles(o3d.core.Tensor((self.vertices + self.offset).astype(np.float32)),
-                            o3d.core.Tensor(self.faces.astype(np.uint32)))
+    @property
+    def scene(self) -> o3d.t.geometry.RaycastingScene:
+        """Ray-casting scene of the body at its reconstructed pose, built once: the body only
+        translates, so queries move by −offset instead of rebuilding it."""
+        if self._scene is None:
+            self._scene = o3d.t.geometry.RaycastingScene()
+            self._scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
+                                      o3d.core.Tensor(self.faces.astype(np.uint32)))
+        return self._scene
 
 
 def _body(asset: ObjectAsset) -> _Body:
@@ -65,13 +76,6 @@ def _body(asset: ObjectAsset) -> _Body:
                  float(abs(mesh.volume)), np.zeros(3))
 
 
-def _scene_of(*bodies: _Body) -> o3d.t.geometry.RaycastingScene:
-    scene = o3d.t.geometry.RaycastingScene()
-    for body in bodies:
-        body.add_to(scene)
-    return scene
-
-
 def _tensor(points: np.ndarray) -> o3d.core.Tensor:
     return o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
 
@@ -80,17 +84,26 @@ def _boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
     return bool(np.all(a[0] < b[1] + margin) and np.all(b[0] < a[1] + margin))
 
 
-def _drop(body: _Body, support: o3d.t.geometry.RaycastingScene) -> None:
-    """Move ``body`` vertically so its lowest point over its support touches it."""
+def _drop(body: _Body, supports: list[_Body]) -> None:
+    """Move ``body`` vertically so its lowest point over its supports touches the highest of them."""
     points = body.samples[np.linspace(0, len(body.samples) - 1, min(len(body.samples), MAX_RAYS)).astype(int)]
     points = points + body.offset
-    mid_z = 0.5 * (body.bounds[0, 2] + body.bounds[1, 2])
+    lo, hi = body.bounds
+    mid_z = 0.5 * (lo[2] + hi[2])
     rays = np.column_stack([points[:, :2], np.full(len(points), mid_z), np.tile([0.0, 0.0, -1.0], (len(points), 1))])
-    t_hit = support.cast_rays(_tensor(rays))["t_hit"].numpy().astype(np.float64)
+    t_hit = np.full(len(points), np.inf)
+    for support in supports:
+        s_lo, s_hi = support.bounds
+        # every ray starts inside the body's footprint at mid-height and goes down
+        if np.any(s_lo[:2] > hi[:2] + 1e-6) or np.any(s_hi[:2] < lo[:2] - 1e-6) or s_lo[2] > mid_z:
+            continue
+        shifted = rays.copy()
+        shifted[:, :3] -= support.offset
+        t_hit = np.minimum(t_hit, support.scene.cast_rays(_tensor(shifted))["t_hit"].numpy().astype(np.float64))
     hit = np.isfinite(t_hit)
     rise = (mid_z - t_hit[hit]) - points[hit, 2]
     # a surface far above the object's bottom is a neighbour it overlaps sideways, not its support
-    height = body.bounds[1, 2] - body.bounds[0, 2]
+    height = hi[2] - lo[2]
     rise = rise[rise <= max(MAX_SINK_M, MAX_SINK_FRACTION * height)]
     if len(rise):
         body.offset[2] += float(rise.max())
@@ -98,13 +111,13 @@ def _drop(body: _Body, support: o3d.t.geometry.RaycastingScene) -> None:
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
     """Horizontal move taking ``points`` out of the closed mesh ``other``; None when within tolerance."""
-    scene = _scene_of(other)
-    depth = -scene.compute_signed_distance(_tensor(points)).numpy().astype(np.float64)  # positive inside
+    local = points - other.offset
+    depth = -other.scene.compute_signed_distance(_tensor(local)).numpy().astype(np.float64)  # positive inside
     inside = depth > tolerance
     if not np.any(inside):
         return None
-    closest = scene.compute_closest_points(_tensor(points[inside]))["points"].numpy().astype(np.float64)
-    return _horizontal_push(closest - points[inside], float(depth[inside].max()))
+    closest = other.scene.compute_closest_points(_tensor(local[inside]))["points"].numpy().astype(np.float64)
+    return _horizontal_push(closest - local[inside], float(depth[inside].max()))
 
 
 def _push_out_of_background(points: np.ndarray, background: o3d.t.geometry.RaycastingScene,
@@ -132,14 +145,13 @@ def _horizontal_push(directions: np.ndarray, depth: float) -> np.ndarray | None:
 def _separate(bodies: list[_Body], background: _Body, tolerance: float) -> bool:
     """One sweep of horizontal push-outs; True when anything moved."""
     moved = False
-    background_scene = _scene_of(background)
     for i, body in enumerate(bodies):
         for other in [background, *bodies[i + 1:]]:
             if not _boxes_overlap(body.bounds, other.bounds, tolerance):
                 continue
             if other is background:
                 mover = body
-                push = _push_out_of_background(body.samples + body.offset, background_scene, tolerance)
+                push = _push_out_of_background(body.samples + body.offset, background.scene, tolerance)
             else:
                 # the smaller object moves: it is the one a person would nudge
                 mover, fixed = (body, other) if body.volume <= other.volume else (other, body)
@@ -162,7 +174,7 @@ def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds
     def drop_all():
         placed = [background]
         for body in sorted(bodies, key=lambda b: b.bounds[0, 2]):
-            _drop(body, _scene_of(*placed))
+            _drop(body, placed)
             placed.append(body)
 
     for _ in range(rounds):
