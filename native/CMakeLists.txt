@@ -35,6 +35,7 @@ endif()
 set(FIRE3D_SOURCES
   src/bindings.cpp
   src/meshing/surface_nets_cpu.cpp
+  src/meshing/decimate_cpu.cpp
   src/baking/bake_cpu.cpp)
 if(FIRE3D_WITH_CUDA)
   list(APPEND FIRE3D_SOURCES src/meshing/surface_nets_cuda.cu src/baking/bake_cuda.cu)

@@ -158,6 +158,37 @@ def test_cuda_request_without_cuda_is_a_clear_error():
     assert fn.resolve_device("auto") == "cpu"
 
 
+# ---- decimation ---------------------------------------------------------------------------------
+
+def test_decimation_keeps_meshes_closed_manifold_within_budget():
+    meshes = fn.mesh_sdf([make() for make in SHAPES.values()], np.zeros((len(SHAPES), 3)), 1.0, device="cpu")
+    budgets = [max(len(m.faces) // 4, 50) for m in meshes]
+    for name, mesh, budget, small in zip(SHAPES, meshes, budgets, fn.decimate(meshes, budgets)):
+        assert_closed_manifold(small, f"{name} decimated")
+        if name not in ("single_voxel", "random_occupancy"):  # tiny pieces cannot lose a quarter each
+            assert len(small.faces) <= budget, name
+
+
+def test_decimated_sphere_stays_on_its_surface():
+    centre, radius = np.array([15.5, 15.2, 14.8]), 11.0
+    (mesh,) = fn.mesh_sdf([sphere_sdf((32, 32, 32), centre, radius)], np.zeros((1, 3)), 1.0, device="cpu")
+    (small,) = fn.decimate([mesh], 600)
+    assert len(mesh.faces) > 3000 and len(small.faces) <= 600
+    r = np.linalg.norm(small.vertices - centre, axis=1)
+    assert np.abs(r - radius).max() < 0.35  # voxels
+    volume = trimesh.Trimesh(small.vertices, small.faces, process=False).volume
+    assert abs(volume / (4 / 3 * np.pi * radius**3) - 1) < 0.03
+
+
+def test_decimation_batched_equals_one_at_a_time():
+    meshes = fn.mesh_sdf([blob_sdf(0), blob_sdf(1), torus_sdf((32, 32, 16), np.array([15.5, 15.8, 7.6]), 9.0, 3.0)],
+                         np.zeros((3, 3)), 1.0, device="cpu")
+    batched = fn.decimate(meshes, [300, 500, 400])
+    for mesh, budget, got in zip(meshes, [300, 500, 400], batched):
+        (alone,) = fn.decimate([mesh], budget)
+        assert got.vertices.tobytes() == alone.vertices.tobytes() and got.faces.tobytes() == alone.faces.tobytes()
+
+
 # ---- baking -------------------------------------------------------------------------------------
 
 W, H = 160, 120

@@ -173,12 +173,12 @@ def format_per_object(runs: list[Run]) -> str:
     lines = [f"{'per object (wall / cpu s)':<28}" + "".join(f"{k:>18}" for k in PER_OBJECT_TARGETS_S)]
     lines.append(f"{'target (wall, 2 cores)':<28}" + "".join(f"{v:>18.3f}" for v in PER_OBJECT_TARGETS_S.values()))
     for r in runs:
-        n = max(r.objects + 1, 1)  # + the room shell, which goes through the same stages
-
-        def per(key, table):
-            return sum(table.get(s, 0.0) for s in key.split("+")) / n
-        lines.append(f"{r.name:<28}" + "".join(f"{per(k, r.wall_s):>9.3f}/{per(k, r.cpu_s):<8.3f}"
-                                               for k in PER_OBJECT_TARGETS_S))
+        n = r.objects + 1  # + the room shell, which goes through the same stages
+        cells = []
+        for key in PER_OBJECT_TARGETS_S:
+            wall, cpu = (sum(table.get(s, 0.0) for s in key.split("+")) / n for table in (r.wall_s, r.cpu_s))
+            cells.append(f"{wall:>9.3f}/{cpu:<8.3f}")
+        lines.append(f"{r.name:<28}" + "".join(cells))
     return "\n".join(lines)
 
 

@@ -1,7 +1,7 @@
 """Voxel fields → textured object assets: meshing, decimation, UV atlases, texture baking.
 
-Meshing and baking are single native calls over every object of the scene (packed batches);
-decimation and unwrapping run per object on the already small meshes.
+Meshing, decimation and baking are single native calls over every object of the scene (packed
+batches); unwrapping runs per object on the already small meshes.
 """
 
 import concurrent.futures
@@ -29,50 +29,6 @@ def _native():
         raise Fire3DError("the native module fire3d_native is not installed in the backend environment: "
                           "run scripts/setup.sh to build it.", code="setup") from None
     return fire3d_native
-
-
-def _closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
-    """Watertight, consistently wound and enclosing a positive volume: every directed edge occurs
-    once and so does its reverse (each edge joins exactly two faces, oriented oppositely)."""
-    faces = np.asarray(faces, np.int64)
-    if len(faces) == 0 or np.any((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2])
-                                 | (faces[:, 2] == faces[:, 0])):
-        return False
-    edges = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    n = int(faces.max()) + 1
-    forward = np.sort(edges[:, 0] * n + edges[:, 1])
-    if np.any(forward[1:] == forward[:-1]) or not np.array_equal(forward, np.sort(edges[:, 1] * n + edges[:, 0])):
-        return False
-    tri = np.asarray(vertices, np.float64)[faces]
-    return bool(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() > 0)
-
-
-def decimate(vertices: np.ndarray, faces: np.ndarray, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
-    """Quadric decimation to at most ``max_faces`` faces, keeping the mesh closed and manifold.
-
-    fast-simplification (Fast-Quadric-Mesh-Simplification, milliseconds per object) first; when it
-    pinches an edge (a few meshes in a hundred) Open3D's quadric decimation (ten times slower,
-    closed on every reconstructed mesh we measured) takes over.
-    """
-    if len(faces) <= max_faces:
-        return vertices, faces
-    import fast_simplification
-
-    v, f = fast_simplification.simplify(np.asarray(vertices, np.float32), np.asarray(faces, np.int64),
-                                        target_reduction=1.0 - max_faces / len(faces), agg=3)
-    if len(f) <= max_faces and _closed(v, f):
-        return v.astype(np.float32), f.astype(np.int32)
-    import open3d as o3d
-
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(vertices, np.float64)),
-                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
-    mesh = mesh.simplify_quadric_decimation(max_faces)
-    mesh.remove_unreferenced_vertices()
-    v, f = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.triangles, np.int32)
-    if len(f) <= max_faces and _closed(v, f):
-        return v, f
-    # Rare: both pinched the surface. A closed mesh over budget beats a broken one.
-    return vertices, faces
 
 
 def _run_reporting(call, counter, job, stage: str, what: str):
@@ -139,11 +95,12 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     t = time.perf_counter()
     meshes = native.mesh_sdf([fields.grid(b)[0] for b in range(len(fields))], fields.origin, fields.voxel_size,
                              device=device) if len(fields) else []
+    # Quadric edge collapses that keep the closed surface-nets meshes closed and 2-manifold.
+    meshes = native.decimate(meshes, cfg.max_faces) if meshes else []
     items: list[_Mesh] = []
     for b, (v, f) in enumerate(meshes):
         if len(f) == 0:
             continue  # nothing solid survived carving: no object to export
-        v, f = decimate(v, f, cfg.max_faces)
         items.append(_Mesh(fields.ids[b], fields.kinds[b], fields.names[b], fields.poses[b], fields.obbs[b],
                            float(fields.confidences[b]), v, f, _sample_attributes(fields, b, v), cfg.texture_size))
     if room is not None:

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "baking/bake.h"
+#include "meshing/decimate.h"
 #include "meshing/surface_nets.h"
 
 namespace nb = nanobind;
@@ -139,6 +140,34 @@ std::tuple<Out<uint8_t>, Out<uint8_t>, Out<uint8_t>, Out<int64_t>> bake(
             to_numpy(std::move(r.source), {n}), to_numpy(std::move(r.texel_offsets), {(size_t)B + 1})};
 }
 
+// ---- decimation (CPU only) ----------------------------------------------------------------------
+
+std::tuple<Out<float>, Out<int32_t>, Out<int64_t>, Out<int64_t>> decimate(
+    In<float> vertices, In<int32_t> faces, In<int64_t> vertex_offsets, In<int64_t> face_offsets, In<int64_t> max_faces,
+    double min_normal_cos, Progress* progress) {
+    const int64_t B = (int64_t)max_faces.shape(0);
+    check_offsets(vertex_offsets, B, (int64_t)vertices.size() / 3, "decimate: vertex_offsets");
+    check_offsets(face_offsets, B, (int64_t)faces.size() / 3, "decimate: face_offsets");
+    for (int64_t b = 0; b < B; ++b) {
+        const int64_t nv = vertex_offsets.data()[b + 1] - vertex_offsets.data()[b];
+        for (int64_t i = 3 * face_offsets.data()[b]; i < 3 * face_offsets.data()[b + 1]; ++i)
+            if (faces.data()[i] < 0 || faces.data()[i] >= nv)
+                throw std::invalid_argument("decimate: object " + std::to_string(b) + " has a face index outside its vertices");
+    }
+    meshing::DecimateBatch batch{vertices.data(), faces.data(), vertex_offsets.data(), face_offsets.data(), max_faces.data(), B};
+    meshing::DecimateParams params;
+    params.min_normal_cos = min_normal_cos;
+    if (progress) progress->reset(B);
+    meshing::DecimateResult r;
+    {
+        nb::gil_scoped_release release;
+        r = meshing::decimate_cpu(batch, params, progress);
+    }
+    size_t nv = r.vertices.size() / 3, nf = r.faces.size() / 3;
+    return {to_numpy(std::move(r.vertices), {nv, 3}), to_numpy(std::move(r.faces), {nf, 3}),
+            to_numpy(std::move(r.vertex_offsets), {(size_t)B + 1}), to_numpy(std::move(r.face_offsets), {(size_t)B + 1})};
+}
+
 }  // namespace
 
 NB_MODULE(_core, mod) {
@@ -167,4 +196,6 @@ NB_MODULE(_core, mod) {
             nb::arg("depth"), nb::arg("K"), nb::arg("T_world_cam"), nb::arg("depth_tol_abs"), nb::arg("depth_tol_rel"),
             nb::arg("angle_power"), nb::arg("min_cos"), nb::arg("padding_iterations"), nb::arg("max_views"), nb::arg("device"),
             nb::arg("progress").none());
+    mod.def("decimate", &decimate, nb::arg("vertices"), nb::arg("faces"), nb::arg("vertex_offsets"), nb::arg("face_offsets"),
+            nb::arg("max_faces"), nb::arg("min_normal_cos"), nb::arg("progress").none());
 }

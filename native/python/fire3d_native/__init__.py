@@ -1,4 +1,4 @@
-"""FIRE3D native kernels: batched manifold surface nets and texture baking.
+"""FIRE3D native kernels: batched manifold surface nets, quadric decimation and texture baking.
 
 C++17 + OpenMP always; CUDA kernels when the module was built with them (``FIRE3D_CUDA=ON`` or
 ``AUTO`` at build time) and a GPU is present. Both paths share their per-element code and give
@@ -27,6 +27,7 @@ __all__ = [
     "bake_textures",
     "built_with_cuda",
     "cuda_available",
+    "decimate",
     "get_num_threads",
     "mesh_sdf",
     "mesh_sparse_sdf",
@@ -281,3 +282,31 @@ def bake_textures(
         lo, hi = texel_offsets[b], texel_offsets[b + 1]
         out.append(Texture(colour[lo:hi].reshape(T, T, 3), mr[lo:hi].reshape(T, T, 3), source[lo:hi].reshape(T, T)))
     return out
+
+
+def decimate(
+    meshes: Sequence[tuple[np.ndarray, np.ndarray]],
+    max_faces: int | Sequence[int],
+    *,
+    min_normal_cos: float = 0.2,
+    progress: Progress | None = None,
+) -> list[Mesh]:
+    """Quadric edge-collapse decimation of many meshes in one call (CPU, one object per thread).
+
+    meshes: per object (vertices (V, 3), faces (F, 3)); max_faces: the face budget, one for all or per
+    object. Closed 2-manifold meshes stay closed and 2-manifold (only edges passing the link condition
+    collapse) and keep their winding; no collapse turns a remaining face's normal beyond
+    ``min_normal_cos``. An object that cannot reach its budget that way keeps more faces. Returns only
+    the vertices still referenced; batched and one-at-a-time calls give identical results.
+    """
+    count = len(meshes)
+    verts = [np.asarray(m[0], np.float32).reshape(-1, 3) for m in meshes]
+    faces = [np.asarray(m[1], np.int32).reshape(-1, 3) for m in meshes]
+    vertex_offsets = np.concatenate([[0], np.cumsum([len(v) for v in verts])]).astype(np.int64)
+    face_offsets = np.concatenate([[0], np.cumsum([len(f) for f in faces])]).astype(np.int64)
+    budgets = np.ascontiguousarray(np.broadcast_to(np.asarray(max_faces, np.int64), (count,)))
+    v_all = np.ascontiguousarray(np.concatenate(verts)) if count else np.zeros((0, 3), np.float32)
+    f_all = np.ascontiguousarray(np.concatenate(faces)) if count else np.zeros((0, 3), np.int32)
+    vertices, faces_out, v_off, f_off = _core.decimate(v_all, f_all, vertex_offsets, face_offsets, budgets,
+                                                       float(min_normal_cos), progress)
+    return [Mesh(v, f) for v, f in zip(_split(vertices, v_off), _split(faces_out, f_off))]
