@@ -93,6 +93,20 @@ def test_glb_round_trip_is_exact(tmp_path, textured_mesh):
     assert material["metallicFactor"] == 1.0 and material["roughnessFactor"] == 1.0
 
 
+def test_png_textures_decode_exactly_in_opencv_and_pillow():
+    import io
+
+    import cv2
+    from PIL import Image
+
+    from backend.export.gltf import _encode_png
+
+    image = np.random.default_rng(0).integers(0, 256, (37, 53, 3), dtype=np.uint8)  # odd sizes, full range
+    data = _encode_png(image, "noise")
+    np.testing.assert_array_equal(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1], image)
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(data)).convert("RGB")), image)
+
+
 def test_trimesh_sees_the_gltf_axes_and_textures(tmp_path, textured_mesh):
     """glTF is +Y up: an object-frame point (x, y, z) appears at (x, z, −y), normals point outwards."""
     path = tmp_path / "obj.glb"

@@ -10,6 +10,7 @@ metallic-roughness PNG (G = roughness, B = metallic), both embedded in the binar
 import json
 import os
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,16 +66,28 @@ class TexturedMesh:
         return self.base_color[row, col]
 
 
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
 def _encode_png(image: np.ndarray, what: str) -> bytes:
+    """8-bit RGB PNG: every row 'Up'-filtered (minus the row above), deflated at level 1.
+
+    A third of the CPU time of OpenCV's (libpng's) adaptive filtering at the same compression level,
+    with files of the same size on baked atlases; zlib releases the GIL, so images encode in parallel.
+    """
     image = np.asarray(image)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"{what} must be an (H, W, 3) uint8 image, got {image.dtype} {image.shape}")
-    # Level 1: several times faster than the default 3 for atlases, files only slightly larger.
-    ok, data = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
-                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise ValueError(f"cannot encode {what} as PNG")
-    return data.tobytes()
+    height, width = image.shape[:2]
+    rows = image.reshape(height, width * 3)
+    raw = np.empty((height, width * 3 + 1), np.uint8)
+    raw[:, 0] = 2  # filter type Up
+    raw[0, 1:] = rows[0]
+    np.subtract(rows[1:], rows[:-1], out=raw[1:, 1:])  # modulo 256, as the filter defines
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)  # 8 bits, RGB, deflate, no interlace
+    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", zlib.compress(raw.data, 1))
+            + _png_chunk(b"IEND", b""))
 
 
 class PngCache:
