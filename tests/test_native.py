@@ -165,6 +165,7 @@ def test_decimation_keeps_meshes_closed_manifold_within_budget():
     budgets = [max(len(m.faces) // 4, 50) for m in meshes]
     for name, mesh, budget, small in zip(SHAPES, meshes, budgets, fn.decimate(meshes, budgets)):
         assert_closed_manifold(small, f"{name} decimated")
+        assert len(small.faces) <= len(mesh.faces), name
         if name not in ("single_voxel", "random_occupancy"):  # tiny pieces cannot lose a quarter each
             assert len(small.faces) <= budget, name
 
