@@ -94,7 +94,7 @@ class PngCache:
     """PNG bytes of texture arrays, encoded once however many GLBs embed them.
 
     A scene writes each texture twice (its object GLB and scene.glb); ``encode_all`` encodes a
-    batch on all cores up front (OpenCV releases the GIL while it compresses).
+    batch on all cores up front (zlib releases the GIL while it compresses).
     """
 
     def __init__(self):
