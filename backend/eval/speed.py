@@ -40,6 +40,7 @@ class Run:
     cpu_s: dict[str, float] = field(default_factory=dict)
     peak_rss_mb: float = 0.0
     baseline_s: float = float("nan")
+    baseline_cpu_s: float = float("nan")
     baseline_objects: int = 0
 
 
@@ -212,12 +213,13 @@ def run(args: argparse.Namespace) -> int:
         r = reconstruct_measured(name, capture, config, work / "scenes" / capture.name)
         if not args.no_baseline:
             with tempfile.TemporaryDirectory(prefix="fire3d-open3d-") as tmp:
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 r.baseline_objects = open3d_pipeline(capture, config.capture, Path(tmp))
-                r.baseline_s = time.perf_counter() - t
+                r.baseline_s, r.baseline_cpu_s = time.perf_counter() - t, time.process_time() - c
         runs.append(r)
         print(f"{name}: {r.objects} objects, {r.wall_s['total']:.2f} s wall, {r.cpu_s['total']:.2f} s CPU, "
-              f"peak {r.peak_rss_mb:.0f} MB; plain Open3D {r.baseline_s:.2f} s ({r.baseline_objects} hulls)",
+              f"peak {r.peak_rss_mb:.0f} MB; plain Open3D {r.baseline_s:.2f} s wall, {r.baseline_cpu_s:.2f} s CPU "
+              f"({r.baseline_objects} hulls)",
               flush=True)
 
     print()
@@ -225,9 +227,11 @@ def run(args: argparse.Namespace) -> int:
     print()
     print(format_per_object(runs))
     print()
-    print(f"{'vs plain Open3D (wall)':<28}{'ours s':>10}{'Open3D s':>10}{'ours/Open3D':>13}")
+    print(f"{'vs plain Open3D':<28}{'ours s':>10}{'Open3D s':>10}{'ratio':>8}"
+          f"{'ours CPU s':>12}{'Open3D CPU s':>14}{'ratio':>8}")
     for r in runs:
-        print(f"{r.name:<28}{r.wall_s['total']:>10.2f}{r.baseline_s:>10.2f}{r.wall_s['total'] / r.baseline_s:>12.2f}x")
+        print(f"{r.name:<28}{r.wall_s['total']:>10.2f}{r.baseline_s:>10.2f}{r.wall_s['total'] / r.baseline_s:>7.2f}x"
+              f"{r.cpu_s['total']:>12.2f}{r.baseline_cpu_s:>14.2f}{r.cpu_s['total'] / r.baseline_cpu_s:>7.2f}x")
     small = next((r for r in runs if r.name.startswith("4-object")), None)
     large = next((r for r in runs if r.name.startswith("40-object")), None)
     if small and large:
