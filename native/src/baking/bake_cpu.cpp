@@ -191,8 +191,9 @@ inline void atomic_min(int32_t* addr, int32_t value) {
     }
 }
 
+// parallel: the texels of this object in parallel (else the caller runs one object per thread).
 void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::vector<int32_t>& frame_ids,
-              const BakeParams& prm, uint8_t* col, uint8_t* mr, uint8_t* source) {
+              const BakeParams& prm, uint8_t* col, uint8_t* mr, uint8_t* source, bool parallel) {
     const int T = m.texture_size[b];
     const int64_t n_texels = (int64_t)T * T;
     const int64_t f0 = m.face_offsets[b], n_faces = m.face_offsets[b + 1] - f0;
@@ -206,7 +207,7 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
 
     // 1. Rasterise: each texel is owned by the lowest-index face containing its centre.
     std::vector<int32_t> owner(n_texels, INT32_MAX);
-#pragma omp parallel for schedule(dynamic, 256)
+#pragma omp parallel for schedule(dynamic, 256) if (parallel)
     for (int64_t f = 0; f < n_faces; ++f) {
         const int32_t* fv = faces + 3 * f;
         const float* a = uvs + 2 * fv[0];
@@ -230,7 +231,7 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
     constexpr int kSide = 32, kTile = kSide * kSide;
     const int tiles_x = (T + kSide - 1) / kSide;
     const int64_t n_tiles = (int64_t)tiles_x * tiles_x;
-#pragma omp parallel for schedule(dynamic, 1)
+#pragma omp parallel for schedule(dynamic, 1) if (parallel)
     for (int64_t tile = 0; tile < n_tiles; ++tile) {
         const int tx0 = (int)(tile % tiles_x) * kSide, ty0 = (int)(tile / tiles_x) * kSide;
         float p[kTile][3], n[kTile][3], attr[kTile][5], acc[kTile][3], wsum[kTile];
@@ -272,7 +273,7 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
     for (int it = 0; it < prm.padding_iterations && !frontier.empty(); ++it) {
         const int64_t n_front = (int64_t)frontier.size();
         grew.assign((size_t)n_front, 0);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
         for (int64_t i = 0; i < n_front; ++i) {
             const int64_t t = frontier[i];
             grew[i] = bk_dilate(col, mr, filled.data(), T, (int)(t % T), (int)(t / T), col + 3 * t, mr + 3 * t);
@@ -301,11 +302,21 @@ BakeResult bake_cpu(const MeshBatch& meshes, const FrameBatch& frames, const Bak
     std::vector<float> cameras;
     prepare_cameras(frames, cameras);
     FrameView view{frames.rgb, frames.depth, cameras.data(), frames.height, frames.width};
-    for (int64_t b = 0; b < meshes.count; ++b) {
+    // With at least as many objects as threads, one object per thread, largest atlases first (no
+    // barriers between the short steps of each object); otherwise each object's texels in parallel.
+    // An object's texels do not depend on which thread bakes it, so both give the same atlases.
+    std::vector<int64_t> order(meshes.count);
+    for (int64_t b = 0; b < meshes.count; ++b) order[b] = b;
+    std::stable_sort(order.begin(), order.end(),
+                     [&](int64_t i, int64_t j) { return meshes.texture_size[i] > meshes.texture_size[j]; });
+    const bool per_object = meshes.count >= omp_get_max_threads();
+#pragma omp parallel for schedule(dynamic, 1) if (per_object)
+    for (int64_t i = 0; i < meshes.count; ++i) {
+        const int64_t b = order[i];
         std::vector<int32_t> ids = frames_seeing_object(meshes, b, frames, cameras, params);
         const int64_t o = result.texel_offsets[b];
         bake_one(meshes, b, view, ids, params, result.base_colour.data() + 3 * o, result.metallic_roughness.data() + 3 * o,
-                 result.source.data() + o);
+                 result.source.data() + o, !per_object);
         if (progress) progress->step();
     }
     return result;

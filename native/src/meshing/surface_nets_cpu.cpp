@@ -1,4 +1,6 @@
-// CPU (OpenMP) surface nets: objects one after another, the samples of each object in parallel.
+// CPU (OpenMP) surface nets: with at least as many objects as threads, one object per thread (no
+// barriers between the short steps of small grids); otherwise objects one after another, the samples
+// of each in parallel. Every step's result is independent of the thread count, so both give the same meshes.
 #include <omp.h>
 
 #include <algorithm>
@@ -16,14 +18,14 @@ struct ObjectMesh {
     std::vector<int32_t> faces;
 };
 
-ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, float voxel_size) {
+ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, float voxel_size, bool parallel) {
     const int px = X + 2, py = Y + 2, pz = Z + 2;
     const int64_t n_samples = (int64_t)px * py * pz;
     std::vector<float> a(n_samples), b(n_samples);
     const float outside = voxel_size > 0 ? voxel_size : 1.0f;
     const float fill = -1e-3f * outside;
 
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int i = 0; i < px; ++i)
         for (int j = 0; j < py; ++j)
             for (int k = 0; k < pz; ++k) a[((int64_t)i * py + j) * pz + k] = sn_padded_value(src, X, Y, Z, i, j, k, outside);
@@ -32,7 +34,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
     for (;;) {
         Padded g{a.data(), px, py, pz};
         int changed = 0;
-#pragma omp parallel for schedule(static) reduction(| : changed)
+#pragma omp parallel for schedule(static) reduction(| : changed) if (parallel)
         for (int i = 0; i < px; ++i)
             for (int j = 0; j < py; ++j)
                 for (int k = 0; k < pz; ++k) {
@@ -50,7 +52,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
     const int cx = px - 1, cy = py - 1, cz = pz - 1;
     const int64_t n_cells = (int64_t)cx * cy * cz;
     std::vector<int32_t> cell_vertex(n_cells);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int i = 0; i < cx; ++i)
         for (int j = 0; j < cy; ++j)
             for (int k = 0; k < cz; ++k) {
@@ -65,7 +67,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
     }
     ObjectMesh out;
     out.vertices.resize((size_t)n_vertices * 3);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int i = 0; i < cx; ++i)
         for (int j = 0; j < cy; ++j)
             for (int k = 0; k < cz; ++k) {
@@ -75,7 +77,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
 
     // Quads per sign-changing edge, numbered in sample order.
     std::vector<int32_t> quad_start(n_samples);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int i = 0; i < px; ++i)
         for (int j = 0; j < py; ++j)
             for (int k = 0; k < pz; ++k) quad_start[g.at(i, j, k)] = sn_edge_count(g, i, j, k);
@@ -86,7 +88,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
         n_quads += n;
     }
     out.faces.resize((size_t)n_quads * 6);
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int i = 0; i < px; ++i)
         for (int j = 0; j < py; ++j)
             for (int k = 0; k < pz; ++k) {
@@ -97,7 +99,7 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
             }
 
     // Padded grid units -> object coordinates (padded index 1 is sample 0).
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (parallel)
     for (int64_t v = 0; v < n_vertices; ++v)
         for (int c = 0; c < 3; ++c) out.vertices[3 * v + c] = origin[c] + (out.vertices[3 * v + c] - 1.0f) * voxel_size;
     return out;
@@ -107,9 +109,12 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
 
 MeshResult surface_nets_cpu(const GridBatch& grids, Progress* progress) {
     std::vector<ObjectMesh> meshes(grids.count);
+    const bool per_object = grids.count >= omp_get_max_threads();
+#pragma omp parallel for schedule(dynamic, 1) if (per_object)
     for (int64_t b = 0; b < grids.count; ++b) {
         const int32_t* d = grids.dims + 3 * b;
-        meshes[b] = mesh_one(grids.values + grids.offsets[b], d[0], d[1], d[2], grids.origin + 3 * b, grids.voxel_size[b]);
+        meshes[b] = mesh_one(grids.values + grids.offsets[b], d[0], d[1], d[2], grids.origin + 3 * b, grids.voxel_size[b],
+                             !per_object);
         if (progress) progress->step();
     }
     MeshResult result;
