@@ -116,23 +116,34 @@ class ServerJob:
         self.token = CancelToken()
         self.go_on = threading.Event()
         """Set by ``continue`` (and by ``cancel``, which also sets the token) while a check waits."""
+        self.ended = threading.Event()
+        """Set just before the final ``done`` / ``error`` is sent: by then the job has cleaned up, so a
+        client may start the next one at once (the thread itself ends a moment later)."""
         self.thread = threading.Thread(target=self._run, name=f"fire3d-job-{job_id}", daemon=True)
+
+    @property
+    def running(self) -> bool:
+        return self.thread.is_alive() and not self.ended.is_set()
 
     def _send(self, event: str, **fields) -> None:
         self.writer.send({"id": self.id, "event": event, **fields})
+
+    def _end(self, event: str, **fields) -> None:
+        self.ended.set()
+        self._send(event, **fields)
 
     def _run(self) -> None:
         try:
             scene = self._reconstruct()
         except Cancelled as exc:
-            self._send("error", code="cancelled", message=str(exc))
+            self._end("error", code="cancelled", message=str(exc))
         except Fire3DError as exc:
-            self._send("error", code=exc.code, message=str(exc))
+            self._end("error", code=exc.code, message=str(exc))
         except Exception as exc:  # a bug: keep the traceback in stderr, tell the user in one line
             traceback.print_exc(file=sys.stderr)
-            self._send("error", code="internal", message=f"internal backend error: {type(exc).__name__}: {exc}")
+            self._end("error", code="internal", message=f"internal backend error: {type(exc).__name__}: {exc}")
         else:
-            self._send("done", scene=str(scene))
+            self._end("done", scene=str(scene))
 
     def _reconstruct(self) -> Path:
         from backend.output import output_folder
@@ -183,12 +194,12 @@ class Server:
                 self._start(message)
             elif op == "cancel":
                 job = self.jobs.get(job_id)
-                if job is not None and job.thread.is_alive():
+                if job is not None and job.running:
                     job.token.cancel()
                     job.go_on.set()
             elif op == "continue":
                 job = self.jobs.get(job_id)
-                if job is not None and job.thread.is_alive():
+                if job is not None and job.running:
                     job.go_on.set()
             elif op == "shutdown":
                 self.stop_jobs()
@@ -224,9 +235,9 @@ class Server:
         for key in ("input", "output"):
             if not isinstance(message[key], str) or not message[key]:
                 raise Fire3DError(f"reconstruct's {key} must be a path (a non-empty string)", code="protocol")
-        if job_id in self.jobs and self.jobs[job_id].thread.is_alive():
+        if job_id in self.jobs and self.jobs[job_id].running:
             raise Fire3DError(f"job {job_id} is already running; use a new id", code="protocol")
-        if any(job.thread.is_alive() for job in self.jobs.values()):
+        if any(job.running for job in self.jobs.values()):
             raise Fire3DError("another reconstruction is running; wait for it or cancel it first", code="busy")
         if not Path(message["input"]).exists():
             raise Fire3DError(f"the clip {message['input']} does not exist; choose an existing file or folder")

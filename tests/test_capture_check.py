@@ -104,11 +104,13 @@ class ServerProcess:
         self.process.stdin.flush()
 
     def until(self, *events: str) -> list[dict]:
+        """Events up to the first of ``events``; an error that was not asked for fails the test at once."""
         seen = []
         for line in self.process.stdout:
             seen.append(json.loads(line))
             if seen[-1]["event"] in events:
                 return seen
+            assert seen[-1]["event"] != "error", seen
         raise AssertionError(f"the server ended before {events}: {seen}")
 
     def close(self) -> None:
