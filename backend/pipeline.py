@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from backend.config import ReconstructConfig
-from backend.errors import Fire3DError
 from backend.job import Job
 from backend.settings import to_dict
 
@@ -38,11 +37,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
 
     start = time.perf_counter()
     job.report("capture", 0.0, f"reading {input_path}")
-    capture = read_capture(input_path, config.capture)
-    if not capture.has_depth or not capture.has_poses:
-        raise Fire3DError(f"{input_path} has no depth or camera poses; reconstruction needs an RGB-D capture "
-                          "with poses (RGB-only pose and depth estimation is not available yet).",
-                          code="bad_input")
+    capture = read_capture(input_path, config.capture, job)
     capture_check = None
     if config.capture.check != "off":
         from backend.capture.check import check_capture, write_check
@@ -80,6 +75,8 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     capture_info = {"path": str(Path(input_path).absolute()), "frames": len(capture.frames),
                     "leveling_rotation": capture.leveling_rotation,
                     "leveling_translation": capture.leveling_translation}
+    if capture.estimated is not None:
+        capture_info["estimated"] = capture.estimated
     scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
                              capture_info=capture_info, timings=timings, physics=config.physics,
                              settle=config.export.settle, scene_glb=config.export.scene_glb,

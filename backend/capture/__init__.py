@@ -7,9 +7,11 @@ from backend.capture.types import Capture, CaptureConfig, Frame
 __all__ = ["Capture", "CaptureConfig", "Frame", "read_capture"]
 
 
-def read_capture(path: str | Path, options: CaptureConfig | None = None) -> Capture:
+def read_capture(path: str | Path, options: CaptureConfig | None = None, job=None) -> Capture:
     """Read, validate and (when ``up`` is unknown and ``options.level``) level a capture.
 
+    RGB-only input (a video, a photo set, a capture folder without depth or poses) gets its poses,
+    intrinsics, metric depth and scale estimated first (:mod:`backend.capture.rgb`, ``options.estimate``).
     Raises :class:`backend.errors.Fire3DError` with a message naming the offending file.
     """
     from backend.capture import readers, source, validate
@@ -17,6 +19,10 @@ def read_capture(path: str | Path, options: CaptureConfig | None = None) -> Capt
     options = options or CaptureConfig()
     parsed = readers.parse(path, options)
     capture = source.load(parsed, options)
+    if not (capture.has_depth and capture.has_poses):
+        from backend.capture.rgb import estimate_capture
+
+        capture = estimate_capture(capture, options.estimate, job)
     validate.validate_capture(capture, options)
     if options.level and capture.up is None and capture.has_depth and capture.has_poses:
         from backend.capture import leveling

@@ -22,13 +22,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     config.add_arguments(p, sections=("capture",), top_level=False)
 
 
-RGB_ONLY_MESSAGE = (
-    "{source}: {n} keyframes read and validated, but this is an RGB-only capture (no depth or no camera poses), "
-    "and estimating poses and depth for RGB-only captures is not available yet. Nothing was written. "
-    "Record with an RGB-D app (e.g. Stray Scanner) or give a posed RGB-D format."
-)
-
-
 def run(args: argparse.Namespace) -> int:
     import logging
     import time
@@ -36,8 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from backend import config
     from backend.capture import read_capture
     from backend.capture.writer import write_capture
-    from backend.errors import Fire3DError
-    from backend.job import CancelToken, stop_on_signals
+    from backend.job import CancelToken, Job, stop_on_signals
     from backend.output import output_folder
 
     log = logging.getLogger("backend.capture")
@@ -55,15 +47,17 @@ def run(args: argparse.Namespace) -> int:
     token = CancelToken()
     with stop_on_signals(token), output_folder(args.output, "capture", overwrite=args.overwrite,
                                                inputs=[args.input]) as tmp:
-        capture = read_capture(args.input, settings.capture)
-        if not (capture.has_depth and capture.has_poses):
-            raise Fire3DError(RGB_ONLY_MESSAGE.format(source=capture.source, n=len(capture.frames)),
-                              code="unsupported")
+        capture = read_capture(args.input, settings.capture, Job(token=token))
         t1 = time.perf_counter()
         write_capture(capture, tmp)
     t2 = time.perf_counter()
+    estimated = ""
+    if capture.estimated is not None:
+        e = capture.estimated
+        estimated = (f"; poses and depth estimated: {e['registered']} of {e['keyframes']} keyframes registered, "
+                     f"scale from {e['scale']['source']} (x{e['scale']['factor']:.3g})")
     print(f"wrote {args.output}: {len(capture.frames)} frames from {capture.source_format} "
-          f"(read {t1 - t0:.2f} s, write {t2 - t1:.2f} s)")
+          f"(read {t1 - t0:.2f} s, write {t2 - t1:.2f} s){estimated}")
     return 0
 
 

@@ -47,6 +47,18 @@ class FrameSource:
     """When colour is resampled to depth size: True if ``K`` describes the stored colour image (and is
     scaled with it), False if it already describes the depth-sized image."""
 
+    source: str | None = None
+    """Where an RGB-only frame came from (capture.json ``"source"``); derived from the file when None."""
+
+    @property
+    def origin(self) -> str:
+        """The input image's file name, or ``<video>#<frame index>`` (DESIGN.md ``"source"``)."""
+        if self.source is not None:
+            return self.source
+        if self.rgb_index is not None:
+            return f"{self.rgb_path.name}#{self.rgb_index}"
+        return self.rgb_path.name
+
     @property
     def name(self) -> str:
         if self.rgb_index is not None:
@@ -67,6 +79,8 @@ class CaptureSource:
     leveling_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     leveling_translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
     gt_dir: Path | None = None
+    estimated: dict | None = None
+    """capture.json's ``"estimated"`` block, passed through."""
     keyframes: bool = False
     """RGB-only image folder or video: pick sharp, distinct keyframes before decoding them."""
 
@@ -109,7 +123,7 @@ def _resize(frame: Frame, size: tuple[int, int] | int) -> Frame:
                          for a in (frame.depth, frame.confidence))
     K = None if frame.K is None else scale_intrinsics(frame.K, sx, sy)
     return Frame(rgb=rgb, depth=depth, K=K, T_world_cam=frame.T_world_cam, name=frame.name,
-                 timestamp=frame.timestamp, confidence=confidence)
+                 timestamp=frame.timestamp, confidence=confidence, source=frame.source)
 
 
 THUMB_WIDTH = 160
@@ -215,7 +229,8 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
                 rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if sx < 1 else cv2.INTER_LINEAR)
         frame = Frame(rgb=rgb, depth=depth, K=K,
                       T_world_cam=None if fs.T_world_cam is None else np.asarray(fs.T_world_cam, np.float64),
-                      name=fs.name, timestamp=fs.timestamp, confidence=confidence)
+                      name=fs.name, timestamp=fs.timestamp, confidence=confidence,
+                      source=fs.origin if (source.keyframes or fs.source is not None) else None)
         if options.resize is not None:
             frame = _resize(frame, options.resize)
         frames.append(frame)
@@ -223,4 +238,4 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
     return Capture(frames=frames, up=source.up, depth_scale=depth_scale, source=str(source.root),
                    source_format=source.format, leveling_rotation=source.leveling_rotation,
                    leveling_translation=source.leveling_translation,
-                   gt_dir=source.gt_dir)
+                   gt_dir=source.gt_dir, estimated=source.estimated)

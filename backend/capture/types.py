@@ -10,6 +10,7 @@ from typing import Literal
 
 import numpy as np
 
+from backend.capture.rgb.config import EstimateConfig
 from backend.settings import bounded
 
 
@@ -32,6 +33,8 @@ class Frame:
     confidence: np.ndarray | None = None
     """(H, W) uint8 LiDAR confidence level (0 low, 1 medium, 2 high) where the source records one; the
     capture check reports it (depth below ``min_confidence`` is already dropped)."""
+    source: str | None = None
+    """The input image's file name, or ``<video>#<frame index>``, for frames of RGB-only input (DESIGN.md)."""
 
     @property
     def width(self) -> int:
@@ -62,6 +65,8 @@ class Capture:
     ``p_level = leveling_rotation @ p_source + leveling_translation``."""
     gt_dir: Path | None = None
     """The capture's ``gt/`` folder when it is a benchmark capture with ground truth."""
+    estimated: dict | None = None
+    """How poses, depth and scale were estimated (DESIGN.md ``"estimated"``); None when all were given."""
 
     @property
     def has_depth(self) -> bool:
@@ -113,3 +118,5 @@ class CaptureConfig:
     report writes capture_check.json/png into the scene folder and its findings into scene.json; ask
     does the same and, when it finds a problem, waits for the client to go on or cancel (the Blender
     panel's Go on / Cancel); off skips it."""
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    """RGB-only input (video, photos): how camera poses, metric depth and scale are estimated."""

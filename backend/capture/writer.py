@@ -44,6 +44,8 @@ def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -
             entry["T_world_cam"] = np.asarray(frame.T_world_cam).tolist()
         if frame.timestamp is not None:
             entry["timestamp"] = frame.timestamp
+        if frame.source is not None:
+            entry["source"] = frame.source
         frames.append(entry)
     meta = {
         "format": "fire3d-capture",
@@ -56,6 +58,8 @@ def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -
         "leveling_translation": np.asarray(capture.leveling_translation, dtype=float).tolist(),
         "frames": frames,
     }
+    if capture.estimated is not None:
+        meta["estimated"] = capture.estimated
     (out_dir / "capture.json").write_text(json.dumps(meta, indent=1))
     if copy_gt and capture.gt_dir is not None and Path(capture.gt_dir).is_dir():
         shutil.copytree(capture.gt_dir, out_dir / "gt")

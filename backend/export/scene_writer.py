@@ -98,6 +98,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                "leveling_rotation": np.asarray(capture_info.get("leveling_rotation", np.eye(3)), dtype=np.float64),
                "leveling_translation": np.asarray(capture_info.get("leveling_translation", np.zeros(3)),
                                                   dtype=np.float64)}
+    if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
+        capture["estimated"] = capture_info["estimated"]
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
 
     folder = _existing_folder(out_dir)

@@ -73,6 +73,7 @@ def parse(path: Path, options: CaptureConfig) -> CaptureSource:
             K=_matrix(fm.get("K"), (3, 3), f"{where} K"),
             T_world_cam=_matrix(fm.get("T_world_cam"), (4, 4), f"{where} T_world_cam"),
             timestamp=None if timestamp is None else number(timestamp, f"{where} timestamp"),
+            source=fm["source"] if isinstance(fm.get("source"), str) else None,
         ))
     leveling = meta.get("leveling_rotation")
     leveling = np.eye(3) if leveling is None else _matrix(leveling, (3, 3), f"{meta_path} leveling_rotation")
@@ -80,4 +81,5 @@ def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     shift = np.zeros(3) if shift is None else _matrix(shift, (3,), f"{meta_path} leveling_translation")
     gt_dir = root / "gt" if (root / "gt" / "scene_gt.json").is_file() else None
     return CaptureSource(root=root, format=NAME, frames=frames, depth_scale=depth_scale, up=up,
-                         leveling_rotation=leveling, leveling_translation=shift, gt_dir=gt_dir)
+                         leveling_rotation=leveling, leveling_translation=shift, gt_dir=gt_dir,
+                         estimated=meta["estimated"] if isinstance(meta.get("estimated"), dict) else None)

@@ -31,11 +31,27 @@ def _frames_visible(renders, n_objects: int) -> np.ndarray:
     return counts
 
 
+def _texture_everything(scene) -> None:
+    """Replace every material's pattern by fine blocky noise of its own colour, darkened (in place)."""
+    from dataclasses import replace
+
+    def fine(material, period: float):
+        dark = tuple(float(c * 0.55) for c in material.base_color)
+        return replace(material, pattern="noise", second_color=dark, scale=period)
+
+    scene.room.materials = {name: fine(m, 0.06) for name, m in scene.room.materials.items()}
+    for obj in scene.objects:
+        obj.material = fine(obj.material, 0.02)
+
+
 def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int = 240, n_frames: int = 60,
-                   renderer: str = "raycast", n_objects: int | None = None, cycles_samples: int = 16) -> Path:
+                   renderer: str = "raycast", n_objects: int | None = None, cycles_samples: int = 16,
+                   textured: bool = False) -> Path:
     """Write one benchmark capture with ground truth to ``out_dir`` and return its path.
 
-    ``n_objects`` None draws 6–16 objects; otherwise exactly that many are placed. The same
+    ``n_objects`` None draws 6–16 objects; otherwise exactly that many are placed. ``textured``
+    gives every surface a fine random texture (what RGB-only pose and depth estimation needs;
+    the benchmark of that compares it with the tier's own, partly plain, surfaces). The same
     arguments always give byte-identical output.
     """
     import trimesh
@@ -61,6 +77,8 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     out_dir = Path(out_dir)
 
     scene = build_scene(tier, seed, n_objects)
+    if textured:
+        _texture_everything(scene)
     rng = np.random.default_rng([seed, 1000 + TIER_NAMES.index(tier), n_objects or 0])
     K = intrinsics(width, height, float(rng.uniform(60.0, 70.0)))
     caster = RaycastRenderer(scene)

@@ -1,0 +1,211 @@
+"""Camera poses and intrinsics of RGB-only keyframes by structure from motion (pycolmap, CPU SIFT).
+
+The keyframes are written as PNGs into a scratch folder, SIFT features are extracted (one shared
+camera for a video; for photos one camera when they share a size, with the EXIF focal length as
+a prior when the files carry one), pairs are matched (sequential with loop candidates, or
+exhaustive for small photo sets), and the incremental mapper solves the largest model. Its
+SIMPLE_RADIAL cameras are undistorted to pinhole for the later stages.
+"""
+
+import logging
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from backend.capture.rgb.config import EstimateConfig
+from backend.errors import Fire3DError
+
+log = logging.getLogger("backend.capture")
+
+
+@dataclass
+class SfmResult:
+    """What structure from motion solved, in its own (unscaled, unlevelled) world frame."""
+
+    registered: list[int]
+    """Indices (into the keyframes given) of the frames that registered, in order."""
+    K: dict[int, np.ndarray]
+    """Pinhole intrinsics per registered frame (after undistortion)."""
+    T_world_cam: dict[int, np.ndarray]
+    """Camera-to-world per registered frame, OpenCV axes."""
+    distortion: dict[int, float]
+    """SIMPLE_RADIAL k1 per registered frame (0: none)."""
+    points: np.ndarray
+    """(N, 3) sparse 3D points."""
+    visible: dict[int, np.ndarray]
+    """Per registered frame, indices into ``points`` it observes."""
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def exif_focal_px(path: str | Path, width: int, height: int) -> float | None:
+    """Focal length in pixels of an image of ``width`` × ``height`` from the file's EXIF, if it has one.
+
+    Uses the 35 mm equivalent focal length (scaled by the image diagonal, so it survives resizing).
+    """
+    try:
+        from PIL import Image
+
+        with Image.open(path) as img:
+            exif = img.getexif()
+            sub = exif.get_ifd(0x8769) if exif else {}
+    except Exception:  # noqa: BLE001 - a file without readable EXIF simply has no prior
+        return None
+    f35 = sub.get(0xA405) or exif.get(0xA405) if exif else None
+    if not f35:
+        return None
+    return float(f35) * float(np.hypot(width, height)) / float(np.hypot(36.0, 24.0))
+
+
+def _global_descriptor(rgb: np.ndarray) -> np.ndarray:
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    small = cv2.resize(grey, (32, 24), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
+    small -= small.mean()
+    return small / (np.linalg.norm(small) + 1e-6)
+
+
+def loop_pairs(images: list[np.ndarray], overlap: int, per_frame: int) -> list[tuple[int, int]]:
+    """Far-apart frame pairs that look alike (tiny-image correlation): where a walk comes back."""
+    if per_frame <= 0 or len(images) <= overlap + 1:
+        return []
+    desc = np.stack([_global_descriptor(im) for im in images])
+    sim = desc @ desc.T
+    n = len(images)
+    idx = np.arange(n)
+    sim[np.abs(idx[:, None] - idx[None, :]) <= overlap] = -np.inf
+    pairs = set()
+    for i in range(n):
+        for j in np.argsort(-sim[i])[:per_frame]:
+            if np.isfinite(sim[i, j]):
+                pairs.add((min(i, int(j)), max(i, int(j))))
+    return sorted(pairs)
+
+
+def _camera_params(frames, shared: bool, names: list[str]) -> tuple[str, str]:
+    """(pycolmap camera mode name, SIMPLE_RADIAL params "f,cx,cy,k" or "" for the default guess)."""
+    h, w = frames[0].rgb.shape[:2]
+    if not shared:
+        return "PER_IMAGE", ""
+    focal = None
+    for name in names:
+        if name and Path(name).is_file():
+            focal = exif_focal_px(name, w, h)
+            if focal:
+                break
+    params = f"{focal},{(w - 1) / 2},{(h - 1) / 2},0" if focal else ""
+    return "SINGLE", params
+
+
+def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, job=None) -> SfmResult:
+    """Poses and pinhole intrinsics of ``frames`` (decoded keyframes); ``sources`` are their original files."""
+    import time
+
+    import pycolmap
+
+    timings: dict[str, float] = {}
+    n = len(frames)
+    sizes = {f.rgb.shape[:2] for f in frames}
+    shared = is_video or len(sizes) == 1
+    mode, params = _camera_params(frames, shared, sources if not is_video else [])
+    matching = config.matching
+    if matching == "auto":
+        matching = "exhaustive" if (not is_video and n <= config.exhaustive_max_frames) else "sequential"
+
+    with tempfile.TemporaryDirectory(prefix="fire3d-sfm-") as tmp:
+        tmp = Path(tmp)
+        image_dir = tmp / "images"
+        image_dir.mkdir()
+        names = [f"{i:06d}.png" for i in range(n)]
+        for name, frame in zip(names, frames):
+            cv2.imwrite(str(image_dir / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+        db = tmp / "database.db"
+
+        t = time.perf_counter()
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_RADIAL"
+        if params:
+            reader.camera_params = params
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.sift.max_num_features = config.max_features
+        extraction.use_gpu = False
+        pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
+                                  reader_options=reader, extraction_options=extraction,
+                                  device=pycolmap.Device.cpu)
+        timings["features"] = time.perf_counter() - t
+        if job is not None:
+            job.report("capture", 0.2, f"SIFT features of {n} keyframes")
+
+        t = time.perf_counter()
+        matcher = pycolmap.FeatureMatchingOptions()
+        matcher.use_gpu = False
+        if matching == "exhaustive":
+            pycolmap.match_exhaustive(db, matching_options=matcher, device=pycolmap.Device.cpu)
+        else:
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = config.sequential_overlap
+            pairing.quadratic_overlap = True
+            pycolmap.match_sequential(db, matching_options=matcher, pairing_options=pairing,
+                                      device=pycolmap.Device.cpu)
+            loops = loop_pairs([f.rgb for f in frames], config.sequential_overlap, config.loop_candidates)
+            if loops:
+                pairs_file = tmp / "loop_pairs.txt"
+                pairs_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in loops))
+                imported = pycolmap.ImportedPairingOptions()
+                imported.match_list_path = pairs_file
+                pycolmap.match_image_pairs(db, matching_options=matcher, pairing_options=imported,
+                                           device=pycolmap.Device.cpu)
+        timings["matching"] = time.perf_counter() - t
+        if job is not None:
+            job.report("capture", 0.35, f"{matching} matching done")
+
+        t = time.perf_counter()
+        options = pycolmap.IncrementalPipelineOptions()
+        options.multiple_models = False
+        options.random_seed = 0
+        options.ba_refine_principal_point = False
+        (tmp / "sparse").mkdir()
+        models = pycolmap.incremental_mapping(db, image_dir, tmp / "sparse", options)
+        timings["mapping"] = time.perf_counter() - t
+
+    if not models:
+        raise Fire3DError(
+            f"structure from motion found no consistent camera motion in the {n} keyframes: the frames share too "
+            "few features (blank walls, blur) or the camera only turned on the spot. Film a textured, well-lit "
+            "room while walking sideways past it, not panning from one place.", code="bad_input")
+    model = max(models.values(), key=lambda m: m.num_reg_images())
+    return _read_model(model, names, frames, timings)
+
+
+def _read_model(model, names: list[str], frames, timings: dict[str, float]) -> SfmResult:
+    index = {name: i for i, name in enumerate(names)}
+    point_ids = list(model.point3D_ids()) if hasattr(model, "point3D_ids") else list(model.points3D.keys())
+    row = {pid: r for r, pid in enumerate(point_ids)}
+    points = np.array([model.points3D[pid].xyz for pid in point_ids], dtype=np.float64).reshape(-1, 3)
+    K, poses, distortion, visible = {}, {}, {}, {}
+    for image in model.images.values():
+        if not image.has_pose:
+            continue
+        i = index[image.name]
+        cam = image.camera
+        f, cx, cy, k1 = (list(cam.params) + [0.0])[:4]
+        K[i] = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]], dtype=np.float64)
+        distortion[i] = float(k1) if cam.model_name == "SIMPLE_RADIAL" else 0.0
+        cam_from_world = image.cam_from_world()
+        T = np.eye(4)
+        T[:3, :3] = cam_from_world.rotation.matrix()
+        T[:3, 3] = cam_from_world.translation
+        poses[i] = np.linalg.inv(T)
+        ids = [p.point3D_id for p in image.points2D if p.has_point3D()]
+        visible[i] = np.array([row[p] for p in ids if p in row], dtype=np.int64)
+    registered = sorted(poses)
+    return SfmResult(registered=registered, K=K, T_world_cam=poses, distortion=distortion, points=points,
+                     visible=visible, timings=timings)
+
+
+def undistort(rgb: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
+    """The pinhole image with the same ``K`` (SIMPLE_RADIAL distortion removed)."""
+    if abs(k1) < 1e-6:
+        return rgb
+    return cv2.undistort(rgb, K, np.array([k1, 0.0, 0.0, 0.0]))

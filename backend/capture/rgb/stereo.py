@@ -1,0 +1,202 @@
+"""Dense depth for posed keyframes by multi-view stereo: a batched plane sweep in torch tensors.
+
+For each reference keyframe, its best neighbours (many shared sparse points seen under a useful
+triangulation angle) are warped onto fronto-parallel planes spread uniformly in inverse depth
+over the range of its sparse points. The photometric cost of each plane is 1 − ZNCC over a small
+window (robust to exposure changes), computed with box filters so every pixel and plane costs the
+same; per plane the best half of the source views count (occlusions), the cost volume is
+aggregated over a small neighbourhood, the cheapest plane wins and a parabola through its
+neighbours gives sub-plane depth. Finally each depth must agree with the neighbours' own depth
+maps (forward-backward reprojection) to be kept. Everything runs on the GPU when there is one.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from backend.capture.rgb.config import EstimateConfig
+
+MAX_COST = 0.6
+"""A winning plane with a larger cost (1 − ZNCC) than this is no match."""
+CONSISTENT_PIXELS = 1.0
+"""Forward-backward reprojection error (pixels at stereo size) for two depth maps to agree."""
+CONSISTENT_DEPTH = 0.02
+"""Relative depth difference for two depth maps to agree."""
+
+
+@dataclass
+class StereoView:
+    """One posed keyframe at stereo size."""
+
+    grey: torch.Tensor
+    """(H, W) float32 grey levels 0-255."""
+    K: torch.Tensor
+    """(3, 3) float64 intrinsics at stereo size."""
+    T_world_cam: torch.Tensor
+    """(4, 4) float64 camera-to-world."""
+    depth_range: tuple[float, float]
+    """Nearest and farthest plane swept."""
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+def choose_neighbours(centres: np.ndarray, points: np.ndarray, visible: list[np.ndarray], count: int,
+                      best_angle_deg: float = 10.0) -> list[list[int]]:
+    """Per frame, the ``count`` frames that see most of its sparse points under a good angle.
+
+    Each shared point scores ``min(angle / best_angle, 1)`` (tiny baselines triangulate badly);
+    ties and frames without shared points fall back to the nearest camera centres.
+    """
+    n = len(centres)
+    sets = [set(v.tolist()) for v in visible]
+    out = []
+    for r in range(n):
+        scores = np.zeros(n)
+        for s in range(n):
+            if s == r:
+                scores[s] = -np.inf
+                continue
+            shared = np.fromiter(sets[r] & sets[s], dtype=np.int64)
+            if not len(shared):
+                continue
+            a = points[shared] - centres[r]
+            b = points[shared] - centres[s]
+            cos = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) + 1e-12)
+            angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+            scores[s] = np.minimum(angle / best_angle_deg, 1.0).sum()
+        distance = np.linalg.norm(centres - centres[r], axis=1)
+        order = np.lexsort((distance, -scores))
+        out.append([int(s) for s in order if s != r and np.isfinite(scores[s])][:count])
+    return out
+
+
+def _box(x: torch.Tensor, window: int) -> torch.Tensor:
+    """Mean over a window × window neighbourhood of (B, C, H, W), same size (separable; edges averaged
+    over the pixels inside the image)."""
+    pad = window // 2
+    x = F.avg_pool2d(x, (1, window), stride=1, padding=(0, pad), count_include_pad=False)
+    return F.avg_pool2d(x, (window, 1), stride=1, padding=(pad, 0), count_include_pad=False)
+
+
+def _rays(K: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(3, H*W) camera rays with z = 1 for every pixel centre."""
+    v, u = torch.meshgrid(torch.arange(h, dtype=K.dtype, device=K.device),
+                          torch.arange(w, dtype=K.dtype, device=K.device), indexing="ij")
+    pix = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w, dtype=K.dtype, device=K.device)])
+    return torch.linalg.inv(K) @ pix
+
+
+def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched."""
+    h, w = ref.grey.shape
+    dev = ref.grey.device
+    window = config.stereo_window | 1
+    n_planes = config.stereo_depths
+    near, far = ref.depth_range
+    inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=dev)
+    depths32 = (1.0 / inv).to(torch.float32)
+    rays = _rays(ref.K, h, w)
+
+    I_r = ref.grey[None, None]
+    mu_r = _box(I_r, window)
+    sd_r = (_box(I_r * I_r, window) - mu_r * mu_r).clamp_min(0).sqrt()
+    costs = []
+    for src in sources:
+        rel = torch.linalg.inv(src.T_world_cam) @ ref.T_world_cam
+        rotated = (src.K @ rel[:3, :3] @ rays).to(torch.float32)  # (3, HW)
+        shift = (src.K @ rel[:3, 3:]).to(torch.float32)  # (3, 1)
+        proj = rotated[None] * depths32[:, None, None] + shift[None]  # (D, 3, HW)
+        z = proj[:, 2]
+        uv = proj[:, :2] / z.clamp_min(1e-9)[:, None]
+        gx = (uv[:, 0] + 0.5) / w * 2 - 1
+        gy = (uv[:, 1] + 0.5) / h * 2 - 1
+        inside = (z > 1e-6) & (gx.abs() <= 1) & (gy.abs() <= 1)
+        grid = torch.stack([gx, gy], -1).reshape(1, n_planes * h, w, 2)
+        warped = F.grid_sample(src.grey[None, None], grid, mode="bilinear", padding_mode="border",
+                               align_corners=False).reshape(n_planes, 1, h, w)
+        moments = _box(torch.cat([warped, warped * warped, warped * I_r], 1), window)
+        mu_s = moments[:, :1]
+        sd_s = (moments[:, 1:2] - mu_s * mu_s).clamp_min(0).sqrt()
+        ncc = (moments[:, 2:] - mu_s * mu_r) / (sd_s * sd_r + 1e-3)
+        cost = (1 - ncc).clamp(0, 2).reshape(n_planes, h, w)
+        cost[~inside.reshape(n_planes, h, w)] = 2.0
+        costs.append(cost)
+    stack = torch.stack(costs)  # (S, D, H, W)
+    keep = max(1, math.ceil(len(sources) / 2))
+    best = torch.topk(stack, keep, dim=0, largest=False).values.mean(0)  # (D, H, W)
+    best = _box(best[:, None], 3)[:, 0]
+
+    cost, index = best.min(0)
+    lo = (index - 1).clamp(0, n_planes - 1)
+    hi = (index + 1).clamp(0, n_planes - 1)
+    c_lo = best.gather(0, lo[None])[0]
+    c_hi = best.gather(0, hi[None])[0]
+    denom = c_lo - 2 * cost + c_hi
+    offset = torch.where((denom > 1e-6) & (index > 0) & (index < n_planes - 1),
+                         0.5 * (c_lo - c_hi) / denom.clamp_min(1e-6), torch.zeros_like(cost)).clamp(-0.5, 0.5)
+    step = (inv[-1] - inv[0]) / max(n_planes - 1, 1)
+    inv_depth = inv[0] + (index.to(torch.float64) + offset.to(torch.float64)) * step
+    depth = (1.0 / inv_depth).to(torch.float32)
+    valid = (cost < MAX_COST) & (sd_r[0, 0] >= config.min_texture) & (index > 0) & (index < n_planes - 1)
+    return torch.where(valid, depth, torch.zeros_like(depth)), cost
+
+
+def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
+                     neighbours: list[int]) -> torch.Tensor:
+    """Per pixel of frame ``r``, how many neighbour depth maps agree with its depth."""
+    ref = views[r]
+    h, w = depth[r].shape
+    d = depth[r].reshape(-1).to(torch.float64)
+    rays = _rays(ref.K, h, w)
+    world = ref.T_world_cam[:3, :3] @ (rays * d) + ref.T_world_cam[:3, 3:]
+    count = torch.zeros(h * w, dtype=torch.int32, device=d.device)
+    for s in neighbours:
+        src = views[s]
+        cam = torch.linalg.inv(src.T_world_cam)
+        p = src.K @ (cam[:3, :3] @ world + cam[:3, 3:])
+        z = p[2]
+        u = torch.round(p[0] / z.clamp_min(1e-9)).long()
+        v = torch.round(p[1] / z.clamp_min(1e-9)).long()
+        inside = (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        ds = torch.zeros_like(d)
+        ds[inside] = depth[s].reshape(-1)[(v * w + u)[inside]].to(torch.float64)
+        # Back from the source's own depth into the reference: where does it land, how deep?
+        back_world = src.T_world_cam[:3, :3] @ (torch.linalg.inv(src.K) @ torch.stack(
+            [u.to(d.dtype), v.to(d.dtype), torch.ones_like(d)]) * ds) + src.T_world_cam[:3, 3:]
+        ref_inv = torch.linalg.inv(ref.T_world_cam)
+        q = ref.K @ (ref_inv[:3, :3] @ back_world + ref_inv[:3, 3:])
+        qz = q[2].clamp_min(1e-9)
+        pix_err = torch.hypot(q[0] / qz - rays[0] * ref.K[0, 0] - ref.K[0, 2], q[1] / qz - rays[1] * ref.K[1, 1]
+                              - ref.K[1, 2])
+        agree = inside & (ds > 0) & (d > 0) & (pix_err < CONSISTENT_PIXELS) & (
+            (q[2] - d).abs() < CONSISTENT_DEPTH * d)
+        count += agree.to(torch.int32)
+    return count.reshape(h, w)
+
+
+def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config: EstimateConfig,
+                   progress=None) -> list[np.ndarray]:
+    """Filtered depth maps (stereo size, float32 metres in the views' units, 0 = none) for all views."""
+    raw = []
+    with torch.no_grad():
+        for r, view in enumerate(views):
+            depth, _ = sweep(view, [views[s] for s in neighbours[r]], config)
+            raw.append(depth)
+            if progress is not None:
+                progress(r + 1, len(views))
+        out = []
+        for r in range(len(views)):
+            if config.min_consistent_views > 0:
+                agree = consistent_views(r, raw, views, neighbours[r])
+                need = min(config.min_consistent_views, len(neighbours[r]))
+                out.append(torch.where(agree >= need, raw[r], torch.zeros_like(raw[r])).cpu().numpy())
+            else:
+                out.append(raw[r].cpu().numpy())
+    return out

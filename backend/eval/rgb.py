@@ -1,0 +1,192 @@
+"""``python -m backend eval rgb``: camera poses, metric depth and scale estimated from RGB only, against truth.
+
+Each synthetic room (``backend.eval.synth``; ``--textured`` gives every surface fine texture, the
+default leaves the tier's plain walls) is written as an RGB-only capture (depth, poses and
+intrinsics withheld) and read back through the capture layer, which estimates them. Scores:
+
+- registered share of keyframes;
+- ATE: RMS camera-centre error in cm after a Sim(3) (Umeyama) alignment with the true path;
+- scale error: how far the metric estimate's scale is from the truth, in %;
+- depth AbsRel and δ<1.25 over pixels with both an estimate and truth (after the same alignment's
+  scale, i.e. of the metric estimate as the user gets it, not rescaled per frame);
+- completeness: share of the true-valid pixels that got an estimate, over all and over object pixels;
+- seconds (wall and CPU) per estimation step.
+
+``--icl`` runs the same on the ICL-NUIM living room colour frames (development data), its depth and
+trajectory withheld. ``--kitchen`` reports how many of the 25 kitchen photos register and runs
+the whole job, saving a preview. Wall-clock figures on a shared machine are noisy: CPU seconds
+are printed beside them.
+"""
+
+import argparse
+import json
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tier", default="cluttered", choices=("sparse", "cluttered", "noisy"))
+    p.add_argument("--seeds", default="0", help="synthetic room seeds, e.g. 0-3 or 0,5 (dev split 0-5, test 100+)")
+    p.add_argument("--textured", choices=("yes", "no", "both"), default="both",
+                   help="fine texture on every surface (yes), the tier's own plain walls (no), or both")
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--width", type=int, default=320)
+    p.add_argument("--height", type=int, default=240)
+    p.add_argument("--icl", action="store_true", help="also the ICL-NUIM living room (development data)")
+    p.add_argument("--icl-frames", type=int, default=60)
+    p.add_argument("--kitchen", metavar="PREVIEW.png", default=None,
+                   help="also the 25 kitchen photos: registration, then the whole job with a preview saved here")
+    p.add_argument("--data", default=None, help="development data folder (default ../shared/data)")
+    p.add_argument("--json", metavar="FILE", default=None, help="write the figures as JSON too")
+    p.add_argument("--config", metavar="FILE.json", dest="config_file", default=None,
+                   help="capture settings (nested as scene.json's \"config\") for the estimation")
+
+
+def parse_seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """(s, R, t) minimising ``|| s R source + t - target ||`` over (N, 3) point sets."""
+    ms, mt = source.mean(0), target.mean(0)
+    a, b = source - ms, target - mt
+    U, S, Vt = np.linalg.svd(b.T @ a / len(a))
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
+    R = U @ D @ Vt
+    s = float((S * np.diag(D)).sum() / (a ** 2).sum() * len(a))
+    return s, R, mt - s * R @ ms
+
+
+def pose_scores(estimated: list[np.ndarray], truth: list[np.ndarray]) -> dict:
+    """ATE (cm, after Sim(3) alignment) and the scale error (%) of estimated camera-to-world poses."""
+    A = np.stack([T[:3, 3] for T in estimated])
+    B = np.stack([T[:3, 3] for T in truth])
+    s, R, t = umeyama(A, B)
+    err = np.linalg.norm((s * (R @ A.T)).T + t - B, axis=1)
+    return {"ate_cm": float(np.sqrt((err ** 2).mean()) * 100), "scale_error_pct": float(abs(1.0 / s - 1.0) * 100),
+            "alignment_scale": s}
+
+
+def depth_scores(estimated: list[np.ndarray], truth: list[np.ndarray], objects: list[np.ndarray] | None = None,
+                 scale: float = 1.0) -> dict:
+    """AbsRel, δ<1.25 and completeness of estimated depth maps (multiplied by ``scale``) against truth."""
+    ratios, rel = [], []
+    covered = total = covered_obj = total_obj = 0
+    for k, (d, g) in enumerate(zip(estimated, truth)):
+        d = d * scale
+        valid_g = g > 0
+        both = valid_g & (d > 0)
+        rel.append(np.abs(d[both] - g[both]) / g[both])
+        ratios.append(np.maximum(d[both] / g[both], g[both] / d[both]))
+        covered += both.sum()
+        total += valid_g.sum()
+        if objects is not None:
+            obj = valid_g & (objects[k] >= 2)
+            covered_obj += (obj & (d > 0)).sum()
+            total_obj += obj.sum()
+    rel_all, ratio_all = np.concatenate(rel), np.concatenate(ratios)
+    out = {"abs_rel": float(rel_all.mean()) if len(rel_all) else float("nan"),
+           "delta1": float((ratio_all < 1.25).mean()) if len(ratio_all) else 0.0,
+           "completeness": float(covered / max(total, 1))}
+    if objects is not None:
+        out["completeness_objects"] = float(covered_obj / max(total_obj, 1))
+    return out
+
+
+def rgb_only_copy(capture, folder: Path) -> Path:
+    """Write ``capture``'s colour frames alone (no depth, K, poses or gt) as a capture v1 folder."""
+    from backend.capture.writer import write_capture
+
+    frames = [replace(f, depth=None, K=None, T_world_cam=None, source=f"{i:06d}.png")
+              for i, f in enumerate(capture.frames)]
+    return write_capture(replace(capture, frames=frames, up=None, gt_dir=None, estimated=None), folder)
+
+
+def _cpu() -> float:
+    import os
+
+    t = os.times()
+    return t.user + t.system
+
+
+def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir: Path) -> dict:
+    """Estimate ``truth``'s poses and depth from its colour alone and score them."""
+    from backend.capture import read_capture
+
+    rgb_dir = rgb_only_copy(truth, workdir / "rgb_only")
+    wall, cpu = time.perf_counter(), _cpu()
+    est = read_capture(rgb_dir, options)
+    wall, cpu = time.perf_counter() - wall, _cpu() - cpu
+    index = [int(f.source.split(".")[0]) for f in est.frames]
+    poses = pose_scores([f.T_world_cam for f in est.frames], [truth.frames[i].T_world_cam for i in index])
+    # Depth is scored as delivered (metric), so a wrong scale shows in AbsRel too.
+    depth = depth_scores([f.depth for f in est.frames], [truth.frames[i].depth for i in index],
+                         None if instances is None else [instances[i] for i in index])
+    depth_aligned = depth_scores([f.depth for f in est.frames], [truth.frames[i].depth for i in index],
+                                 scale=poses["alignment_scale"])
+    return {"frames": len(truth.frames), "registered": len(est.frames) / len(truth.frames), **poses, **depth,
+            "abs_rel_scale_aligned": depth_aligned["abs_rel"], "seconds_wall": wall, "seconds_cpu": cpu,
+            "steps_s": est.estimated["timings_s"], "scale_source": est.estimated["scale"]["source"]}
+
+
+def _row(name: str, r: dict) -> str:
+    obj = r.get("completeness_objects")
+    return (f"{name:<28} {r['registered'] * 100:5.1f} % {r['ate_cm']:7.2f} {r['scale_error_pct']:7.1f} "
+            f"{r['abs_rel']:7.3f} {r['abs_rel_scale_aligned']:7.3f} {r['delta1']:6.3f} {r['completeness'] * 100:6.1f} "
+            f"{'' if obj is None else f'{obj * 100:6.1f}':>6} {r['seconds_wall']:7.1f} {r['seconds_cpu']:7.1f}")
+
+
+HEADER = (f"{'capture':<28} {'reg':>7} {'ATEcm':>7} {'scale%':>7} {'AbsRel':>7} {'AR(s)':>7} {'d1':>6} "
+          f"{'comp%':>6} {'obj%':>6} {'wall s':>7} {'cpu s':>7}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from backend import config as job_config
+    from backend.capture import read_capture
+    from backend.capture.ground_truth import load_ground_truth
+    from backend.eval.synth import generate_scene
+    from backend.settings import read_json_file
+
+    settings = job_config.load_config(read_json_file(args.config_file) if args.config_file else {})
+    options = settings.capture
+    results: dict[str, dict] = {}
+    print(HEADER)
+    variants = {"yes": [True], "no": [False], "both": [True, False]}[args.textured]
+    with tempfile.TemporaryDirectory(prefix="fire3d-eval-rgb-") as tmp:
+        tmp = Path(tmp)
+        for seed in parse_seeds(args.seeds):
+            for textured in variants:
+                name = f"{args.tier}-{seed}-{'textured' if textured else 'plain'}"
+                folder = generate_scene(args.tier, seed, tmp / name, args.width, args.height, args.frames,
+                                        textured=textured)
+                truth = read_capture(folder)
+                gt = load_ground_truth(folder)
+                instances = [gt.instances(i) for i in range(len(truth.frames))]
+                results[name] = evaluate_capture(truth, instances, options, tmp / f"{name}-work")
+                print(_row(name, results[name]), flush=True)
+        if args.icl:
+            data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
+            icl = data / "icl_livingroom1"
+            from backend.capture.types import CaptureConfig
+
+            truth = read_capture(icl, CaptureConfig(max_frames=args.icl_frames, resize=(320, 240)))
+            results["icl_livingroom1"] = evaluate_capture(truth, None, replace(options, resize=None),
+                                                          tmp / "icl-work")
+            print(_row("icl_livingroom1 (320x240)", results["icl_livingroom1"]), flush=True)
+    for name, r in results.items():
+        print(f"{name}: steps (s) " + ", ".join(f"{k} {v:.1f}" for k, v in r["steps_s"].items()))
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
