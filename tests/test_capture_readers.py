@@ -12,6 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from backend.capture import CaptureConfig, read_capture, readers
+from backend.capture.rgb.config import EstimateConfig
 from backend.capture.source import scale_intrinsics, select_keyframes
 from backend.capture.types import Capture, Frame
 from backend.capture.writer import write_capture
@@ -41,7 +42,9 @@ class Scene:
 
 
 def read(path: Path, **options) -> Capture:
-    return read_capture(path, CaptureConfig(**{"level": False, "max_frames": 0, **options}))
+    # Reader tests look at the frames as read: RGB-only input is not sent on to pose and depth estimation.
+    return read_capture(path, CaptureConfig(**{"level": False, "max_frames": 0,
+                                               "estimate": EstimateConfig(enabled=False), **options}))
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -317,7 +320,7 @@ def test_select_keyframes_caps_evenly():
     assert select_keyframes(thumbs, max_frames=4) == [0, 3, 6, 9]
 
 
-def test_video_is_read_and_subsampled_but_refused_by_the_cli(tmp_path):
+def test_video_is_read_and_subsampled_and_a_short_one_refused_by_the_cli(tmp_path):
     rng = np.random.default_rng(10)
     frames = np.stack([cv2.resize(rng.integers(0, 256, (6, 8, 3), dtype=np.uint8), (64, 48),
                                   interpolation=cv2.INTER_NEAREST) for _ in range(4)])
@@ -332,8 +335,8 @@ def test_video_is_read_and_subsampled_but_refused_by_the_cli(tmp_path):
     out = tmp_path / "out"
     result = subprocess.run([sys.executable, "-m", "backend", "capture", str(tmp_path / "clip.mp4"), "-o", str(out)],
                             cwd=Path(__file__).resolve().parent.parent, capture_output=True, text=True)
-    assert result.returncode != 0
-    assert "not available yet" in result.stderr
+    assert result.returncode == 2
+    assert "only 4 usable keyframes" in result.stderr and "walk sideways" in result.stderr
     assert not out.exists()
 
 

@@ -137,14 +137,14 @@ def test_empty_and_unknown_inputs(tmp_path, capsys):
     refuse(capsys, folder, "holds no frames")
 
 
-def test_rgb_only_capture_is_refused_plainly(tmp_path, capsys):
+def test_too_few_photos_are_refused_plainly(tmp_path, capsys):
     for i in range(3):
         rgb = np.random.default_rng(i).integers(0, 256, (H, W, 3), dtype=np.uint8)
         cv2.imwrite(str(tmp_path / f"photo_{i}.jpg"), rgb)
     (tmp_path / "photos").mkdir()
     for p in tmp_path.glob("*.jpg"):
         p.rename(tmp_path / "photos" / p.name)
-    refuse(capsys, tmp_path / "photos", "RGB-only", "not available yet", "Nothing was written")
+    refuse(capsys, tmp_path / "photos", "only 3 usable keyframes", "walk sideways")
 
 
 # ---- fuzzing: damaged files give a Fire3DError (never another exception) and no output ----------------------

@@ -10,7 +10,7 @@ __all__ = ["Capture", "CaptureConfig", "Frame", "read_capture"]
 def read_capture(path: str | Path, options: CaptureConfig | None = None, job=None) -> Capture:
     """Read, validate and (when ``up`` is unknown and ``options.level``) level a capture.
 
-    RGB-only input (a video, a photo set, a capture folder without depth or poses) gets its poses,
+    RGB-only input (a video, a photo set, a capture folder with neither depth nor poses) gets its poses,
     intrinsics, metric depth and scale estimated first (:mod:`backend.capture.rgb`, ``options.estimate``).
     Raises :class:`backend.errors.Fire3DError` with a message naming the offending file.
     """
@@ -19,7 +19,8 @@ def read_capture(path: str | Path, options: CaptureConfig | None = None, job=Non
     options = options or CaptureConfig()
     parsed = readers.parse(path, options)
     capture = source.load(parsed, options)
-    if not (capture.has_depth and capture.has_poses):
+    rgb_only = not any(f.depth is not None or f.T_world_cam is not None for f in capture.frames)
+    if options.estimate.enabled and rgb_only:
         from backend.capture.rgb import estimate_capture
 
         capture = estimate_capture(capture, options.estimate, job)

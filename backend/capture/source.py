@@ -142,7 +142,8 @@ def select_keyframes(thumbnails: list[np.ndarray], max_frames: int | None = None
     A frame is *blurry* when its sharpness (variance of the Laplacian) is below ``blur_ratio`` × the
     sequence median; it is a *near-duplicate* when its mean absolute grey difference to the last kept
     frame is below ``min_change`` grey levels. Both are dropped (the first sharp frame is always kept),
-    then at most ``max_frames`` are kept, spread evenly.
+    then at most ``max_frames`` are kept, spread evenly over the accumulated image motion
+    (:func:`backend.capture.rgb.keyframes.spread_by_motion`; evenly over time when the view barely moves).
     """
     if not thumbnails:
         return []
@@ -154,6 +155,12 @@ def select_keyframes(thumbnails: list[np.ndarray], max_frames: int | None = None
         last = thumbnails[keep[-1]] if keep else None
         if last is None or last.shape != thumbnails[i].shape or np.abs(thumbnails[i] - last).mean() >= min_change:
             keep.append(int(i))
+    if max_frames is not None and len(keep) > max_frames:
+        from backend.capture.rgb.keyframes import spread_by_motion
+
+        by_motion = spread_by_motion([thumbnails[i] for i in keep], max_frames)
+        if by_motion is not None:
+            return [keep[i] for i in by_motion]
     return [keep[i] for i in select_frames(len(keep), 1, max_frames)]
 
 

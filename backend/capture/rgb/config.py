@@ -10,6 +10,9 @@ from backend.settings import bounded
 class EstimateConfig:
     """How an RGB-only capture (video, photos) gets camera poses, intrinsics, metric depth and scale."""
 
+    enabled: bool = True
+    """Estimate poses and depth of RGB-only input; off reads its frames as they are (without depth or poses),
+    which only ``capture`` can write and no later stage can use."""
     matching: Literal["auto", "sequential", "exhaustive"] = "auto"
     """Which frame pairs structure from motion matches: auto is sequential (with loop candidates) for a
     video or a long photo set, exhaustive for up to ``exhaustive_max_frames`` photos."""

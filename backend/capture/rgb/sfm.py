@@ -129,6 +129,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
             reader.camera_params = params
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.sift.max_num_features = config.max_features
+        extraction.sift.first_octave = 0  # no upsampling: 4x cheaper, and keyframes have texture to spare
         extraction.use_gpu = False
         pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
                                   reader_options=reader, extraction_options=extraction,
@@ -165,6 +166,12 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         options.multiple_models = False
         options.random_seed = 0
         options.ba_refine_principal_point = False
+        # Small keyframes (320x240) see a few hundred features each: relax the defaults, tuned for megapixels.
+        options.min_num_matches = 15
+        options.mapper.init_min_num_inliers = 50
+        options.mapper.init_min_tri_angle = 8.0
+        options.mapper.abs_pose_min_num_inliers = 15
+        options.mapper.abs_pose_min_inlier_ratio = 0.2
         (tmp / "sparse").mkdir()
         models = pycolmap.incremental_mapping(db, image_dir, tmp / "sparse", options)
         timings["mapping"] = time.perf_counter() - t
