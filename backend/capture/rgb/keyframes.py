@@ -3,7 +3,7 @@
 A hand-held walk turns quickly at some moments and lingers at others; picking every n-th frame
 leaves a few keyframe pairs with almost no overlap (structure from motion loses them) and many
 near-identical ones. The image motion between consecutive candidate thumbnails (median dense
-optical flow, in thumbnail pixels) is accumulated along the sequence, and the keyframes are the
+image shift, in thumbnail pixels) is accumulated along the sequence, and the keyframes are the
 frames nearest to evenly spaced points of that running total.
 """
 
@@ -15,11 +15,16 @@ MIN_TOTAL_MOTION = 1.0
 
 
 def image_motion(a: np.ndarray, b: np.ndarray) -> float:
-    """Median optical-flow magnitude from grey thumbnail ``a`` to ``b`` (pixels)."""
+    """How far the view moved from grey thumbnail ``a`` to ``b``, in pixels: the larger of the global shift
+    (phase correlation: turning, sliding, up to half the image) and the median dense optical flow (walking
+    forward, parallax), each of which misses what the other sees."""
     if a.shape != b.shape:
         return float(max(a.shape))
+    a32, b32 = np.float32(a), np.float32(b)
+    window = cv2.createHanningWindow(a.shape[::-1], cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(a32, b32, window)
     flow = cv2.calcOpticalFlowFarneback(a.astype(np.uint8), b.astype(np.uint8), None, 0.5, 3, 15, 3, 5, 1.2, 0)
-    return float(np.median(np.linalg.norm(flow, axis=2)))
+    return max(float(np.hypot(dx, dy)), float(np.median(np.linalg.norm(flow, axis=2))))
 
 
 def spread_by_motion(thumbnails: list[np.ndarray], count: int) -> list[int] | None:
