@@ -37,6 +37,8 @@ set(FIRE3D_SOURCES
   src/meshing/surface_nets_cpu.cpp
   src/meshing/decimate_cpu.cpp
   src/baking/bake_cpu.cpp)
+# Plane-sweep stereo (RGB-only captures): CPU only; the GPU path is torch (backend.capture.rgb.stereo).
+list(APPEND FIRE3D_SOURCES src/stereo/plane_sweep_cpu.cpp)
 if(FIRE3D_WITH_CUDA)
   list(APPEND FIRE3D_SOURCES src/meshing/surface_nets_cuda.cu src/baking/bake_cuda.cu)
 endif()

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import torch
 
-from backend.cli import main
 from backend.capture.rgb import stereo
 from backend.capture.rgb.config import EstimateConfig
 from backend.capture.rgb.keyframes import spread_by_motion
+from backend.cli import main
 from backend.eval.rgb import pose_scores, umeyama
 
 REPO = Path(__file__).resolve().parent.parent
@@ -187,3 +187,19 @@ def test_textured_room_as_rgb_only_gets_metric_poses_and_depth(tmp_path):
                          [gt.instances(i) for i in index], scale=poses["alignment_scale"])
     assert depth["abs_rel"] < 0.05 and depth["delta1"] > 0.95
     assert depth["completeness"] > 0.4
+
+
+def test_native_cost_volume_matches_torch():
+    fire3d_native = pytest.importorskip("fire3d_native")
+    if not hasattr(fire3d_native, "plane_sweep_cost"):
+        pytest.skip("fire3d_native was built without the stereo kernel")
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    tex = texture(300, 300, seed=2)
+    views = [stereo.StereoView(torch.from_numpy(render_plane(tex, K, look_down_z(x), 2.0, (64, 48)).astype(np.float32)),
+                               torch.from_numpy(K), torch.from_numpy(look_down_z(x)), (1.0, 4.0))
+             for x in (0.0, 0.1, -0.2)]
+    depths = 1.0 / torch.linspace(1.0, 0.25, 12, dtype=torch.float64)
+    native = stereo.cost_volume(views[0], views[1:], depths, 5, 1)
+    reference = stereo._cost_volume_torch(views[0], views[1:], depths, 5, 1)
+    assert native.shape == reference.shape == (12, 48, 64)
+    assert float((native - reference).abs().max()) < 1e-3

@@ -33,7 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", default="0", help="synthetic room seeds, e.g. 0-3 or 0,5 (dev split 0-5, test 100+)")
     p.add_argument("--textured", choices=("yes", "no", "both"), default="both",
                    help="fine texture on every surface (yes), the tier's own plain walls (no), or both")
-    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--frames", type=int, default=180,
+                   help="frames rendered per room; keyframe selection keeps --max-frames of them (capture settings)")
     p.add_argument("--width", type=int, default=320)
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--icl", action="store_true", help="also the ICL-NUIM living room (development data)")
@@ -136,7 +137,8 @@ def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir
                          None if instances is None else [instances[i] for i in index])
     depth_aligned = depth_scores([f.depth for f in est.frames], [truth.frames[i].depth for i in index],
                                  scale=poses["alignment_scale"])
-    return {"frames": len(truth.frames), "registered": len(est.frames) / len(truth.frames), **poses, **depth,
+    return {"frames": len(truth.frames), "keyframes": est.estimated["keyframes"],
+            "registered": est.estimated["registered"] / est.estimated["keyframes"], **poses, **depth,
             "abs_rel_scale_aligned": depth_aligned["abs_rel"], "seconds_wall": wall, "seconds_cpu": cpu,
             "steps_s": est.estimated["timings_s"], "scale_source": est.estimated["scale"]["source"]}
 

@@ -14,6 +14,7 @@
 #include "baking/bake.h"
 #include "meshing/decimate.h"
 #include "meshing/surface_nets.h"
+#include "stereo/plane_sweep.h"
 
 namespace nb = nanobind;
 using namespace fire3d;
@@ -168,6 +169,30 @@ std::tuple<Out<float>, Out<int32_t>, Out<int64_t>, Out<int64_t>> decimate(
             to_numpy(std::move(r.vertex_offsets), {(size_t)B + 1}), to_numpy(std::move(r.face_offsets), {(size_t)B + 1})};
 }
 
+// ---- stereo: plane-sweep matching cost -------------------------------------------------------------
+
+Out<float> plane_sweep(In<float> reference, In<float> sources, In<double> homographies, int window, int keep) {
+    if (reference.ndim() != 2 || sources.ndim() != 3 || sources.shape(1) != reference.shape(0) ||
+        sources.shape(2) != reference.shape(1))
+        throw std::invalid_argument("plane_sweep: reference must be (H, W) and sources (S, H, W)");
+    const int64_t S = (int64_t)sources.shape(0);
+    if (S < 1 || homographies.ndim() != 4 || (int64_t)homographies.shape(0) != S || homographies.shape(2) != 3 ||
+        homographies.shape(3) != 3)
+        throw std::invalid_argument("plane_sweep: homographies must be (S, D, 3, 3) with S >= 1");
+    if (window < 1 || window % 2 == 0) throw std::invalid_argument("plane_sweep: window must be odd and positive");
+    stereo::SweepImages images{reference.data(), sources.data(), homographies.data(), (int)reference.shape(0),
+                               (int)reference.shape(1), (int)S, (int)homographies.shape(1)};
+    stereo::SweepParams prm;
+    prm.window = window;
+    prm.keep = keep;
+    std::vector<float> cost;
+    {
+        nb::gil_scoped_release release;
+        cost = stereo::plane_sweep_cpu(images, prm);
+    }
+    return to_numpy(std::move(cost), {(size_t)images.n_planes, (size_t)images.height, (size_t)images.width});
+}
+
 }  // namespace
 
 NB_MODULE(_core, mod) {
@@ -198,4 +223,6 @@ NB_MODULE(_core, mod) {
             nb::arg("progress").none());
     mod.def("decimate", &decimate, nb::arg("vertices"), nb::arg("faces"), nb::arg("vertex_offsets"), nb::arg("face_offsets"),
             nb::arg("max_faces"), nb::arg("min_normal_cos"), nb::arg("progress").none());
+    mod.def("plane_sweep", &plane_sweep, nb::arg("reference"), nb::arg("sources"), nb::arg("homographies"),
+            nb::arg("window"), nb::arg("keep"));
 }

@@ -79,7 +79,10 @@ def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     leveling = np.eye(3) if leveling is None else _matrix(leveling, (3, 3), f"{meta_path} leveling_rotation")
     shift = meta.get("leveling_translation")
     shift = np.zeros(3) if shift is None else _matrix(shift, (3,), f"{meta_path} leveling_translation")
+    # RGB-only (no depth, no poses): pick sharp, distinct keyframes like a photo folder.
+    rgb_only = not any(f.depth_path is not None or f.T_world_cam is not None for f in frames)
     gt_dir = root / "gt" if (root / "gt" / "scene_gt.json").is_file() else None
     return CaptureSource(root=root, format=NAME, frames=frames, depth_scale=depth_scale, up=up,
                          leveling_rotation=leveling, leveling_translation=shift, gt_dir=gt_dir,
-                         estimated=meta["estimated"] if isinstance(meta.get("estimated"), dict) else None)
+                         estimated=meta["estimated"] if isinstance(meta.get("estimated"), dict) else None,
+                         keyframes=rgb_only)

@@ -7,7 +7,9 @@ window (robust to exposure changes), computed with box filters so every pixel an
 same; per plane the best half of the source views count (occlusions), the cost volume is
 aggregated over a small neighbourhood, the cheapest plane wins and a parabola through its
 neighbours gives sub-plane depth. Finally each depth must agree with the neighbours' own depth
-maps (forward-backward reprojection) to be kept. Everything runs on the GPU when there is one.
+maps (forward-backward reprojection) to be kept. The cost volume comes from the native CPU kernel
+(``fire3d_native.plane_sweep_cost``, fused, no temporaries) or, on a GPU, from the same arithmetic in
+torch; the rest is torch on either device.
 """
 
 import math
@@ -93,17 +95,25 @@ def _rays(K: torch.Tensor, h: int, w: int) -> torch.Tensor:
     return torch.linalg.inv(K) @ pix
 
 
-def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched."""
-    h, w = ref.grey.shape
-    dev = ref.grey.device
-    window = config.stereo_window | 1
-    n_planes = config.stereo_depths
-    near, far = ref.depth_range
-    inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=dev)
-    depths32 = (1.0 / inv).to(torch.float32)
-    rays = _rays(ref.K, h, w)
+def homographies(ref: StereoView, sources: list[StereoView], depths: torch.Tensor) -> torch.Tensor:
+    """(S, D, 3, 3) maps of reference pixels onto each source for fronto-parallel planes z = depth."""
+    k_inv = torch.linalg.inv(ref.K)
+    normal = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64, device=depths.device)
+    out = []
+    for src in sources:
+        rel = torch.linalg.inv(src.T_world_cam) @ ref.T_world_cam
+        planar = rel[:3, :3][None] + rel[:3, 3][None, :, None] * normal[None, None, :] / depths[:, None, None]
+        out.append(src.K[None] @ planar @ k_inv[None])
+    return torch.stack(out)
 
+
+def _cost_volume_torch(ref: StereoView, sources: list[StereoView], depths: torch.Tensor, window: int,
+                       keep: int) -> torch.Tensor:
+    """(D, H, W) best-``keep`` mean of the sources' 1 − ZNCC; the same arithmetic as the native kernel."""
+    h, w = ref.grey.shape
+    n_planes = len(depths)
+    depths32 = depths.to(torch.float32)
+    rays = _rays(ref.K, h, w)
     I_r = ref.grey[None, None]
     mu_r = _box(I_r, window)
     sd_r = (_box(I_r * I_r, window) - mu_r * mu_r).clamp_min(0).sqrt()
@@ -128,11 +138,42 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) ->
         cost = (1 - ncc).clamp(0, 2).reshape(n_planes, h, w)
         cost[~inside.reshape(n_planes, h, w)] = 2.0
         costs.append(cost)
-    stack = torch.stack(costs)  # (S, D, H, W)
+    return torch.topk(torch.stack(costs), keep, dim=0, largest=False).values.mean(0)
+
+
+def _native():
+    try:
+        import fire3d_native
+
+        return fire3d_native if hasattr(fire3d_native, "plane_sweep_cost") else None
+    except ImportError:
+        return None
+
+
+def cost_volume(ref: StereoView, sources: list[StereoView], depths: torch.Tensor, window: int,
+                keep: int) -> torch.Tensor:
+    """The matching cost volume: the native CPU kernel for CPU tensors (when built), torch otherwise."""
+    native = _native()
+    if ref.grey.device.type == "cpu" and native is not None:
+        H = homographies(ref, sources, depths).numpy()
+        grey = torch.stack([s.grey for s in sources]).numpy()
+        return torch.from_numpy(native.plane_sweep_cost(ref.grey.numpy(), grey, H, window, keep))
+    return _cost_volume_torch(ref, sources, depths, window, keep)
+
+
+def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched."""
+    window = config.stereo_window | 1
+    n_planes = config.stereo_depths
+    near, far = ref.depth_range
+    inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=ref.grey.device)
     keep = max(1, math.ceil(len(sources) / 2))
-    best = torch.topk(stack, keep, dim=0, largest=False).values.mean(0)  # (D, H, W)
+    best = cost_volume(ref, sources, 1.0 / inv, window, keep)
     best = _box(best[:, None], 3)[:, 0]
 
+    I_r = ref.grey[None, None]
+    mu_r = _box(I_r, window)
+    sd_r = (_box(I_r * I_r, window) - mu_r * mu_r).clamp_min(0).sqrt()[0, 0]
     cost, index = best.min(0)
     lo = (index - 1).clamp(0, n_planes - 1)
     hi = (index + 1).clamp(0, n_planes - 1)
@@ -144,7 +185,7 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) ->
     step = (inv[-1] - inv[0]) / max(n_planes - 1, 1)
     inv_depth = inv[0] + (index.to(torch.float64) + offset.to(torch.float64)) * step
     depth = (1.0 / inv_depth).to(torch.float32)
-    valid = (cost < MAX_COST) & (sd_r[0, 0] >= config.min_texture) & (index > 0) & (index < n_planes - 1)
+    valid = (cost < MAX_COST) & (sd_r >= config.min_texture) & (index > 0) & (index < n_planes - 1)
     return torch.where(valid, depth, torch.zeros_like(depth)), cost
 
 

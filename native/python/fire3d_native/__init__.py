@@ -31,6 +31,7 @@ __all__ = [
     "get_num_threads",
     "mesh_sdf",
     "mesh_sparse_sdf",
+    "plane_sweep_cost",
     "resolve_device",
     "set_num_threads",
 ]
@@ -310,3 +311,21 @@ def decimate(
     vertices, faces_out, v_off, f_off = _core.decimate(v_all, f_all, vertex_offsets, face_offsets, budgets,
                                                        float(min_normal_cos), progress)
     return [Mesh(v, f) for v, f in zip(_split(vertices, v_off), _split(faces_out, f_off))]
+
+
+# ---- stereo ----------------------------------------------------------------------------------------
+
+
+def plane_sweep_cost(reference: np.ndarray, sources: np.ndarray, homographies: np.ndarray, window: int = 5,
+                     keep: int = 2) -> np.ndarray:
+    """Plane-sweep matching cost of one grey reference image against S source images, on the CPU.
+
+    ``reference`` (H, W) and ``sources`` (S, H, W) are grey levels; ``homographies`` (S, D, 3, 3) map a
+    reference pixel (u, v, 1) onto each source for each of the D planes. Returns (D, H, W) float32: per
+    plane and pixel the mean of the ``keep`` cheapest sources' 1 − ZNCC over a ``window`` × ``window``
+    neighbourhood (2 where the pixel projects outside a source or behind it). Releases the GIL.
+    """
+    reference = np.ascontiguousarray(reference, dtype=np.float32)
+    sources = np.ascontiguousarray(sources, dtype=np.float32)
+    homographies = np.ascontiguousarray(homographies, dtype=np.float64)
+    return _core.plane_sweep(reference, sources, homographies, int(window), int(keep))
