@@ -158,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     from backend import config as job_config
     from backend.capture import read_capture
     from backend.capture.ground_truth import load_ground_truth
+    from backend.capture.types import CaptureConfig
     from backend.eval.synth import generate_scene
     from backend.settings import read_json_file
 
@@ -173,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
                 name = f"{args.tier}-{seed}-{'textured' if textured else 'plain'}"
                 folder = generate_scene(args.tier, seed, tmp / name, args.width, args.height, args.frames,
                                         textured=textured)
-                truth = read_capture(folder)
+                truth = read_capture(folder, CaptureConfig(max_frames=0))  # every rendered frame, as input
                 gt = load_ground_truth(folder)
                 instances = [gt.instances(i) for i in range(len(truth.frames))]
                 results[name] = evaluate_capture(truth, instances, options, tmp / f"{name}-work")
@@ -181,8 +182,6 @@ def run(args: argparse.Namespace) -> int:
         if args.icl:
             data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
             icl = data / "icl_livingroom1"
-            from backend.capture.types import CaptureConfig
-
             truth = read_capture(icl, CaptureConfig(max_frames=args.icl_frames, resize=(320, 240)))
             results["icl_livingroom1"] = evaluate_capture(truth, None, replace(options, resize=None),
                                                           tmp / "icl-work")

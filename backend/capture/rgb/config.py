@@ -22,7 +22,7 @@ class EstimateConfig:
     """Sequential matching: each frame is matched with this many following frames."""
     loop_candidates: int = bounded(3, 0)
     """Sequential matching: each frame is also matched with this many most similar far-away frames."""
-    max_features: int = bounded(4096, 256, 32768)
+    max_features: int = bounded(2048, 256, 32768)
     """SIFT features per frame."""
     min_registered: float = bounded(0.6, 0.0, 1.0)
     """Refuse the capture when structure from motion registers a smaller share of the keyframes."""

@@ -129,7 +129,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
             reader.camera_params = params
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.sift.max_num_features = config.max_features
-        extraction.sift.first_octave = 0  # no upsampling: 4x cheaper, and keyframes have texture to spare
+        extraction.sift.first_octave = -1 if max(frames[0].rgb.shape[:2]) < 640 else 0  # small frames: upsample
         extraction.use_gpu = False
         pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
                                   reader_options=reader, extraction_options=extraction,
@@ -163,7 +163,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
 
         t = time.perf_counter()
         options = pycolmap.IncrementalPipelineOptions()
-        options.multiple_models = False
+        options.multiple_models = True  # a failed start (a degenerate first pair) does not end the search
         options.random_seed = 0
         options.ba_refine_principal_point = False
         # Small keyframes (320x240) see a few hundred features each: relax the defaults, tuned for megapixels.
