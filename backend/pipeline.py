@@ -75,7 +75,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     capture_info = {"path": str(Path(input_path).absolute()), "frames": len(capture.frames),
                     "leveling_rotation": capture.leveling_rotation,
                     "leveling_translation": capture.leveling_translation}
-    if capture.estimated is not None:
+    if capture.estimated is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture_info["estimated"] = capture.estimated
     scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
                              capture_info=capture_info, timings=timings, physics=config.physics,

@@ -29,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from backend import config
     from backend.capture import read_capture
     from backend.capture.writer import write_capture
+    from backend.errors import Fire3DError
     from backend.job import CancelToken, Job, stop_on_signals
     from backend.output import output_folder
 

@@ -153,6 +153,8 @@ class SceneManifest:
             d["engine_reason"] = self.engine_reason
         if self.config is not None:
             d["config"] = self.config
+        if self.capture.get("estimated") is not None:
+            d["capture"]["estimated"] = self.capture["estimated"]
         if self.cameras is not None:
             d["cameras"] = self.cameras
         if self.capture_check is not None:

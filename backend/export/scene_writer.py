@@ -154,7 +154,7 @@ def camera_path(capture) -> dict | None:
     if any(f.width != first.width or f.height != first.height or not np.allclose(f.K, first.K) for f in frames):
         return None
     return {"width": first.width, "height": first.height, "K": np.asarray(first.K, dtype=np.float64).tolist(),
-            "frames": [{"source": Path(f.name).name,
+            "frames": [{"source": f.source or Path(f.name).name,
                         "T_world_cam": np.asarray(f.T_world_cam, dtype=np.float64).tolist()} for f in frames]}
 
 

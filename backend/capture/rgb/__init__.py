@@ -13,9 +13,6 @@ from backend.capture.rgb.config import EstimateConfig
 
 __all__ = ["EstimateConfig", "estimate_capture"]
 
-MIN_FRAMES = 8
-"""Fewer keyframes than this cannot give a trustworthy reconstruction."""
-
 
 def estimate_capture(capture, config: EstimateConfig, job=None):
     """A copy of ``capture`` (RGB-only keyframes) with estimated ``K``, ``T_world_cam`` and metric depth.
@@ -27,3 +24,4 @@ def estimate_capture(capture, config: EstimateConfig, job=None):
     from backend.capture.rgb.estimate import run
 
     return run(capture, config, job)
+

@@ -13,6 +13,9 @@ class EstimateConfig:
     enabled: bool = True
     """Estimate poses and depth of RGB-only input; off reads its frames as they are (without depth or poses),
     which only ``capture`` can write and no later stage can use."""
+    max_width: int = bounded(640, 64, 8192)
+    """Frames wider than this are resampled to this width before estimation (and the capture keeps that size):
+    photos of 12 megapixels need minutes, not seconds, and the later stages use 320-640 pixels anyway."""
     matching: Literal["auto", "sequential", "exhaustive"] = "auto"
     """Which frame pairs structure from motion matches: auto is sequential (with loop candidates) for a
     video or a long photo set, exhaustive for up to ``exhaustive_max_frames`` photos."""

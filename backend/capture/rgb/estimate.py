@@ -28,6 +28,16 @@ levelling's metric thresholds apply before the true scale is known."""
 WALK_ADVICE = "walk sideways past the room while filming (a phone at chest height, slowly, 10-30 s)"
 
 
+def _working_size(capture: Capture, max_width: int) -> Capture:
+    frames = []
+    for f in capture.frames:
+        if f.width > max_width:
+            size = (max_width, max(1, round(f.height * max_width / f.width)))
+            f = replace(f, rgb=cv2.resize(f.rgb, size, interpolation=cv2.INTER_AREA))
+        frames.append(f)
+    return replace(capture, frames=frames)
+
+
 def _check_input(capture: Capture, is_video: bool) -> None:
     n = len(capture.frames)
     if n == 1:
@@ -82,6 +92,7 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     """See :func:`backend.capture.rgb.estimate_capture`."""
     timings: dict[str, float] = {}
     is_video = capture.source_format == "video"
+    capture = _working_size(capture, config.max_width)
     _check_input(capture, is_video)
     n = len(capture.frames)
 
