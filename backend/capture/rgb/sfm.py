@@ -129,7 +129,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
             reader.camera_params = params
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.sift.max_num_features = config.max_features
-        extraction.sift.first_octave = -1 if max(frames[0].rgb.shape[:2]) < 640 else 0  # small frames: upsample
+        extraction.sift.first_octave = -1 if max(frames[0].rgb.shape[:2]) <= 800 else 0  # small frames: upsample
         extraction.use_gpu = False
         pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
                                   reader_options=reader, extraction_options=extraction,
