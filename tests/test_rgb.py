@@ -1,8 +1,8 @@
 """RGB-only captures: poses, depth and scale estimated from a video or photos, and the input refused plainly.
 
 Inputs are made here: textured synthetic rooms rendered as RGB only (``backend.eval.synth``),
-a textured plane for the stereo kernel, blank walls, a tripod pan (pure rotation warps of one
-texture), a single photo, corrupt files.
+a textured plane for the stereo kernel, blank walls, a tripod pan (a room rendered from one
+point, turning), a single photo, corrupt files.
 """
 
 import json
@@ -133,15 +133,21 @@ def test_blank_walls_are_refused_with_the_reason(tmp_path, capsys):
 
 
 def test_tripod_pan_is_refused_with_the_reason(tmp_path, capsys):
-    K = np.array([[200.0, 0, 159.5], [0, 200.0, 119.5], [0, 0, 1]])
-    panorama = cv2.cvtColor(texture(720, 1600, seed=5), cv2.COLOR_GRAY2BGR)
-    centre = np.array([[1, 0, 800 - 159.5], [0, 1, 360 - 119.5], [0, 0, 1.0]])  # the panorama seen by a camera at yaw 0
+    from backend.eval.synth import _texture_everything
+    from backend.eval.synth.render_raycast import RaycastRenderer
+    from backend.eval.synth.scene import build_scene
+    from backend.geometry import look_at
+
+    scene = build_scene("cluttered", 2)
+    _texture_everything(scene)
+    renderer = RaycastRenderer(scene)
+    K = np.array([[160.0, 0, 159.5], [0, 160.0, 119.5], [0, 0, 1]])
+    eye = np.array([0.0, 0.0, 1.5])  # a camera on a tripod in the middle of the room, turning on the spot
     views = []
-    for yaw in np.radians(np.linspace(0, 20, 12)):
-        R = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
-        H = centre @ K @ R @ np.linalg.inv(K)  # pure rotation: a homography, no parallax at all
-        views.append(cv2.warpPerspective(panorama, H, (320, 240), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR))
-    refuse(capsys, write_photos(tmp_path / "pan", views), "walk sideways")
+    for yaw in np.radians(np.linspace(0, 60, 12)):
+        T = look_at(eye, eye + [np.cos(yaw), np.sin(yaw), -0.3])
+        views.append(cv2.cvtColor(renderer.render(K, T, 320, 240).rgb, cv2.COLOR_RGB2BGR))
+    refuse(capsys, write_photos(tmp_path / "pan", views), "turned on the spot", "walk sideways")
 
 
 def test_corrupt_video_and_unreadable_photo_are_refused(tmp_path, capsys):

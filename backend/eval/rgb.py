@@ -143,6 +143,19 @@ def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir
             "steps_s": est.estimated["timings_s"], "scale_source": est.estimated["scale"]["source"]}
 
 
+def _scored(name: str, evaluate, *args) -> dict:
+    """``evaluate(*args)``'s scores printed as a row, or the refusal it met (a failed capture is a result too)."""
+    from backend.errors import Fire3DError
+
+    try:
+        result = evaluate(*args)
+    except Fire3DError as exc:
+        print(f"{name:<28} refused: {exc}", flush=True)
+        return {"error": str(exc)}
+    print(_row(name, result), flush=True)
+    return result
+
+
 def _row(name: str, r: dict) -> str:
     obj = r.get("completeness_objects")
     return (f"{name:<28} {r['registered'] * 100:5.1f} % {r['ate_cm']:7.2f} {r['scale_error_pct']:7.1f} "
@@ -177,16 +190,16 @@ def run(args: argparse.Namespace) -> int:
                 truth = read_capture(folder, CaptureConfig(max_frames=0))  # every rendered frame, as input
                 gt = load_ground_truth(folder)
                 instances = [gt.instances(i) for i in range(len(truth.frames))]
-                results[name] = evaluate_capture(truth, instances, options, tmp / f"{name}-work")
-                print(_row(name, results[name]), flush=True)
+                results[name] = _scored(name, evaluate_capture, truth, instances, options, tmp / f"{name}-work")
         if args.icl:
             data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
             icl = data / "icl_livingroom1"
             truth = read_capture(icl, CaptureConfig(max_frames=args.icl_frames, resize=(320, 240)))
-            results["icl_livingroom1"] = evaluate_capture(truth, None, replace(options, resize=None),
-                                                          tmp / "icl-work")
-            print(_row("icl_livingroom1 (320x240)", results["icl_livingroom1"]), flush=True)
+            results["icl_livingroom1"] = _scored("icl_livingroom1 (320x240)", evaluate_capture, truth, None, options,
+                                                 tmp / "icl-work")
     for name, r in results.items():
+        if "error" in r:
+            continue
         print(f"{name}: steps (s) " + ", ".join(f"{k} {v:.1f}" for k, v in r["steps_s"].items()))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))

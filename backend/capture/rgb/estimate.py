@@ -21,6 +21,8 @@ MIN_FEATURES = 60
 """Median SIFT features per keyframe below this: the frames show blank surfaces."""
 MIN_BASELINE = 0.05
 """Camera centres must spread over at least this share of the median scene depth (else a tripod pan)."""
+MAX_ROTATION_ONLY = 0.9
+"""Refuse when at least this share of the matched pairs look like pure rotation (or one flat surface)."""
 WORKING_DEPTH = 2.0
 """The reconstruction is first rescaled so its median sparse depth is this (a room's, in metres), so that
 levelling's metric thresholds apply before the true scale is known."""
@@ -62,6 +64,11 @@ def _check_input(capture: Capture, is_video: bool) -> None:
 
 
 def _check_baseline(capture: Capture, result: sfm.SfmResult) -> None:
+    if result.rotation_only_pairs >= MAX_ROTATION_ONLY:
+        raise Fire3DError(
+            f"{capture.source}: the camera turned on the spot without moving ({result.rotation_only_pairs:.0%} of the "
+            "frame pairs show rotation only, as from a tripod pan, or one flat surface), so depth cannot be "
+            f"triangulated. Record again and {WALK_ADVICE}.", code="bad_input")
     centres = np.stack([result.T_world_cam[i][:3, 3] for i in result.registered])
     spread = float(np.linalg.norm(centres - centres.mean(0), axis=1).max()) * 2
     depths = []
@@ -102,6 +109,8 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     result = sfm.solve(capture.frames, [f.name for f in capture.frames], is_video, config, job)
     timings["sfm"] = time.perf_counter() - t
     share = len(result.registered) / n
+    if result.rotation_only_pairs >= MAX_ROTATION_ONLY:
+        _check_baseline(capture, result)  # the clearer message when both apply
     dropped = [capture.frames[i].source or capture.frames[i].name for i in range(n) if i not in result.T_world_cam]
     if share < config.min_registered:
         raise Fire3DError(
@@ -177,5 +186,6 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     timings["scale"] = time.perf_counter() - t
     estimated = {"poses": "sfm", "depth": "mvs", "scale": scale_info,
                  "registered": len(result.registered), "keyframes": n, "dropped": dropped,
+                 "rotation_only_pairs": result.rotation_only_pairs,
                  "timings_s": {**{f"sfm_{k}": v for k, v in result.timings.items()}, **timings}}
     return replace(estimated_capture, frames=scaled, estimated=estimated)

@@ -37,6 +37,9 @@ class SfmResult:
     """(N, 3) sparse 3D points."""
     visible: dict[int, np.ndarray]
     """Per registered frame, indices into ``points`` it observes."""
+    rotation_only_pairs: float = 0.0
+    """Share of the matched frame pairs whose matches a homography explains as well as epipolar geometry
+    (COLMAP's planar-or-panoramic verdict): near 1 when the camera only turned on the spot."""
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -161,6 +164,8 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         if job is not None:
             job.report("capture", 0.35, f"{matching} matching done")
 
+        rotation_only = _rotation_only_share(db)
+
         t = time.perf_counter()
         options = pycolmap.IncrementalPipelineOptions()
         options.multiple_models = True  # a failed start (a degenerate first pair) does not end the search
@@ -182,7 +187,23 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
             "few features (blank walls, blur) or the camera only turned on the spot. Film a textured, well-lit "
             "room while walking sideways past it, not panning from one place.", code="bad_input")
     model = max(models.values(), key=lambda m: m.num_reg_images())
-    return _read_model(model, names, frames, timings)
+    result = _read_model(model, names, frames, timings)
+    result.rotation_only_pairs = rotation_only
+    return result
+
+
+def _rotation_only_share(db_path) -> float:
+    import pycolmap
+
+    db = pycolmap.Database.open(db_path)
+    try:
+        _, geometries = db.read_two_view_geometries()
+    finally:
+        db.close()
+    Config = pycolmap.TwoViewGeometryConfiguration
+    verified = [g for g in geometries if g.config not in (Config.UNDEFINED, Config.DEGENERATE, Config.WATERMARK)]
+    flat = [g for g in verified if g.config in (Config.PANORAMIC, Config.PLANAR_OR_PANORAMIC)]
+    return len(flat) / len(verified) if verified else 0.0
 
 
 def _read_model(model, names: list[str], frames, timings: dict[str, float]) -> SfmResult:
