@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+import torch
 
 from backend.capture.rgb import sfm, stereo
 from backend.capture.rgb.config import EstimateConfig
@@ -146,8 +147,6 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
         h, w = f.rgb.shape[:2]
         sw, sh = max(16, round(w * config.stereo_scale)), max(16, round(h * config.stereo_scale))
         grey = cv2.resize(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), (sw, sh), interpolation=cv2.INTER_AREA)
-        import torch
-
         views.append(stereo.StereoView(
             grey=torch.from_numpy(grey.astype(np.float32)).to(device),
             K=torch.from_numpy(scale_intrinsics(f.K, sw / w, sh / h)).to(device),

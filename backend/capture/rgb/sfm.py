@@ -7,7 +7,6 @@ exhaustive for small photo sets), and the incremental mapper solves the largest 
 SIMPLE_RADIAL cameras are undistorted to pinhole for the later stages.
 """
 
-import logging
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,8 +16,6 @@ import numpy as np
 
 from backend.capture.rgb.config import EstimateConfig
 from backend.errors import Fire3DError
-
-log = logging.getLogger("backend.capture")
 
 
 @dataclass
