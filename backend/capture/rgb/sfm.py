@@ -104,6 +104,8 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
 
     import pycolmap
 
+    # COLMAP's progress and solver warnings would bury the job's own messages; its errors still show.
+    pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), int(pycolmap.logging.Level.ERROR.value))
     timings: dict[str, float] = {}
     n = len(frames)
     sizes = {f.rgb.shape[:2] for f in frames}
