@@ -1,8 +1,8 @@
 """A plain folder of photos (no depth, no poses): read, validated and keyframe-subsampled.
 
 The images are the folder's own image files, or those of its ``images/`` subfolder, in name order.
-Sharp, distinct keyframes are chosen by the loader (:func:`backend.capture.source.select_keyframes`).
-Estimating poses and depth for RGB-only captures is not available yet.
+Sharp, distinct keyframes are chosen by the loader (:func:`backend.capture.source.select_keyframes`);
+their poses, intrinsics and depth are then estimated (:mod:`backend.capture.rgb`).
 """
 
 from pathlib import Path

@@ -1,6 +1,6 @@
 """A video file (no depth, no poses): frames read, validated and keyframe-subsampled.
 
-Estimating poses and depth for RGB-only captures is not available yet.
+Their poses, intrinsics and depth are then estimated (:mod:`backend.capture.rgb`).
 """
 
 from pathlib import Path
