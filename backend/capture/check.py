@@ -268,11 +268,11 @@ def check_capture(capture: Capture) -> CaptureCheck:
                          findings=_per_frame_findings(frames, rgb_only), rgb_only=rgb_only)
     if rgb_only:
         check.findings.append(Finding(
-            "rgb_only", "problem",
-            "This capture has no depth or no camera poses, and estimating them from colour alone is not "
-            "available yet, so it cannot be reconstructed.",
-            "Record with a LiDAR app (Record3D, Polycam, 3D Scanner App or Stray Scanner) or give a posed RGB-D "
-            "format."))
+            "rgb_only", "warning",
+            "This capture has no depth or no camera poses: they will be estimated from colour alone (structure "
+            "from motion and multi-view stereo), with the metric scale taken from the camera height.",
+            "Walk sideways past the room with textured surfaces in view; for exact scale give --known-distance, "
+            "or record with a LiDAR app (Record3D, Polycam, 3D Scanner App or Stray Scanner)."))
     if not capture.has_poses or len(capture.frames) < 2:
         return check
     travel, turn, median_depth = _motion(capture)

@@ -63,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_check(args, settings) -> int:
+    from dataclasses import replace
+
     from backend.capture import read_capture
     from backend.capture.check import check_capture, write_check
     from backend.job import CancelToken, stop_on_signals
@@ -70,7 +72,9 @@ def _run_check(args, settings) -> int:
 
     if args.output:
         check_output_target(args.output, "check", overwrite=args.overwrite, inputs=[args.input])  # before reading
-    capture = read_capture(args.input, settings.capture)
+    # The check is quick and comes before any long step: RGB-only frames are checked as read, not estimated.
+    frames_as_read = replace(settings.capture, estimate=replace(settings.capture.estimate, enabled=False))
+    capture = read_capture(args.input, frames_as_read)
     check = check_capture(capture)
     print(f"{capture.source}: {len(capture.frames)} frames from {capture.source_format}"
           + (f", camera travel {check.camera_travel_m:.2f} m, turn {check.camera_turn_deg:.0f} deg"
