@@ -102,3 +102,20 @@ def render_room(objects, n_frames=8, width=160, height=120, room=(4.0, 3.5, 2.6)
 def iou_best(pred: list[OBB], gt: OBB) -> float:
     """The best 3D IoU of ``gt`` with any of ``pred``."""
     return max((box_iou_3d(p, gt) for p in pred), default=0.0)
+
+
+def model_meshes(model, center_xy=(0.0, 0.0), yaw=0.0):
+    """A benchmark furniture model (backend.eval.synth.furniture) as Open3D meshes standing at ``center_xy``."""
+    import open3d as o3d
+
+    from backend.eval.synth.furniture import centered
+
+    out = []
+    for part in centered(model).parts:
+        mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.vertices),
+                                         o3d.utility.Vector3iVector(part.faces))
+        c, s = np.cos(yaw), np.sin(yaw)
+        mesh.rotate(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), center=(0, 0, 0))
+        mesh.translate([center_xy[0], center_xy[1], 0.0])
+        out.append(mesh)
+    return out

@@ -260,17 +260,21 @@ def prediction_from_scene(scene_dir: str | Path) -> Prediction:
 
 
 def benchmark_captures(tiers: list[str], seeds: list[int], width: int, height: int, frames: int,
-                       cache_dir: Path) -> dict[str, list[Path]]:
-    """Benchmark captures per tier, generated into ``cache_dir`` once and reused afterwards."""
-    from backend.eval.synth import generate_scene
+                       cache_dir: Path, split: str = "dev") -> dict[str, list[Path]]:
+    """Benchmark captures per tier of one split, generated into ``cache_dir`` once and reused.
 
+    ``seeds`` count from the split's first seed (dev 0, test 1000: synth.designs.SPLITS)."""
+    from backend.eval.synth import generate_scene
+    from backend.eval.synth.designs import SPLITS
+
+    first = SPLITS[split].seeds.start
     out: dict[str, list[Path]] = {}
     for tier in tiers:
         out[tier] = []
         for seed in seeds:
-            path = cache_dir / f"{tier}_s{seed}_{width}x{height}_f{frames}"
+            path = cache_dir / f"{tier}_s{first + seed}_{width}x{height}_f{frames}"
             if not (path / "capture.json").is_file():
-                generate_scene(tier, seed, path, width=width, height=height, n_frames=frames)
+                generate_scene(tier, first + seed, path, width=width, height=height, n_frames=frames)
             out[tier].append(path)
     return out
 

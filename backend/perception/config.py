@@ -59,6 +59,12 @@ class PerceptionConfig:
     """Floor spread (m) above which a capture counts as noisy."""
     noisy_concavity_cut: float = 0.6
     """The crease threshold used on noisy captures."""
+    max_hidden_gap: float = 0.3
+    """A piece floating this close above another one's footprint, touching nothing, is held up by it
+    through a part no camera saw (an office chair's gas lift under its seat)."""
+    fragment_score: float = bounded(0.5, 0.0, 1.0)
+    """Score factor for an object resting inside the box of what holds it (a cushion on a sofa, an
+    item on a shelf): it may be a piece of its holder."""
     nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
     box_trim_quantile: float = 0.01

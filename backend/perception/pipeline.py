@@ -10,6 +10,7 @@ from backend.capture.types import Capture
 from backend.errors import Fire3DError
 from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
+from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
 from backend.perception.structure import find_structure, on_structure
 from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
@@ -73,6 +74,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     clearance = max(2 * config.plane_distance, 3 * structure.noise)
     seg = split_items_off_surfaces(points[rest], normals[rest], seg, clearance, config)
     seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, config)
     for k in range(int(seg.max(initial=-1)) + 1):
         members = seg == k
         if on_structure(points[rest[members]], structure):
@@ -89,7 +91,10 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         index = rest[seg == k]
         box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
         boxes.append(box)
-        scores.append(score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views))
+        score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views)
+        if fragment[seg == k].mean() > 0.5:
+            score *= config.fragment_score  # may be a piece of what holds it
+        scores.append(score)
         members.append(index)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}

@@ -4,13 +4,18 @@
 through it (cameras.py), renders exact depth and instance ids by raycasting (render_raycast.py)
 and colour by raycasting or Blender Cycles (render_cycles.py), adds sensor noise on the noisy
 tier (noise.py), and writes everything atomically (:func:`backend.output.output_folder`).
+
+Tiers: ``sparse`` (few objects, far apart), ``cluttered`` (touching, stacked, items on tables and
+desks, seats pushed in), ``noisy`` (Kinect-like depth noise and pose jitter), ``scan`` (the room
+as a fused RGB-D scan renders it: scan_like.py) and ``one_sided`` (a casual sweep or walk-through
+instead of a loop). Designs and seeds are split into dev and test (designs.py).
 """
 
 from pathlib import Path
 
 import numpy as np
 
-TIER_NAMES = ("sparse", "cluttered", "noisy")
+TIER_NAMES = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 RENDERERS = ("raycast", "cycles")
 POSE_NOISE_TRANSLATION_M = 0.005
 """Per-axis standard deviation of the noisy tier's camera position error."""
@@ -32,11 +37,13 @@ def _frames_visible(renders, n_objects: int) -> np.ndarray:
 
 
 def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int = 240, n_frames: int = 60,
-                   renderer: str = "raycast", n_objects: int | None = None, cycles_samples: int = 16) -> Path:
+                   renderer: str = "raycast", n_objects: int | None = None, cycles_samples: int = 16,
+                   split: str | None = None) -> Path:
     """Write one benchmark capture with ground truth to ``out_dir`` and return its path.
 
-    ``n_objects`` None draws 6–16 objects; otherwise exactly that many are placed. The same
-    arguments always give byte-identical output.
+    ``n_objects`` None draws 6–16 objects; otherwise exactly that many are placed. ``split``
+    (``dev``/``test``) picks the designs; None takes the split ``seed`` belongs to (dev seeds
+    0–999, test 1000–1999: designs.SPLITS). The same arguments always give byte-identical output.
     """
     import trimesh
 
@@ -44,7 +51,8 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     from backend.capture.types import Capture, Frame
     from backend.capture.writer import write_capture
     from backend.errors import Fire3DError
-    from backend.eval.synth.cameras import intrinsics, perturb_pose, walk_path
+    from backend.eval.synth.cameras import intrinsics, one_sided_path, perturb_pose, walk_path
+    from backend.eval.synth.designs import SPLITS, split_of_seed
     from backend.eval.synth.noise import noisy_depth
     from backend.eval.synth.render_raycast import BACKGROUND_VALUE, RaycastRenderer
     from backend.eval.synth.scene import build_scene
@@ -58,18 +66,21 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
         raise Fire3DError(f"need at least 1 frame of 8×8 pixels (got {n_frames} frames of {width}×{height}).")
     if n_objects is not None and n_objects < 0:
         raise Fire3DError(f"n_objects must be 0 or more (got {n_objects}).")
+    split = split or (split_of_seed(seed) if seed >= 0 else "dev")
+    if split not in SPLITS:
+        raise Fire3DError(f"unknown split {split!r}: choose one of {', '.join(SPLITS)}.")
     out_dir = Path(out_dir)
 
-    scene = build_scene(tier, seed, n_objects)
+    scene = build_scene(tier, seed, n_objects, split=split)
     rng = np.random.default_rng([seed, 1000 + TIER_NAMES.index(tier), n_objects or 0])
     K = intrinsics(width, height, float(rng.uniform(60.0, 70.0)))
     caster = RaycastRenderer(scene)
     path_rng_state = rng.bit_generator.state
-    poses = walk_path(scene, n_frames, rng)
+    poses = one_sided_path(scene, n_frames, rng) if tier == "one_sided" else walk_path(scene, n_frames, rng)
     renders = [caster.render(K, T, width, height) for T in poses]
     seen = _frames_visible(renders, len(scene.objects))
     hidden = tuple(int(k) for k in np.nonzero(seen < min(3, n_frames))[0])
-    if hidden:  # walk again, stepping up to the objects the first walk barely saw
+    if hidden and tier != "one_sided":  # a casual capture misses what it misses  # walk again, stepping up to the objects the first walk barely saw
         rng.bit_generator.state = path_rng_state
         poses = walk_path(scene, n_frames, rng, focus=hidden)
         renders = [caster.render(K, T, width, height) for T in poses]
@@ -82,6 +93,14 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
         colours = [r.rgb for r in renders]
 
     noise_rng = np.random.default_rng([seed, 2000 + TIER_NAMES.index(tier), n_objects or 0])
+    if tier == "scan":
+        noisy_frames = [Frame(rgb=r.rgb, depth=noisy_depth(r.depth, r.normals, K, T, noise_rng), K=K.copy(),
+                              T_world_cam=T) for r, T in zip(renders, poses, strict=True)]
+        from backend.eval.synth.scan_like import rescan
+
+        renders = rescan(caster, noisy_frames, noise_rng)
+        colours = [r.rgb for r in renders] if renderer == "raycast" else colours
+        seen = _frames_visible(renders, len(scene.objects))
     frames = []
     for i, (render, rgb, T) in enumerate(zip(renders, colours, poses)):
         depth, T_written = render.depth, T
@@ -94,14 +113,15 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     for k, obj in enumerate(scene.objects):
         rel = f"gt/meshes/{obj.id}.ply"
         meshes[rel] = obj.world_mesh()
-        support_z = 0.0 if obj.support == "floor" else next(o.top_z for o in scene.objects if o.id == obj.support)
+        support_z = (0.0 if obj.support == "floor" else obj.support_z if obj.support_z is not None
+                     else next(o.top_z for o in scene.objects if o.id == obj.support))
         objects.append({"id": obj.id, "instance_value": k + 2, "category": obj.category, "obb": obj.obb.to_json(),
                         "mesh": rel, "material": obj.material.to_json(), "support": obj.support,
                         "support_z": support_z, "source": obj.source, "watertight": bool(meshes[rel].is_watertight),
                         "frames_visible": int(seen[k])})
     background = trimesh.util.concatenate(list(scene.room.structure().values()))
     meshes["gt/background.ply"] = background
-    extra = {"tier": tier, "seed": seed, "renderer": renderer,
+    extra = {"tier": tier, "seed": seed, "split": split, "renderer": renderer,
              "room": {"size": list(scene.room.size), "height": scene.room.height,
                       "has_ceiling": scene.room.has_ceiling,
                       "materials": {n: m.to_json() for n, m in scene.room.materials.items()}},

@@ -24,13 +24,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=240)
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--objects", type=int, default=None, help="exact object count (default: 6–16 at random)")
+    parser.add_argument("--split", choices=("dev", "test"), default=None,
+                        help="design split (default: the seed's: dev 0-999, test 1000-1999)")
     parser.add_argument("--renderer", choices=RENDERERS, default="raycast")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     args = parser.parse_args(argv)
     start, cpu_start = time.perf_counter(), _cpu_seconds()
     try:
         out = generate_scene(args.tier, args.seed, args.output, args.width, args.height, args.frames,
-                             args.renderer, args.objects, cycles_samples=args.samples)
+                             args.renderer, args.objects, cycles_samples=args.samples, split=args.split)
     except Fire3DError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

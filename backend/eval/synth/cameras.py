@@ -137,3 +137,48 @@ def perturb_pose(T: np.ndarray, rng: np.random.Generator, trans_sigma: float, ro
     out[:3, :3] = R @ T[:3, :3]
     out[:3, 3] = T[:3, 3] + rng.normal(0, trans_sigma, 3)
     return out
+
+
+def one_sided_path(scene: Scene, n_frames: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """A casual capture: half the time a 90–150° sweep standing on one side of the room, panning
+    across it; otherwise a walk through the room along its longer axis, looking ahead and to
+    the sides. Objects are seen from one side only."""
+    lx, ly = scene.room.size
+    t = np.linspace(0.0, 1.0, n_frames)
+    poses = []
+    if rng.random() < 0.5:
+        side = rng.uniform(0, 2 * np.pi)
+        span = np.radians(rng.uniform(90, 150))
+        centre = np.array([np.cos(side), np.sin(side)]) * np.array([lx, ly]) * 0.3
+        radius = 0.5 * min(lx, ly) * rng.uniform(0.6, 0.8)
+        facing = side + np.pi
+        for ti in t:
+            a = facing + (ti - 0.5) * span
+            eye = np.array([*centre + 0.15 * np.array([np.cos(a), np.sin(a)]) * np.sin(np.pi * ti),
+                            rng.uniform(1.35, 1.6)])
+            target = np.array([*(centre + radius * np.array([np.cos(a), np.sin(a)])), rng.uniform(0.3, 0.6)])
+            poses.append(look_at(_unblocked(scene, eye), target, np.radians(rng.normal(0, 1.5))))
+        return poses
+    axis = 0 if lx >= ly else 1
+    length = (lx, ly)[axis]
+    start, end = -0.4 * length, 0.4 * length
+    offset = rng.uniform(-0.15, 0.15) * (ly, lx)[axis]
+    for ti in t:
+        along = start + (end - start) * ti
+        eye = np.zeros(3)
+        eye[axis], eye[1 - axis], eye[2] = along, offset, rng.uniform(1.35, 1.6)
+        look = np.zeros(3)
+        swing = 1.1 * np.sin(2 * np.pi * 1.5 * ti)  # looks left, ahead and right as it walks
+        look[axis], look[1 - axis] = np.cos(swing), np.sin(swing)
+        poses.append(look_at(_unblocked(scene, eye), eye + 1.5 * look + np.array([0, 0, -1.0]),
+                             np.radians(rng.normal(0, 1.5))))
+    return poses
+
+
+def _unblocked(scene: Scene, eye: np.ndarray) -> np.ndarray:
+    """``eye``, or the nearest point towards the room centre that is not inside or against an object."""
+    for w in np.linspace(0, 1, 11):
+        cand = (1 - w) * eye + w * np.array([0.0, 0.0, eye[2]])
+        if not _blocked(scene, cand, clearance=0.3):
+            return cand
+    return eye

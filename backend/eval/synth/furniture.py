@@ -5,7 +5,6 @@ centre of its box, +Z up, resting on z = 0. The GT mesh is the concatenation of 
 so each part stays a separate closed component (``trimesh.Trimesh.split`` recovers them).
 """
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,16 +136,13 @@ def lamp(rng: np.random.Generator, on_table: bool = False) -> Model:
     return Model("lamp", parts)
 
 
-# Real meshes in ../shared/data/object_meshes (README.txt there): relative path, category,
-# source up axis, size range of the longest side in metres, placed on tables.
+# Real item meshes in ../shared/data/object_meshes (README.txt there): relative path, category,
+# source up axis, size range of the longest side in metres, placed on tables (the ShapeNet
+# chairs are designs of their own, see SHAPENET_CHAIRS).
 REAL_MESHES = [
     ("common3d/cow.obj", "toy", "y", (0.20, 0.32), True),
     ("common3d/spot/spot_triangulated.obj", "toy", "y", (0.18, 0.28), True),
     ("trimesh_models/fuze.obj", "bottle", "z", (0.18, 0.26), True),
-    ("shapenet_furniture_scan2cad/03001627/bdc892547cceb2ef34dedfee80b7006/models/model_normalized.obj",
-     "chair", "y", (0.80, 0.95), False),
-    ("shapenet_furniture_scan2cad/03001627/b4371c352f96c4d5a6fee8e2140acec9/models/model_normalized.obj",
-     "chair", "y", (0.80, 0.95), False),
 ]
 
 
@@ -180,12 +176,6 @@ def real_mesh(rng: np.random.Generator, root: Path, on_table: bool) -> Model | N
     return Model(category, [mesh], source=str(rel))
 
 
-FLOOR_MAKERS: dict[str, Callable[[np.random.Generator], Model]] = {
-    "table": table, "coffee_table": coffee_table, "chair": chair, "cabinet": cabinet,
-    "shelf": shelf, "box": box, "lamp": lamp,
-}
-
-
 def centered(model: Model) -> Model:
     """Shift the parts so the model's bounding box is centred in x/y with its bottom at z = 0."""
     lo, hi = model.mesh.bounds
@@ -194,3 +184,251 @@ def centered(model: Model) -> Model:
     for p in parts:
         p.apply_translation(shift)
     return Model(model.category, parts, model.source, model.can_hold_items)
+
+
+# --------------------------------------------------------------------------- broader designs
+# Seats, desks and room clutter the perception was not designed around (issue 9). Each is a
+# list of closed parts like the models above; many parts meet at joints a crease cut would sever.
+
+
+def _ring_star(n_arms: int, length: float, z: float, thickness: float, width: float) -> list[trimesh.Trimesh]:
+    """``n_arms`` flat arms radiating from the centre (an office chair's five-star base)."""
+    arms = []
+    for k in range(n_arms):
+        a = 2 * np.pi * k / n_arms
+        arm = _box([length, width, thickness], [length / 2, 0, z])
+        arm.apply_transform(trimesh.transformations.rotation_matrix(a, [0, 0, 1]))
+        arms.append(arm)
+    return arms
+
+
+def spindle_chair(rng: np.random.Generator) -> Model:
+    """A four-legged chair whose back is two posts and a few rails (open back), facing +Y."""
+    seat_w, seat_d = rng.uniform(0.40, 0.48), rng.uniform(0.40, 0.46)
+    seat_h, seat_t = rng.uniform(0.43, 0.47), 0.035
+    leg = rng.uniform(0.028, 0.035)
+    back_h = rng.uniform(0.40, 0.50)
+    parts = [_box([seat_w, seat_d, seat_t], [0, 0, seat_h - seat_t / 2])]
+    parts += _legs(seat_w / 2 - leg, seat_d / 2 - leg, seat_h - seat_t, True, leg)
+    y = -seat_d / 2 + leg / 2
+    for sx in (-1, 1):
+        parts.append(_box([leg, leg, back_h], [sx * (seat_w / 2 - leg / 2), y, seat_h + back_h / 2]))
+    for z in np.linspace(seat_h + 0.15, seat_h + back_h - 0.03, int(rng.integers(2, 4))):
+        parts.append(_box([seat_w - 2 * leg, 0.02, 0.05], [0, y, z]))
+    return Model("chair", parts)
+
+
+def swivel_chair(rng: np.random.Generator) -> Model:
+    """An office chair: five-star base on castors, gas lift, seat, a back on a stem, maybe armrests."""
+    star = rng.uniform(0.30, 0.34)
+    seat_w, seat_d = rng.uniform(0.46, 0.52), rng.uniform(0.44, 0.50)
+    seat_h, seat_t = rng.uniform(0.46, 0.52), rng.uniform(0.06, 0.09)
+    parts = [_cylinder(0.022, 0.0, 0.05, (star * np.cos(a), star * np.sin(a)), sections=10)
+             for a in 2 * np.pi * np.arange(5) / 5]  # castors
+    parts += _ring_star(5, star + 0.02, 0.07, 0.035, 0.05)
+    parts.append(_cylinder(0.04, 0.05, 0.11))                       # hub
+    parts.append(_cylinder(0.025, 0.11, seat_h - seat_t))          # gas lift
+    parts.append(_box([seat_w, seat_d, seat_t], [0, 0, seat_h - seat_t / 2]))
+    back_h, back_z = rng.uniform(0.40, 0.60), seat_h + rng.uniform(0.08, 0.14)
+    parts.append(_box([0.05, 0.03, back_z - seat_h + 0.1], [0, -seat_d / 2 - 0.015, (seat_h - 0.05 + back_z + 0.05) / 2]))
+    parts.append(_box([seat_w * 0.95, 0.06, back_h], [0, -seat_d / 2 - 0.045, back_z + back_h / 2]))
+    if rng.random() < 0.6:
+        for sx in (-1, 1):
+            x = sx * (seat_w / 2 - 0.03)
+            parts.append(_box([0.03, 0.03, 0.2], [x, -0.02, seat_h + 0.1]))
+            parts.append(_box([0.06, 0.25, 0.03], [x, -0.02, seat_h + 0.215]))
+    return Model("chair", parts)
+
+
+def stool(rng: np.random.Generator) -> Model:
+    """A round seat on three or four splayed legs with a footrest ring of rails."""
+    r, h = rng.uniform(0.16, 0.20), rng.uniform(0.45, 0.70)
+    n = int(rng.integers(3, 5))
+    parts = [_cylinder(r, h - 0.04, h)]
+    for k in range(n):
+        a = 2 * np.pi * k / n
+        top, foot = np.array([np.cos(a), np.sin(a)]) * r * 0.7, np.array([np.cos(a), np.sin(a)]) * r * 1.05
+        pts = [np.r_[foot + d, 0.0] for d in ((-0.015, -0.015), (0.015, -0.015), (0.015, 0.015), (-0.015, 0.015))]
+        pts += [np.r_[top + d, h - 0.04] for d in ((-0.015, -0.015), (0.015, -0.015), (0.015, 0.015), (-0.015, 0.015))]
+        parts.append(trimesh.convex.convex_hull(np.array(pts)))
+    rail_z = h * 0.35
+    rr = r * (0.7 + 0.35 * (1 - rail_z / h))
+    for k in range(n):
+        a0, a1 = 2 * np.pi * k / n, 2 * np.pi * (k + 1) / n
+        p0, p1 = np.array([np.cos(a0), np.sin(a0)]) * rr, np.array([np.cos(a1), np.sin(a1)]) * rr
+        mid, vec = (p0 + p1) / 2, p1 - p0
+        rail = _box([np.linalg.norm(vec), 0.02, 0.02], [0, 0, 0])
+        rail.apply_transform(trimesh.transformations.rotation_matrix(np.arctan2(vec[1], vec[0]), [0, 0, 1]))
+        rail.apply_translation([mid[0], mid[1], rail_z])
+        parts.append(rail)
+    return Model("stool", parts)
+
+
+def bar_stool(rng: np.random.Generator) -> Model:
+    """A round seat on one pole standing on a disc, with a footrest ring half way up."""
+    r, h = rng.uniform(0.17, 0.21), rng.uniform(0.60, 0.78)
+    parts = [_cylinder(rng.uniform(0.20, 0.25), 0.0, 0.025), _cylinder(0.025, 0.025, h - 0.05),
+             _cylinder(r, h - 0.05, h)]
+    ring = trimesh.creation.annulus(r_min=0.14, r_max=0.16, height=0.02,
+                                    transform=trimesh.transformations.translation_matrix([0, 0, h * 0.4]))
+    parts.append(ring)
+    for a in (0, np.pi / 2, np.pi, 3 * np.pi / 2):  # spokes from the ring to the pole
+        spoke = _box([0.13, 0.015, 0.015], [0.085, 0, h * 0.4])
+        spoke.apply_transform(trimesh.transformations.rotation_matrix(a, [0, 0, 1]))
+        parts.append(spoke)
+    return Model("stool", parts)
+
+
+def armchair(rng: np.random.Generator, seats: int = 1) -> Model:
+    """An upholstered armchair (``seats`` 1) or sofa: base, seat cushions, back cushions, two arms."""
+    seat_w = rng.uniform(0.50, 0.60) * seats
+    depth, base_h = rng.uniform(0.75, 0.9), rng.uniform(0.18, 0.25)
+    arm_w, arm_h = rng.uniform(0.10, 0.20), rng.uniform(0.55, 0.65)
+    cushion_t, back_t = rng.uniform(0.12, 0.18), rng.uniform(0.15, 0.22)
+    back_h = rng.uniform(0.75, 0.9)
+    parts = [_box([seat_w, depth, base_h], [0, 0, base_h / 2])]
+    for sx in (-1, 1):
+        parts.append(_box([arm_w, depth, arm_h], [sx * (seat_w + arm_w) / 2, 0, arm_h / 2]))
+    parts.append(_box([seat_w, back_t, back_h - base_h], [0, -depth / 2 + back_t / 2, (base_h + back_h) / 2]))
+    w = seat_w / seats
+    for k in range(seats):
+        x = -seat_w / 2 + w * (k + 0.5)
+        parts.append(_box([w - 0.01, depth - back_t - 0.02, cushion_t],
+                          [x, back_t / 2 + 0.005, base_h + cushion_t / 2]))
+        parts.append(_box([w - 0.02, 0.12, back_h - base_h - cushion_t - 0.1],
+                          [x, -depth / 2 + back_t + 0.06, base_h + cushion_t + (back_h - base_h - cushion_t - 0.1) / 2]))
+    return Model("sofa" if seats > 1 else "armchair", parts)
+
+
+def sofa(rng: np.random.Generator) -> Model:
+    return armchair(rng, seats=int(rng.integers(2, 4)))
+
+
+def bench(rng: np.random.Generator) -> Model:
+    """A long slab seat on two panel legs joined by a stretcher."""
+    length, depth = rng.uniform(1.0, 1.6), rng.uniform(0.30, 0.40)
+    h, t = rng.uniform(0.42, 0.48), 0.04
+    inset = rng.uniform(0.08, 0.15)
+    parts = [_box([length, depth, t], [0, 0, h - t / 2])]
+    for sx in (-1, 1):
+        parts.append(_box([0.04, depth * 0.85, h - t], [sx * (length / 2 - inset), 0, (h - t) / 2]))
+    parts.append(_box([length - 2 * inset - 0.04, 0.04, 0.06], [0, 0, 0.15]))
+    return Model("bench", parts)
+
+
+def desk(rng: np.random.Generator) -> Model:
+    """A desk: top, a drawer pedestal with drawer fronts and handles on one side, a panel leg on the other."""
+    length, width = rng.uniform(1.1, 1.6), rng.uniform(0.6, 0.8)
+    height, top = rng.uniform(0.72, 0.76), 0.03
+    ped_w = rng.uniform(0.38, 0.45)
+    parts = [_box([length, width, top], [0, 0, height - top / 2])]
+    side = 1 if rng.random() < 0.5 else -1
+    x_ped = side * (length / 2 - ped_w / 2 - 0.01)
+    parts.append(_box([ped_w, width - 0.06, height - top], [x_ped, -0.01, (height - top) / 2]))
+    n_drawers = int(rng.integers(2, 4))
+    front_h = (height - top - 0.04) / n_drawers
+    for k in range(n_drawers):
+        z = 0.02 + front_h * (k + 0.5)
+        parts.append(_box([ped_w - 0.02, 0.015, front_h - 0.01], [x_ped, width / 2 - 0.04 + 0.0075, z]))
+        parts.append(_box([0.10, 0.015, 0.015], [x_ped, width / 2 - 0.04 + 0.0225, z]))
+    parts.append(_box([0.03, width - 0.06, height - top], [-side * (length / 2 - 0.03), -0.01, (height - top) / 2]))
+    parts.append(_box([length - ped_w - 0.1, 0.02, 0.3], [-side * 0.05 * length, -width / 2 + 0.05, height - top - 0.15]))
+    return Model("desk", parts, can_hold_items=True)
+
+
+def monitor(rng: np.random.Generator) -> Model:
+    """A flat screen on a stand: foot plate, neck and a thin panel facing +Y."""
+    w, h = rng.uniform(0.45, 0.65), rng.uniform(0.28, 0.40)
+    neck_h = rng.uniform(0.08, 0.14)
+    parts = [_box([0.22, 0.16, 0.015], [0, 0, 0.0075]),
+             _box([0.05, 0.03, neck_h + 0.05], [0, -0.03, 0.015 + (neck_h + 0.05) / 2]),
+             _box([w, 0.025, h], [0, -0.005, 0.015 + neck_h + h / 2])]
+    return Model("monitor", parts)
+
+
+def keyboard(rng: np.random.Generator) -> Model:
+    """A keyboard: a low slab with a raised key block."""
+    w, d = rng.uniform(0.38, 0.46), rng.uniform(0.13, 0.16)
+    return Model("keyboard", [_box([w, d, 0.015], [0, 0, 0.0075]), _box([w - 0.03, d - 0.03, 0.012], [0, 0, 0.021])])
+
+
+def plant(rng: np.random.Generator, on_table: bool = False) -> Model:
+    """A pot with a clump of leafy blobs on short stems."""
+    scale = 0.4 if on_table else 1.0
+    r, h = rng.uniform(0.12, 0.18) * scale, rng.uniform(0.2, 0.3) * scale
+    parts = [_frustum(r * 0.8, r, 0.0, h)]
+    for _ in range(int(rng.integers(3, 6))):
+        top = np.r_[rng.normal(0, r * 0.6, 2), h + rng.uniform(0.15, 0.45) * scale]
+        parts.append(_cylinder(0.008 * max(scale, 0.6), h - 0.02, top[2], tuple(top[:2] * 0.3), sections=8))
+        blob = trimesh.creation.icosphere(subdivisions=1, radius=rng.uniform(0.08, 0.14) * scale)
+        blob.apply_scale([1.0, rng.uniform(0.6, 1.0), rng.uniform(0.5, 0.8)])
+        blob.apply_translation(np.r_[top[:2] * 0.3, top[2]])
+        parts.append(blob)
+    return Model("plant", parts)
+
+
+def bag(rng: np.random.Generator) -> Model:
+    """A soft bag on the floor: a rounded body with a carry handle arching over it."""
+    w, d, h = rng.uniform(0.3, 0.45), rng.uniform(0.15, 0.25), rng.uniform(0.25, 0.4)
+    body = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    body.apply_scale([w, d, h])
+    body.apply_translation([0, 0, h / 2])
+    parts = [body]
+    for sx in (-1, 1):
+        parts.append(_box([0.02, 0.02, 0.14], [sx * w * 0.22, 0, h * 0.95 + 0.05]))
+    parts.append(_box([w * 0.44 + 0.02, 0.02, 0.02], [0, 0, h * 0.95 + 0.12]))
+    return Model("bag", parts)
+
+
+def floor_lamp_arc(rng: np.random.Generator) -> Model:
+    """A reading lamp: heavy disc, a thin stem, a thin arm reaching out, a small shade at its end."""
+    stem_h = rng.uniform(1.2, 1.5)
+    reach = rng.uniform(0.25, 0.4)
+    parts = [_cylinder(rng.uniform(0.12, 0.15), 0.0, 0.03), _cylinder(0.01, 0.03, stem_h, sections=10),
+             _box([reach, 0.018, 0.018], [reach / 2, 0, stem_h]),
+             _frustum(0.07, 0.11, stem_h - 0.18, stem_h + 0.01)]
+    parts[-1].apply_translation([reach, 0, 0])
+    return Model("lamp", parts)
+
+
+SHAPENET_CHAIRS = {
+    "shapenet_chair_a": "shapenet_furniture_scan2cad/03001627/bdc892547cceb2ef34dedfee80b7006/models/model_normalized.obj",
+    "shapenet_chair_b": "shapenet_furniture_scan2cad/03001627/b4371c352f96c4d5a6fee8e2140acec9/models/model_normalized.obj",
+    "shapenet_chair_c": "shapenet_furniture_scan2cad/03001627/2c03bcb2a133ce28bb6caad47eee6580/models/model_normalized.obj",
+    "shapenet_chair_d": "shapenet_furniture_scan2cad/03001627/235c8ef29ef5fc5bafd49046c1129780/models/model_normalized.obj",
+}
+"""Multi-part ShapeNet chairs in ``../shared/data/object_meshes`` (hundreds of separate pieces each)."""
+
+
+def shapenet_chair(rng: np.random.Generator, root: Path, name: str) -> Model | None:
+    """A ShapeNet chair scaled to 0.8–0.95 m tall, or None when ``root`` does not hold it."""
+    path = root / SHAPENET_CHAIRS[name]
+    if not path.is_file():
+        return None
+    if path not in _REAL_CACHE:
+        _REAL_CACHE[path] = _load_real(path, "y")
+    mesh = _REAL_CACHE[path].copy()
+    mesh.apply_scale(rng.uniform(0.80, 0.95) / mesh.extents[2])
+    return Model("chair", [mesh], source=SHAPENET_CHAIRS[name])
+
+
+def shelf_items(rng: np.random.Generator, shelf_model: Model) -> list[tuple[Model, np.ndarray]]:
+    """Items standing on a shelf's boards: (model, xyz of its bottom centre in the shelf's frame)."""
+    lo, hi = shelf_model.mesh.bounds
+    boards = sorted({round(float(p.bounds[1][2]), 4) for p in shelf_model.parts
+                     if p.extents[2] < 0.03 and p.extents[0] > 0.3})
+    out = []
+    gap = np.diff(boards + [hi[2] + 0.3])
+    max_items = int(rng.integers(1, 5))
+    for z, room in zip(boards, gap, strict=True):
+        if room < 0.2 or rng.random() < 0.35:
+            continue
+        x = lo[0] + 0.1
+        while x < hi[0] - 0.15 and len(out) < max_items:
+            item = box(rng, small=True) if rng.random() < 0.7 else mug(rng)
+            ext = item.extents
+            if ext[2] > room - 0.03 or x + ext[0] > hi[0] - 0.04:
+                break
+            out.append((item, np.array([x + ext[0] / 2, (lo[1] + hi[1]) / 2 + 0.01, z])))
+            x += ext[0] + rng.uniform(0.04, 0.15)
+    return out

@@ -7,6 +7,7 @@ Every object rests exactly on its support: its bottom z equals the floor (0) or 
 """
 
 import os
+import sys
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -14,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from backend.eval.synth import furniture
+from backend.eval.synth import designs, furniture
 from backend.eval.synth.furniture import Model
 from backend.eval.synth.textures import Material, random_object_material, random_room_materials
 from backend.geometry import OBB, yaw_rotation
 
-TIERS = ("sparse", "cluttered", "noisy")
+TIERS = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 WALL_THICKNESS = 0.1
 DEFAULT_MESH_ROOT = Path(os.environ.get(
     "FIRE3D_SHARED_DATA", Path(__file__).resolve().parents[3].parent / "shared" / "data")) / "object_meshes"
@@ -46,10 +47,9 @@ LAYOUTS = {
     "sparse": TierLayout(0.35, 0.08, 0.10, 0.15, 0.0, 1.8),
     "cluttered": TierLayout(0.05, 0.01, 0.02, 0.35, 0.40, 0.8),
     "noisy": TierLayout(0.15, 0.04, 0.05, 0.25, 0.10, 1.2),
+    "scan": TierLayout(0.15, 0.04, 0.05, 0.25, 0.15, 1.2),
+    "one_sided": TierLayout(0.20, 0.05, 0.05, 0.25, 0.15, 1.3),
 }
-
-FLOOR_WEIGHTS = {"table": 0.2, "coffee_table": 0.07, "chair": 0.2, "cabinet": 0.12, "shelf": 0.1,
-                 "box": 0.18, "lamp": 0.06, "real_chair": 0.07}
 
 
 @dataclass
@@ -66,6 +66,8 @@ class SceneObject:
     """``floor`` or the id of the object it stands on."""
     source: str = "procedural"
     can_hold_items: bool = False
+    support_z: float | None = None
+    """Height of the surface it stands on (None: the floor, or the holder's top)."""
 
     @cached_property
     def extents(self) -> np.ndarray:
@@ -172,8 +174,9 @@ def _pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
 class _Layout:
     """Rejection placement of objects in one room."""
 
-    def __init__(self, rng: np.random.Generator, tier: str, room: Room, mesh_root: Path | None):
+    def __init__(self, rng: np.random.Generator, tier: str, split: str, room: Room, mesh_root: Path | None):
         self.rng, self.cfg, self.room, self.mesh_root = rng, LAYOUTS[tier], room, mesh_root
+        self.split = split
         self.objects: list[SceneObject] = []
         self.counts: dict[str, int] = {}
         half = np.array(room.size) / 2
@@ -202,13 +205,7 @@ class _Layout:
         return not any(_overlap(rect, _footprint(o), gap) for o in self.objects if o.support == "floor")
 
     def _floor_model(self) -> Model:
-        names = list(FLOOR_WEIGHTS)
-        weights = np.array([FLOOR_WEIGHTS[n] for n in names])
-        name = names[int(self.rng.choice(len(names), p=weights / weights.sum()))]
-        if name == "real_chair":
-            real = furniture.real_mesh(self.rng, self.mesh_root, on_table=False) if self.mesh_root else None
-            return real or furniture.chair(self.rng)
-        return furniture.FLOOR_MAKERS[name](self.rng)
+        return designs.pick(self.rng, self.split, "floor", self.mesh_root)
 
     def place_on_floor(self, gap: float, model: Model | None = None) -> bool:
         model = model or self._floor_model()
@@ -218,20 +215,24 @@ class _Layout:
             cand = self._new_object(model, _pose(x, y, 0.0, yaw), "floor")
             if self._floor_ok(cand, gap):
                 self._accept(cand)
+                if cand.category == "shelf":
+                    self.fill_shelf(cand)
                 return True
         return False
 
-    def _item_model(self) -> Model:
-        r = self.rng.random()
-        if r < 0.3 and self.mesh_root is not None:
-            real = furniture.real_mesh(self.rng, self.mesh_root, on_table=True)
-            if real is not None:
-                return real
-        if r < 0.6:
-            return furniture.box(self.rng, small=True)
-        if r < 0.85:
-            return furniture.mug(self.rng)
-        return furniture.lamp(self.rng, on_table=True)
+    def fill_shelf(self, shelf: SceneObject) -> None:
+        """Items on the shelf's boards, each a separate object resting on the shelf."""
+        model = Model("shelf", shelf.parts)
+        for item, bottom in furniture.shelf_items(self.rng, model):
+            pose = shelf.pose @ _pose(*bottom, self.rng.normal(0, 0.03))
+            obj = self._new_object(item, pose, shelf.id)
+            obj.support_z = float(shelf.pose[2, 3] + bottom[2])
+            self._accept(obj)
+
+    def _item_model(self, holder: SceneObject) -> Model:
+        if holder.category == "desk" and self.rng.random() < 0.7:
+            return designs.pick(self.rng, self.split, "desk", self.mesh_root)
+        return designs.pick(self.rng, self.split, "table", self.mesh_root)
 
     def place_on_holder(self) -> bool:
         holders = [o for o in self.objects if o.can_hold_items and o.support == "floor"]
@@ -240,7 +241,7 @@ class _Layout:
         holder = holders[int(self.rng.integers(len(holders)))]
         top = _footprint(holder)
         stacking = holder.category == "box"
-        model = furniture.box(self.rng) if stacking else self._item_model()
+        model = furniture.box(self.rng) if stacking else self._item_model(holder)
         for _ in range(20):
             yaw = holder.yaw + self.rng.normal(0, 0.1) if stacking else self._random_yaw()
             xy = top.center + top.axes @ (self.rng.uniform(-1, 1, 2) * top.half * 0.8)
@@ -248,27 +249,31 @@ class _Layout:
             rect = _footprint(cand)
             if not _inside(rect, top, 0.01):
                 continue
-            if any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects if o.support == holder.id):
+            if any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects
+                   if o.support == holder.id and o.support_z is None):
                 continue
             self._accept(cand)
             return True
         return False
 
     def place_touching(self, anchor: SceneObject | None = None) -> bool:
-        """A chair pushed against a table, or a box against another object, 0–1 cm apart."""
+        """A seat pushed against a table or desk, or a box against another object, 0–1 cm apart."""
         anchors = [anchor] if anchor else [o for o in self.objects if o.support == "floor"]
         if not anchors:
             return False
         anchor = anchors[int(self.rng.integers(len(anchors)))]
         rect = _footprint(anchor)
-        model = furniture.chair(self.rng) if anchor.category == "table" else furniture.box(self.rng)
+        if anchor.category in ("table", "desk"):
+            model = designs.pick(self.rng, self.split, "floor", self.mesh_root, seats_only=True)
+        else:
+            model = furniture.box(self.rng)
         model = furniture.centered(model)
         for _ in range(10):
             side = int(self.rng.integers(4))
             axis, sign = side % 2, (1.0 if side < 2 else -1.0)
             normal = rect.axes[:, axis] * sign
-            # Chairs face the table (their local +Y is forward); boxes keep the anchor's yaw.
-            if model.category == "chair":
+            # Seats face the table (their local +Y is forward); boxes keep the anchor's yaw.
+            if model.category != "box":
                 yaw = float(np.arctan2(-normal[1], -normal[0]) - np.pi / 2)
             else:
                 yaw = float(np.arctan2(rect.axes[1, 0], rect.axes[0, 0]))
@@ -286,11 +291,20 @@ class _Layout:
         return False
 
 
+_warned_missing: set[str] = set()
+
+
 def build_scene(tier: str, seed: int, n_objects: int | None = None,
-                mesh_root: Path | None = DEFAULT_MESH_ROOT) -> Scene:
-    """Lay out one benchmark room; the same (tier, seed, n_objects) always gives the same scene."""
+                mesh_root: Path | None = DEFAULT_MESH_ROOT, split: str | None = None) -> Scene:
+    """Lay out one benchmark room; the same (tier, seed, n_objects, split) always gives the same scene.
+
+    ``split`` (``dev``/``test``, see designs.py) picks the designs; None takes the seed's split.
+    """
     if tier not in TIERS:
         raise ValueError(f"unknown tier {tier!r}: choose one of {', '.join(TIERS)}")
+    split = split or designs.split_of_seed(seed)
+    if split not in designs.SPLITS:
+        raise ValueError(f"unknown split {split!r}: choose one of {', '.join(designs.SPLITS)}")
     rng = np.random.default_rng([seed, TIERS.index(tier), n_objects or 0])
     n = int(rng.integers(6, 17)) if n_objects is None else int(n_objects)
     cfg = LAYOUTS[tier]
@@ -301,13 +315,18 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
     height = float(rng.uniform(2.5, 3.0))
     room = Room((float(size[0]), float(size[1])), height, bool(rng.random() < 0.5), random_room_materials(rng))
     if mesh_root is not None and not Path(mesh_root).is_dir():
+        if str(mesh_root) not in _warned_missing:
+            _warned_missing.add(str(mesh_root))
+            print(f"note: {mesh_root} is absent: rooms are built without the ShapeNet chairs and real items "
+                  "(set FIRE3D_SHARED_DATA to the shared data folder to include them)", file=sys.stderr)
         mesh_root = None
-    layout = _Layout(rng, tier, room, Path(mesh_root) if mesh_root else None)
+    layout = _Layout(rng, tier, split, room, Path(mesh_root) if mesh_root else None)
 
     gap = cfg.floor_gap
-    if tier == "cluttered" and n >= 2:
+    if tier in ("cluttered", "scan") and n >= 2:
         # Every cluttered room has the hard cases: a table with an item on it and a chair pushed against it.
-        while not layout.place_on_floor(gap, furniture.table(rng)):
+        desk_or_table = furniture.desk(rng) if rng.random() < 0.4 else furniture.table(rng)
+        while not layout.place_on_floor(gap, desk_or_table):
             gap *= 0.5
         table = layout.objects[-1]
         for _ in range(50):

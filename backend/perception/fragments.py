@@ -1,0 +1,135 @@
+"""Rejoin what the crease cut and the part rules left of one object, on a region-adjacency graph.
+
+The concave-crease cut severs an object at its own joints (a ShapeNet chair's slats from its
+frame, a swivel chair's five-star base from its hub, a bar stool's foot disc from its pole).
+Physics tells the pieces apart from separate objects: a separate object is **stable on its own**
+— it stands on the floor with a real footprint, or rests on an upward-facing surface of what
+holds it. A piece that floats (touching others only at its side), a narrow or flat sliver on the
+floor leaning on something, or a piece lying inside a bigger neighbour's box cannot be an object
+of its own, so it joins the neighbour it shares the longest contact with. Two touching boxes and a
+box stacked on a box are each stable, so they stay apart.
+"""
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from backend.perception.boxes import fit_yaw_box
+from backend.perception.config import PerceptionConfig
+from backend.perception.segmentation import neighbour_edges
+
+
+def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
+    """(n, n) matrix: how many points of segment a have a neighbour in segment b (the contact length)."""
+    a, b = labels[edges[:, 0]], labels[edges[:, 1]]
+    cross = (a != b) & (a >= 0) & (b >= 0)
+    i, j = edges[cross, 0], edges[cross, 1]
+    la, lb = labels[i], labels[j]
+    pairs = np.unique(np.r_[i * n + lb, j * n + la])  # (point, other segment) once each
+    point, other = pairs // n, pairs % n
+    counts = np.zeros((n, n), np.int64)
+    np.add.at(counts, (labels[point], other), 1)
+    return counts
+
+
+def _resting(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, index: np.ndarray, box, tree: cKDTree,
+             radius: float, cap: float) -> int | None:
+    """The segment whose upward-facing surface under ``box``'s footprint the bottom of segment
+    ``index`` rests on, or None (a surface beside it at the same height does not hold it)."""
+    z = points[index, 2]
+    bottom = np.quantile(z, 0.02)
+    ends = index[z < bottom + cap]
+    if len(ends) == 0:
+        return None
+    near = np.unique(np.concatenate(tree.query_ball_point(points[ends], radius)).astype(int))
+    own = labels[index[0]]
+    near = near[(labels[near] != own) & (labels[near] >= 0) & (normals[near, 2] > 0.8)
+                & (points[near, 2] < bottom + cap)]
+    under = np.c_[points[near, :2], np.full(len(near), box.center[2])]
+    near = near[box.contains(under)]
+    if len(near) < 5:
+        return None
+    other, count = np.unique(labels[near], return_counts=True)
+    return int(other[np.argmax(count)])
+
+
+def _holds_up(lower, upper, gap: float) -> bool:
+    """True when box ``lower`` ends at most ``gap`` under box ``upper`` and their footprints share
+    a centre (either's centre lies inside the other's footprint)."""
+    lower_top = lower.center[2] + lower.extents[2] / 2
+    upper_bottom = upper.center[2] - upper.extents[2] / 2
+    if not (upper_bottom - gap <= lower_top <= upper_bottom + 0.05):
+        return False
+    a = np.r_[upper.center[:2], lower.center[2]][None]
+    b = np.r_[lower.center[:2], upper.center[2]][None]
+    return bool(lower.contains(a)[0] or upper.contains(b)[0])
+
+
+def _decide(points, normals, labels, edges, tree, floor_z, config) -> tuple[np.ndarray, np.ndarray]:
+    """One pass over the graph: per segment the segment it joins (itself when it stays) and whether
+    it rests inside its holder's box. ``labels`` must be 0..n-1."""
+    radius = config.neighbour_radius_voxels * config.voxel_size
+    cap = 1.5 * config.voxel_size
+    n = int(labels.max(initial=-1)) + 1
+    members = [np.nonzero(labels == k)[0] for k in range(n)]
+    sizes = np.array([len(m) for m in members])
+    boxes = [fit_yaw_box(points[m], trim=config.box_trim_quantile) for m in members]
+    contact = contact_counts(labels, edges, n)
+    target = np.arange(n)
+    inside_holder = np.zeros(n, bool)
+    for a in np.argsort(sizes):
+        box = boxes[a]
+        bottom = box.center[2] - box.extents[2] / 2
+        height, width = box.extents[2], float(box.extents[:2].min())
+        grounded = bottom - floor_z < 2 * config.support_tolerance
+        touching = np.nonzero(contact[a] > 0)[0]
+        if len(touching) == 0:
+            if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
+                below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
+                if below:
+                    target[a] = max(below, key=lambda b: sizes[b])
+            continue
+        holder = None if grounded else _resting(points, normals, labels, members[a], box, tree, radius, cap)
+        best = int(touching[np.argmax(contact[a, touching])])
+        inside = [int(b) for b in touching if sizes[b] > sizes[a]
+                  and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
+        if holder is not None:
+            inside_holder[a] = holder in inside
+            continue  # rests on something: an object of its own (an item, a stacked box)
+        if inside:
+            target[a] = max(inside, key=lambda b: contact[a, b])  # a piece inside a bigger neighbour's box
+        elif not grounded:
+            target[a] = best  # floats: hangs off what it touches
+        elif (width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]:
+            target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc
+    return target, inside_holder
+
+
+def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
+                    config: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Labels (0..n-1, −1 none) with unstable pieces joined to their neighbours, and per point a
+    fragment flag: True on segments resting inside the box of what holds them (a cushion on a
+    sofa's base, an item on a shelf board: either may be part of its holder), which scoring turns
+    into a low confidence."""
+    labels = labels.copy()
+    edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
+    tree = cKDTree(points)
+    for _ in range(5):
+        kept = labels >= 0
+        _, labels[kept] = np.unique(labels[kept], return_inverse=True)
+        target, inside_holder = _decide(points, normals, labels, edges, tree, floor_z, config)
+        if np.all(target == np.arange(len(target))):
+            break
+        for k in range(len(target)):  # follow chains (a slat joins a frame that joins the seat)
+            root, seen = k, set()
+            while target[root] != root and root not in seen:
+                seen.add(root)
+                root = target[root]
+            target[k] = root
+        labels = np.where(kept, target[np.maximum(labels, 0)], -1)
+    else:
+        kept = labels >= 0
+        _, labels[kept] = np.unique(labels[kept], return_inverse=True)
+        inside_holder = _decide(points, normals, labels, edges, tree, floor_z, config)[1]
+    fragment = np.zeros(len(labels), bool)
+    fragment[kept] = inside_holder[labels[kept]]
+    return labels, fragment
