@@ -33,8 +33,11 @@ def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
 
 def _resting(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, index: np.ndarray, box, tree: cKDTree,
              radius: float, cap: float) -> int | None:
-    """The segment whose upward-facing surface under ``box``'s footprint the bottom of segment
-    ``index`` rests on, or None (a surface beside it at the same height does not hold it)."""
+    """The segment whose upward-facing surface the bottom of segment ``index`` rests on, or None.
+
+    The surface must lie under its footprint or around it on several sides (a table top round a
+    mug's foot); an upward surface on one side only at the same height (a seat cushion beside a
+    sofa's arm) does not hold it."""
     z = points[index, 2]
     bottom = np.quantile(z, 0.02)
     ends = index[z < bottom + cap]
@@ -44,12 +47,15 @@ def _resting(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, index:
     own = labels[index[0]]
     near = near[(labels[near] != own) & (labels[near] >= 0) & (normals[near, 2] > 0.8)
                 & (points[near, 2] < bottom + cap)]
-    under = np.c_[points[near, :2], np.full(len(near), box.center[2])]
-    near = near[box.contains(under)]
     if len(near) < 5:
         return None
     other, count = np.unique(labels[near], return_counts=True)
-    return int(other[np.argmax(count)])
+    holder = int(other[np.argmax(count)])
+    near = near[labels[near] == holder]
+    offset = points[near, :2] - box.center[:2]
+    sectors = np.unique(np.floor((np.arctan2(offset[:, 1], offset[:, 0]) + np.pi) / (np.pi / 4)).astype(int) % 8)
+    under = box.contains(np.c_[points[near, :2], np.full(len(near), box.center[2])])
+    return holder if len(sectors) >= 5 or np.count_nonzero(under) >= 5 else None
 
 
 def _holds_up(lower, upper, gap: float) -> bool:
