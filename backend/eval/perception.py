@@ -381,8 +381,15 @@ def add_arguments(p) -> None:
     p.add_argument("--scene", help="scene folder written by python -m backend perceive for --capture; "
                                    "without it perception runs here")
     p.add_argument("--suite", action="store_true", help="generate and score benchmark scenes per tier")
-    p.add_argument("--tiers", nargs="+", default=["sparse", "cluttered", "noisy"], help="benchmark tiers")
-    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-11"), help="seeds: 0-11, 0,3,5 or 7")
+    p.add_argument("--tiers", nargs="+", default=["sparse", "cluttered", "noisy", "scan", "one_sided"],
+                   help="benchmark tiers")
+    p.add_argument("--splits", nargs="+", choices=("dev", "test"), default=["dev", "test"],
+                   help="design splits to score (tune on dev, report test)")
+    p.add_argument("--seeds", type=parse_seeds, default=parse_seeds("0-3"),
+                   help="seeds counted from each split's first (dev 0, test 1000): 0-3, 0,3,5 or 7")
+    p.add_argument("--replica", nargs="?", const="", metavar="MESH",
+                   help="also score posed RGB-D loops rendered from the hand-labelled Replica office0 mesh "
+                        "(default path: the shared data folder's)")
     p.add_argument("--width", type=int, default=320, help="frame width of generated scenes")
     p.add_argument("--height", type=int, default=240, help="frame height of generated scenes")
     p.add_argument("--frames", type=int, default=60, help="frames per generated scene")
@@ -400,29 +407,49 @@ def run(args) -> int:
         return 0
     engines = ["ours"] + ([] if args.no_baseline else ["baseline"])
     pictures = Path(args.pictures) if args.pictures else None
-    if args.suite:
-        captures = benchmark_captures(args.tiers, args.seeds, args.width, args.height, args.frames, Path(args.cache))
-    elif args.capture:
+    if args.suite or args.replica is not None:
+        tables = []
+        for split in args.splits if args.suite else []:
+            captures = benchmark_captures(args.tiers, args.seeds, args.width, args.height, args.frames,
+                                          Path(args.cache), split)
+            tables.append(f"{split} split ({len(args.seeds)} seeds per tier, {args.frames} frames "
+                          f"{args.width}x{args.height})\n" + score_tiers(captures, engines, pictures))
+        if args.replica is not None:
+            from backend.eval.replica import replica_captures
+
+            captures = {"replica": replica_captures(args.replica or None, Path(args.cache) / "replica",
+                                                    args.width, args.height, args.frames)}
+            tables.append("Replica office0 (hand-labelled real scan)\n" + score_tiers(captures, engines, pictures))
+        print("\n\n".join(tables))
+        return 0
+    if args.capture:
         captures = {Path(args.capture).name: [Path(args.capture)]}
     else:
         raise Fire3DError("say what to score: --capture DIR [--scene OUT], --suite, or --speed CAPTURE ...")
+    if not args.scene:
+        print(score_tiers(captures, engines, pictures))
+        return 0
+    from backend.capture import read_capture
+    from backend.capture.ground_truth import load_ground_truth
+
+    path = next(iter(captures.values()))[0]
+    results = {"ours": [evaluate_scene(read_capture(path), load_ground_truth(path),
+                                       prediction_from_scene(args.scene), path.name)]}
+    if "baseline" in engines:
+        results.update(evaluate_captures([path], ["baseline"]))
+    print(format_scene(results["ours"][0]))
+    print(format_table({path.name: {e: summarise(rs) for e, rs in results.items()}}))
+    return 0
+
+
+def score_tiers(captures: dict[str, list[Path]], engines: list[str], pictures: Path | None) -> str:
+    """Score every tier's captures with each engine, printing a line per scene; the table of tiers."""
     rows = {}
     for tier, paths in captures.items():
-        if args.scene and not args.suite:
-            from backend.capture import read_capture
-            from backend.capture.ground_truth import load_ground_truth
-
-            capture = read_capture(paths[0])
-            results = {"ours": [evaluate_scene(capture, load_ground_truth(paths[0]),
-                                               prediction_from_scene(args.scene), paths[0].name)]}
-            if "baseline" in engines:
-                results.update(evaluate_captures(paths, ["baseline"]))
-        else:
-            results = evaluate_captures(paths, engines, pictures)
+        results = evaluate_captures(paths, engines, pictures)
         for r in results["ours"]:
-            print(format_scene(r))
+            print(format_scene(r), flush=True)
         rows[tier] = {e: summarise(rs) for e, rs in results.items()}
         for e in engines:
             print(f"  {tier} {e} seconds per stage: {format_stages(rows[tier][e])}")
-    print(format_table(rows))
-    return 0
+    return format_table(rows)
