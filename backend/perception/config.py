@@ -45,6 +45,9 @@ class PerceptionConfig:
     """Segments smaller than this join their largest touching neighbour, or are dropped when floating."""
     min_object_points: int = bounded(40, 1)
     """Final instances with fewer points than this are dropped."""
+    wall_fixture_depth: float = 0.12
+    """What stands out less than this from a wall over all its extent (window frames, curtains,
+    radiators, pictures) is structure."""
     support_tolerance: float = 0.05
     """An object rests on a surface when its bottom is within this of the surface's top."""
     thin_part: float = 0.12

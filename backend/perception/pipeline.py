@@ -12,7 +12,7 @@ from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
-from backend.perception.structure import find_structure, on_structure
+from backend.perception.structure import against_wall, find_structure, on_structure
 from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
 from backend.perception.types import Instance, Instances
 
@@ -74,12 +74,13 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     clearance = max(2 * config.plane_distance, 3 * structure.noise)
     seg = split_items_off_surfaces(points[rest], normals[rest], seg, clearance, config)
     seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
-    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, config)
     for k in range(int(seg.max(initial=-1)) + 1):
         members = seg == k
-        if on_structure(points[rest[members]], structure):
+        if (on_structure(points[rest[members]], structure)
+                or against_wall(points[rest[members]], structure, config.wall_fixture_depth)):
             structure.mask[rest[members]] = True
             seg[members] = -1
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, config)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t

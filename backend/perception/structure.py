@@ -131,3 +131,15 @@ def on_structure(points: np.ndarray, structure: Structure, fraction: float = 0.9
         if np.mean(np.abs(points @ plane[:3] + plane[3]) < 1.5 * width) >= fraction:
             return True
     return False
+
+
+def against_wall(points: np.ndarray, structure: Structure, depth: float) -> bool:
+    """True when ``points`` stand out less than ``depth`` from one wall over nearly all their extent:
+    a window frame, a curtain, a radiator, a picture or a whiteboard; structure, not an object."""
+    for (kind, plane), width in zip(structure.planes, structure.widths, strict=True):
+        if kind != "wall":
+            continue
+        dist = points @ plane[:3] + plane[3]
+        if np.quantile(dist, 0.95) < depth + width and np.quantile(dist, 0.05) > -2 * width:
+            return True
+    return False
