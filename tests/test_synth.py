@@ -222,3 +222,44 @@ def test_camera_looking_straight_down_has_a_valid_pose():
     T = look_at(np.array([1.0, 2.0, 1.5]), np.array([1.0, 2.0, 0.0]))
     assert is_rigid(T)
     assert np.allclose(T[:3, 2], [0, 0, -1])
+
+
+def test_test_split_has_designs_the_dev_split_never_shows():
+    from backend.eval.synth.designs import DESIGNS, SPLITS, design_split, split_of_seed
+
+    dev, test = set(SPLITS["dev"].designs), set(SPLITS["test"].designs)
+    only_test = test - dev
+    assert {"spindle_chair", "bar_stool", "bench", "shapenet_chair_c", "shapenet_chair_d"} <= only_test
+    assert sum(DESIGNS[n].seat for n in dev | test) >= 10
+    assert all(design_split(n) == "test" for n in only_test)
+    assert not set(SPLITS["dev"].seeds) & set(SPLITS["test"].seeds)
+    assert split_of_seed(3) == "dev" and split_of_seed(1003) == "test"
+
+
+def test_scan_tier_looks_like_a_fused_scan(tmp_path):
+    from scipy.spatial import cKDTree
+
+    path = generate_scene("scan", 4, tmp_path / "scan", width=160, height=120, n_frames=20)
+    capture, gt = _read(path), load_ground_truth(path)
+    assert json.loads((path / "gt" / "scene_gt.json").read_text())["tier"] == "scan"
+    mesh = trimesh.util.concatenate([o.load_mesh() for o in gt.objects])
+    surface = cKDTree(mesh.sample(40000, seed=0))
+    distances = []
+    for i, frame in enumerate(capture.frames):
+        image = gt.instances(i)
+        assert ((image > 0) == (frame.depth > 0)).all()  # every hit pixel is labelled, holes are not
+        points, _, pixels = backproject(frame)
+        on_object = image[pixels[:, 1], pixels[:, 0]] >= 2
+        distances.append(surface.query(points[on_object])[0])
+    distances = np.concatenate(distances)
+    # the fused surface lies a few millimetres off the true one: noisy, not exact, not wrong
+    assert len(distances) > 100
+    assert 0.001 < np.median(distances) < 0.015
+
+
+def test_one_sided_tier_sees_the_room_from_one_side(tmp_path):
+    path = generate_scene("one_sided", 1, tmp_path / "one", width=64, height=48, n_frames=12)
+    capture = _read(path)
+    forward = np.array([f.T_world_cam[:3, 2] for f in capture.frames])
+    heading = np.unwrap(np.arctan2(forward[:, 1], forward[:, 0]))
+    assert np.ptp(heading) < np.radians(200)  # never the full loop a walk round the room gives

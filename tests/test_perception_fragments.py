@@ -1,0 +1,65 @@
+"""Perception keeps articulated furniture whole and still separates touching and stacked objects.
+
+The crease cut used to shatter chairs at their own joints (issue 9): a multi-part ShapeNet chair
+and an office swivel chair must each come out as exactly one object, alone and pushed against a
+table; two touching boxes and a box on a box stay two. Rooms are 160×120 with 24 frames.
+"""
+
+import numpy as np
+import pytest
+from perception_scenes import box_mesh, iou_best, model_meshes, render_room, table_meshes
+
+from backend.box_iou import box_iou_3d
+from backend.eval.synth import furniture
+from backend.perception import perceive
+
+
+def _objects_over(instances, gt_box, min_overlap=0.02):
+    """Predicted objects that overlap ``gt_box`` at all (a fragment of it would)."""
+    return [o for o in instances.objects if box_iou_3d(o.obb, gt_box) > min_overlap]
+
+
+def _chair_scene(model, pushed: bool):
+    objects = [(model_meshes(model, (0.0, -0.1), 0.0), [0.3, 0.3, 0.6])]
+    if pushed:  # the chair faces +Y; the table's near edge 5 mm from its front
+        depth = furniture.centered(model).mesh.extents[1]
+        objects.append((table_meshes([0.0, depth / 2 - 0.1 + 0.405], [1.2, 0.8], 0.75), [0.6, 0.45, 0.3]))
+    return render_room(objects, n_frames=24)
+
+
+def _check_one_chair(model, pushed: bool):
+    capture, gt = _chair_scene(model, pushed)
+    instances = perceive(capture)
+    over = _objects_over(instances, gt[0])
+    assert len(over) == 1, f"the chair came out as {len(over)} pieces: {[o.obb.extents.round(2) for o in over]}"
+    assert box_iou_3d(over[0].obb, gt[0]) > 0.5
+    if pushed:
+        table = max(instances.objects, key=lambda o: box_iou_3d(o.obb, gt[1]))
+        assert table.id != over[0].id, "the chair merged with the table"
+        assert box_iou_3d(table.obb, gt[1]) > 0.75
+        assert len(instances.objects) == 2
+
+
+@pytest.mark.parametrize("pushed", [False, True], ids=["alone", "against_table"])
+def test_multi_part_shapenet_chair_is_one_object(shared_data, pushed):
+    model = furniture.shapenet_chair(np.random.default_rng(0), shared_data / "object_meshes", "shapenet_chair_a")
+    if model is None:
+        pytest.skip("the ShapeNet chair is missing from object_meshes")
+    _check_one_chair(model, pushed)
+
+
+@pytest.mark.parametrize("pushed", [False, True], ids=["alone", "against_table"])
+def test_swivel_chair_is_one_object(pushed):
+    _check_one_chair(furniture.swivel_chair(np.random.default_rng(1)), pushed)
+
+
+def test_touching_and_stacked_boxes_stay_two():
+    objects = [([box_mesh([0.5, 0.2, 0.25], [0.5, 0.4, 0.5])], [0.7, 0.3, 0.2]),
+               ([box_mesh([0.5, 0.2, 0.62], [0.35, 0.3, 0.24])], [0.7, 0.3, 0.2]),    # stacked, same colour
+               ([box_mesh([-0.6, 0.6, 0.2], [0.4, 0.4, 0.4])], [0.3, 0.5, 0.6]),
+               ([box_mesh([-0.195, 0.6, 0.15], [0.4, 0.35, 0.3])], [0.3, 0.5, 0.6])]  # 5 mm from it
+    capture, gt = render_room(objects, n_frames=16)
+    instances = perceive(capture)
+    assert len(instances.objects) == 4
+    for g in gt:
+        assert iou_best([o.obb for o in instances.objects], g) > 0.6
