@@ -31,22 +31,23 @@ def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
     return counts
 
 
-def _resting(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, index: np.ndarray, box, tree: cKDTree,
-             radius: float, cap: float) -> int | None:
+def _resting(points: np.ndarray, labels: np.ndarray, index: np.ndarray, box, up: np.ndarray, up_tree: cKDTree,
+             radius: float, cap: float, drop: float) -> int | None:
     """The segment whose upward-facing surface the bottom of segment ``index`` rests on, or None.
 
-    The surface must lie under its footprint or around it on several sides (a table top round a
-    mug's foot); an upward surface on one side only at the same height (a seat cushion beside a
-    sofa's arm) does not hold it."""
+    ``up`` indexes the upward-facing points, ``up_tree`` holds their x, y. The surface may lie up to
+    ``drop`` below the segment's bottom (the crease cut leaves an item's foot with its table), under
+    its footprint or around it on several sides (a table top round a mug's foot); an upward surface
+    on one side only (a seat cushion beside a sofa's arm, a seat in front of its back) does not hold it."""
     z = points[index, 2]
     bottom = np.quantile(z, 0.02)
     ends = index[z < bottom + cap]
-    if len(ends) == 0:
+    if len(ends) == 0 or len(up) == 0:
         return None
-    near = np.unique(np.concatenate(tree.query_ball_point(points[ends], radius)).astype(int))
+    near = up[np.unique(np.concatenate(up_tree.query_ball_point(points[ends, :2], radius)).astype(int))]
     own = labels[index[0]]
-    near = near[(labels[near] != own) & (labels[near] >= 0) & (normals[near, 2] > 0.8)
-                & (points[near, 2] < bottom + cap)]
+    near = near[(labels[near] != own) & (labels[near] >= 0) & (points[near, 2] < bottom + cap)
+                & (points[near, 2] > bottom - drop)]
     if len(near) < 5:
         return None
     other, count = np.unique(labels[near], return_counts=True)
@@ -55,7 +56,10 @@ def _resting(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, index:
     offset = points[near, :2] - box.center[:2]
     sectors = np.unique(np.floor((np.arctan2(offset[:, 1], offset[:, 0]) + np.pi) / (np.pi / 4)).astype(int) % 8)
     under = box.contains(np.c_[points[near, :2], np.full(len(near), box.center[2])])
-    return holder if len(sectors) >= 5 or np.count_nonzero(under) >= 5 else None
+    # A compact piece (a box, a mug) may stand near its holder's edge, with surface on few sides; a
+    # slab rising from a surface on one side only is a chair's back, not an item.
+    compact = box.extents[:2].min() >= 0.35 * box.extents[:2].max()
+    return holder if len(sectors) >= (3 if compact else 5) or np.count_nonzero(under) >= 5 else None
 
 
 def _holds_up(lower, upper, gap: float) -> bool:
@@ -70,7 +74,7 @@ def _holds_up(lower, upper, gap: float) -> bool:
     return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
-def _decide(points, normals, labels, edges, tree, floor_z, config) -> tuple[np.ndarray, np.ndarray]:
+def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[np.ndarray, np.ndarray]:
     """One pass over the graph: per segment the segment it joins (itself when it stays) and whether
     it rests inside its holder's box. ``labels`` must be 0..n-1."""
     radius = config.neighbour_radius_voxels * config.voxel_size
@@ -94,7 +98,7 @@ def _decide(points, normals, labels, edges, tree, floor_z, config) -> tuple[np.n
                 if below:
                     target[a] = max(below, key=lambda b: sizes[b])
             continue
-        holder = None if grounded else _resting(points, normals, labels, members[a], box, tree, radius, cap)
+        holder = None if grounded else _resting(points, labels, members[a], box, up, up_tree, radius, cap, drop)
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
@@ -111,18 +115,21 @@ def _decide(points, normals, labels, edges, tree, floor_z, config) -> tuple[np.n
 
 
 def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
-                    config: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
+                    clearance: float, config: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
     """Labels (0..n-1, −1 none) with unstable pieces joined to their neighbours, and per point a
     fragment flag: True on segments resting inside the box of what holds them (a cushion on a
     sofa's base, an item on a shelf board: either may be part of its holder), which scoring turns
-    into a low confidence."""
+    into a low confidence. ``clearance`` is how far above its holder's surface an item's segment
+    may start (:func:`backend.perception.support.split_items_off_surfaces` leaves the foot below it)."""
+    drop = clearance + 1.5 * config.voxel_size
     labels = labels.copy()
     edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
-    tree = cKDTree(points)
+    up = np.nonzero(normals[:, 2] > 0.8)[0]
+    up_tree = cKDTree(points[up, :2])
     for _ in range(5):
         kept = labels >= 0
         _, labels[kept] = np.unique(labels[kept], return_inverse=True)
-        target, inside_holder = _decide(points, normals, labels, edges, tree, floor_z, config)
+        target, inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config)
         if np.all(target == np.arange(len(target))):
             break
         for k in range(len(target)):  # follow chains (a slat joins a frame that joins the seat)
@@ -135,7 +142,7 @@ def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray,
     else:
         kept = labels >= 0
         _, labels[kept] = np.unique(labels[kept], return_inverse=True)
-        inside_holder = _decide(points, normals, labels, edges, tree, floor_z, config)[1]
+        inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config)[1]
     fragment = np.zeros(len(labels), bool)
     fragment[kept] = inside_holder[labels[kept]]
     return labels, fragment

@@ -80,7 +80,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                 or against_wall(points[rest[members]], structure, config.wall_fixture_depth)):
             structure.mask[rest[members]] = True
             seg[members] = -1
-    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, config)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
