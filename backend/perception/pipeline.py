@@ -12,7 +12,7 @@ from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
-from backend.perception.structure import against_wall, find_structure, on_structure
+from backend.perception.structure import against_wall, find_structure, on_structure, wall_like
 from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
 from backend.perception.types import Instance, Instances
 
@@ -77,7 +77,8 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     for k in range(int(seg.max(initial=-1)) + 1):
         members = seg == k
         if (on_structure(points[rest[members]], structure)
-                or against_wall(points[rest[members]], structure, config.wall_fixture_depth)):
+                or against_wall(points[rest[members]], structure, config.wall_fixture_depth)
+                or wall_like(points[rest[members]], config.wall_fixture_depth / 2)):
             structure.mask[rest[members]] = True
             seg[members] = -1
     seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)

@@ -143,3 +143,12 @@ def against_wall(points: np.ndarray, structure: Structure, depth: float) -> bool
         if np.quantile(dist, 0.95) < depth + width and np.quantile(dist, 0.05) > -2 * width:
             return True
     return False
+
+
+def wall_like(points: np.ndarray, thickness: float, min_area: float = 1.0) -> bool:
+    """True for a thin, tall vertical slab of at least ``min_area`` m² (a stretch of wall or a
+    partition the plane search left out, a curtain): structure, not an object."""
+    from backend.perception.boxes import fit_yaw_box
+
+    extents = fit_yaw_box(points).extents
+    return bool(extents[:2].min() < thickness and extents[2] > 1.0 and extents[:2].max() * extents[2] >= min_area)
