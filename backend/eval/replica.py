@@ -100,8 +100,9 @@ def render_capture(mesh_path: Path, out_dir: Path, loop: tuple[float, float], wi
         rgb = np.einsum("nk,nkc->nc", np.c_[1 - uv.sum(axis=1), uv], colours[faces[prim]])
         instances = np.where(ok, value_of[prim], 0).astype(np.uint16).reshape(height, width)
         seen += np.bincount(instances.ravel(), minlength=len(objects) + 2)[2:] >= 10
-        frames.append(Frame(rgb=(np.clip(np.where(ok[:, None], rgb, 0), 0, 1) * 255).round().astype(np.uint8)
-                            .reshape(height, width, 3), depth=np.where(ok, t, 0).astype(np.float32).reshape(height, width),
+        rgb = (np.clip(np.where(ok[:, None], rgb, 0), 0, 1) * 255).round().astype(np.uint8)
+        depth = np.where(ok, t, 0).astype(np.float32)
+        frames.append(Frame(rgb=rgb.reshape(height, width, 3), depth=depth.reshape(height, width),
                             K=K.copy(), T_world_cam=T, name=f"replica frame {i}"))
         instance_images.append(instances)
     gt_objects, meshes = [], {}

@@ -80,7 +80,7 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
     renders = [caster.render(K, T, width, height) for T in poses]
     seen = _frames_visible(renders, len(scene.objects))
     hidden = tuple(int(k) for k in np.nonzero(seen < min(3, n_frames))[0])
-    if hidden and tier != "one_sided":  # a casual capture misses what it misses  # walk again, stepping up to the objects the first walk barely saw
+    if hidden and tier != "one_sided":  # walk again, stepping up to what the first walk barely saw
         rng.bit_generator.state = path_rng_state
         poses = walk_path(scene, n_frames, rng, focus=hidden)
         renders = [caster.render(K, T, width, height) for T in poses]

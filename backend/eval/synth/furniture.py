@@ -230,7 +230,8 @@ def swivel_chair(rng: np.random.Generator) -> Model:
     parts.append(_cylinder(0.025, 0.11, seat_h - seat_t))          # gas lift
     parts.append(_box([seat_w, seat_d, seat_t], [0, 0, seat_h - seat_t / 2]))
     back_h, back_z = rng.uniform(0.40, 0.60), seat_h + rng.uniform(0.08, 0.14)
-    parts.append(_box([0.05, 0.03, back_z - seat_h + 0.1], [0, -seat_d / 2 - 0.015, (seat_h - 0.05 + back_z + 0.05) / 2]))
+    stem_z0, stem_z1 = seat_h - 0.05, back_z + 0.05  # the stem from under the seat up into the back
+    parts.append(_box([0.05, 0.03, stem_z1 - stem_z0], [0, -seat_d / 2 - 0.015, (stem_z0 + stem_z1) / 2]))
     parts.append(_box([seat_w * 0.95, 0.06, back_h], [0, -seat_d / 2 - 0.045, back_z + back_h / 2]))
     if rng.random() < 0.6:
         for sx in (-1, 1):
@@ -295,8 +296,9 @@ def armchair(rng: np.random.Generator, seats: int = 1) -> Model:
         x = -seat_w / 2 + w * (k + 0.5)
         parts.append(_box([w - 0.01, depth - back_t - 0.02, cushion_t],
                           [x, back_t / 2 + 0.005, base_h + cushion_t / 2]))
-        parts.append(_box([w - 0.02, 0.12, back_h - base_h - cushion_t - 0.1],
-                          [x, -depth / 2 + back_t + 0.06, base_h + cushion_t + (back_h - base_h - cushion_t - 0.1) / 2]))
+        back_cushion = back_h - base_h - cushion_t - 0.1
+        parts.append(_box([w - 0.02, 0.12, back_cushion],
+                          [x, -depth / 2 + back_t + 0.06, base_h + cushion_t + back_cushion / 2]))
     return Model("sofa" if seats > 1 else "armchair", parts)
 
 
@@ -332,7 +334,8 @@ def desk(rng: np.random.Generator) -> Model:
         parts.append(_box([ped_w - 0.02, 0.015, front_h - 0.01], [x_ped, width / 2 - 0.04 + 0.0075, z]))
         parts.append(_box([0.10, 0.015, 0.015], [x_ped, width / 2 - 0.04 + 0.0225, z]))
     parts.append(_box([0.03, width - 0.06, height - top], [-side * (length / 2 - 0.03), -0.01, (height - top) / 2]))
-    parts.append(_box([length - ped_w - 0.1, 0.02, 0.3], [-side * 0.05 * length, -width / 2 + 0.05, height - top - 0.15]))
+    modesty_panel = [-side * 0.05 * length, -width / 2 + 0.05, height - top - 0.15]
+    parts.append(_box([length - ped_w - 0.1, 0.02, 0.3], modesty_panel))
     return Model("desk", parts, can_hold_items=True)
 
 
@@ -391,11 +394,12 @@ def floor_lamp_arc(rng: np.random.Generator) -> Model:
     return Model("lamp", parts)
 
 
+_SHAPENET = "shapenet_furniture_scan2cad/03001627/{}/models/model_normalized.obj"
 SHAPENET_CHAIRS = {
-    "shapenet_chair_a": "shapenet_furniture_scan2cad/03001627/bdc892547cceb2ef34dedfee80b7006/models/model_normalized.obj",
-    "shapenet_chair_b": "shapenet_furniture_scan2cad/03001627/b4371c352f96c4d5a6fee8e2140acec9/models/model_normalized.obj",
-    "shapenet_chair_c": "shapenet_furniture_scan2cad/03001627/2c03bcb2a133ce28bb6caad47eee6580/models/model_normalized.obj",
-    "shapenet_chair_d": "shapenet_furniture_scan2cad/03001627/235c8ef29ef5fc5bafd49046c1129780/models/model_normalized.obj",
+    "shapenet_chair_a": _SHAPENET.format("bdc892547cceb2ef34dedfee80b7006"),
+    "shapenet_chair_b": _SHAPENET.format("b4371c352f96c4d5a6fee8e2140acec9"),
+    "shapenet_chair_c": _SHAPENET.format("2c03bcb2a133ce28bb6caad47eee6580"),
+    "shapenet_chair_d": _SHAPENET.format("235c8ef29ef5fc5bafd49046c1129780"),
 }
 """Multi-part ShapeNet chairs in ``../shared/data/object_meshes`` (hundreds of separate pieces each)."""
 
