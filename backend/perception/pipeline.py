@@ -49,6 +49,20 @@ def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: in
     return normals
 
 
+def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, structure,
+                        config: PerceptionConfig) -> np.ndarray:
+    """Segments that are leftover wall, floor or wall fixtures move to the background (label −1)."""
+    seg = seg.copy()
+    for k in range(int(seg.max(initial=-1)) + 1):
+        members = seg == k
+        part = points[rest[members]]
+        if len(part) and (on_structure(part, structure) or against_wall(part, structure, config.wall_fixture_depth)
+                or wall_like(part, config.wall_fixture_depth)):
+            structure.mask[rest[members]] = True
+            seg[members] = -1
+    return seg
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                    timings: dict[str, float] | None = None) -> Instances:
     """Instances of an already fused cloud (see :func:`perceive`)."""
@@ -74,14 +88,11 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     clearance = max(2 * config.plane_distance, 3 * structure.noise)
     seg = split_items_off_surfaces(points[rest], normals[rest], seg, clearance, config)
     seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
-    for k in range(int(seg.max(initial=-1)) + 1):
-        members = seg == k
-        if (on_structure(points[rest[members]], structure)
-                or against_wall(points[rest[members]], structure, config.wall_fixture_depth)
-                or wall_like(points[rest[members]], config.wall_fixture_depth / 2)):
-            structure.mask[rest[members]] = True
-            seg[members] = -1
+    # Structure is taken out before the fragment merge (so a picture does not join the cabinet under
+    # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
+    seg = _take_out_structure(points, rest, seg, structure, config)
     seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
+    seg = _take_out_structure(points, rest, seg, structure, config)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
