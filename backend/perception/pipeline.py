@@ -128,7 +128,9 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
 
     Fuses the frames into a voxel cloud, takes out the room structure (floor, walls, ceiling),
     splits the rest into objects at concave creases and colour edges, rejoins legs and backs
-    with what they hold up, and gives each object a yaw box down to its support and a score.
+    with what they hold up, joins every piece that could not stand on its own to its neighbour
+    (fragments.py), leaves wall fixtures to the background, and gives each object a yaw box down
+    to its support and a score.
     """
     config = config or PerceptionConfig()
     timings: dict[str, float] = {}
