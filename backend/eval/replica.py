@@ -9,7 +9,6 @@ repository; without the shared data the benchmark and its tests skip.
 """
 
 import json
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +71,7 @@ def render_capture(mesh_path: Path, out_dir: Path, loop: tuple[float, float], wi
     from backend.capture.writer import write_capture
     from backend.eval.synth.cameras import intrinsics
     from backend.eval.synth.render_raycast import _to_tensor_mesh, pixel_rays
+    from backend.output import output_folder
 
     mesh, labels, owner = load_labels(mesh_path)
     floor = labels["floor_z"]
@@ -112,12 +112,11 @@ def render_capture(mesh_path: Path, out_dir: Path, loop: tuple[float, float], wi
         gt_objects.append({"id": obj["id"], "instance_value": k + 2, "category": obj["category"], "obb": obj["obb"],
                            "mesh": rel, "frames_visible": int(seen[k])})
     meshes["gt/background.ply"] = trimesh.Trimesh(mesh.vertices, faces[owner < 0], process=True)
-    out_dir.absolute().parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=f".{out_dir.name}.gt-", dir=out_dir.absolute().parent) as tmp:
-        gt_dir = Path(tmp) / "gt"
-        write_ground_truth(gt_dir, gt_objects, meshes, instance_images,
+    # A rendered capture replaces an earlier one at out_dir (never a folder of anything else).
+    with output_folder(out_dir, "capture", overwrite=True) as folder:
+        write_ground_truth(folder / "gt", gt_objects, meshes, instance_images,
                            {"source": "replica office0 (hand-labelled)", "loop": list(loop),
                             "background": {"instance_value": 1, "mesh": "gt/background.ply"}})
         write_capture(Capture(frames=frames, up=np.array([0.0, 0.0, 1.0]), depth_scale=1000.0,
-                              source="replica:office0", source_format="fire3d-replica", gt_dir=gt_dir), out_dir)
+                              source="replica:office0", source_format="fire3d-replica"), folder)
     return out_dir
