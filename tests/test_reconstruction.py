@@ -19,7 +19,7 @@ GT_SMALL = {"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_
 def small_capture(tmp_path_factory) -> Path:
     from backend.eval.synth import generate_scene
 
-    return generate_scene("sparse", 3, tmp_path_factory.mktemp("cap") / "sparse3", width=160, height=120,
+    return generate_scene("sparse", 1, tmp_path_factory.mktemp("cap") / "sparse1", width=160, height=120,
                           n_frames=24, n_objects=4)
 
 

@@ -177,6 +177,8 @@ class _Layout:
     def __init__(self, rng: np.random.Generator, tier: str, split: str, room: Room, mesh_root: Path | None):
         self.rng, self.cfg, self.room, self.mesh_root = rng, LAYOUTS[tier], room, mesh_root
         self.split = split
+        self.max_objects: int | None = None
+        """An exact object count asked for: shelf items stop there (a drawn count lets them come on top)."""
         self.objects: list[SceneObject] = []
         self.counts: dict[str, int] = {}
         half = np.array(room.size) / 2
@@ -224,6 +226,8 @@ class _Layout:
         """Items on the shelf's boards, each a separate object resting on the shelf."""
         model = Model("shelf", shelf.parts)
         for item, bottom in furniture.shelf_items(self.rng, model):
+            if self.max_objects is not None and len(self.objects) >= self.max_objects:
+                break
             pose = shelf.pose @ _pose(*bottom, self.rng.normal(0, 0.03))
             obj = self._new_object(item, pose, shelf.id)
             obj.support_z = float(shelf.pose[2, 3] + bottom[2])
@@ -321,6 +325,7 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
                   "(set FIRE3D_SHARED_DATA to the shared data folder to include them)", file=sys.stderr)
         mesh_root = None
     layout = _Layout(rng, tier, split, room, Path(mesh_root) if mesh_root else None)
+    layout.max_objects = n_objects
 
     gap = cfg.floor_gap
     if tier in ("cluttered", "scan") and n >= 2:
