@@ -45,6 +45,9 @@ class PerceptionConfig:
     """Segments smaller than this join their largest touching neighbour, or are dropped when floating."""
     min_object_points: int = bounded(40, 1)
     """Final instances with fewer points than this are dropped."""
+    wall_fixture_depth: float = 0.12
+    """What stands out less than this from a wall over all its extent (window frames, curtains,
+    radiators, pictures) is structure."""
     support_tolerance: float = 0.05
     """An object rests on a surface when its bottom is within this of the surface's top."""
     thin_part: float = 0.12
@@ -59,6 +62,12 @@ class PerceptionConfig:
     """Floor spread (m) above which a capture counts as noisy."""
     noisy_concavity_cut: float = 0.6
     """The crease threshold used on noisy captures."""
+    max_hidden_gap: float = 0.3
+    """A piece floating this close above another one's footprint, touching nothing, is held up by it
+    through a part no camera saw (an office chair's gas lift under its seat)."""
+    fragment_score: float = bounded(0.5, 0.0, 1.0)
+    """Score factor for an object resting inside the box of what holds it (a cushion on a sofa, an
+    item on a shelf): it may be a piece of its holder."""
     nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
     box_trim_quantile: float = 0.01

@@ -10,8 +10,9 @@ from backend.capture.types import Capture
 from backend.errors import Fire3DError
 from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
+from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
-from backend.perception.structure import find_structure, on_structure
+from backend.perception.structure import against_wall, find_structure, on_structure, wall_like
 from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
 from backend.perception.types import Instance, Instances
 
@@ -48,6 +49,20 @@ def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: in
     return normals
 
 
+def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, structure,
+                        config: PerceptionConfig) -> np.ndarray:
+    """Segments that are leftover wall, floor or wall fixtures move to the background (label −1)."""
+    seg = seg.copy()
+    for k in range(int(seg.max(initial=-1)) + 1):
+        members = seg == k
+        part = points[rest[members]]
+        if len(part) and (on_structure(part, structure) or against_wall(part, structure, config.wall_fixture_depth)
+                or wall_like(part, config.wall_fixture_depth)):
+            structure.mask[rest[members]] = True
+            seg[members] = -1
+    return seg
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                    timings: dict[str, float] | None = None) -> Instances:
     """Instances of an already fused cloud (see :func:`perceive`)."""
@@ -73,11 +88,11 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     clearance = max(2 * config.plane_distance, 3 * structure.noise)
     seg = split_items_off_surfaces(points[rest], normals[rest], seg, clearance, config)
     seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
-    for k in range(int(seg.max(initial=-1)) + 1):
-        members = seg == k
-        if on_structure(points[rest[members]], structure):
-            structure.mask[rest[members]] = True
-            seg[members] = -1
+    # Structure is taken out before the fragment merge (so a picture does not join the cabinet under
+    # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
+    seg = _take_out_structure(points, rest, seg, structure, config)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
+    seg = _take_out_structure(points, rest, seg, structure, config)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
@@ -89,7 +104,10 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         index = rest[seg == k]
         box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
         boxes.append(box)
-        scores.append(score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views))
+        score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views)
+        if fragment[seg == k].mean() > 0.5:
+            score *= config.fragment_score  # may be a piece of what holds it
+        scores.append(score)
         members.append(index)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}
@@ -110,7 +128,9 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
 
     Fuses the frames into a voxel cloud, takes out the room structure (floor, walls, ceiling),
     splits the rest into objects at concave creases and colour edges, rejoins legs and backs
-    with what they hold up, and gives each object a yaw box down to its support and a score.
+    with what they hold up, joins every piece that could not stand on its own to its neighbour
+    (fragments.py), leaves wall fixtures to the background, and gives each object a yaw box down
+    to its support and a score.
     """
     config = config or PerceptionConfig()
     timings: dict[str, float] = {}

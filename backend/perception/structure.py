@@ -131,3 +131,24 @@ def on_structure(points: np.ndarray, structure: Structure, fraction: float = 0.9
         if np.mean(np.abs(points @ plane[:3] + plane[3]) < 1.5 * width) >= fraction:
             return True
     return False
+
+
+def against_wall(points: np.ndarray, structure: Structure, depth: float) -> bool:
+    """True when ``points`` stand out less than ``depth`` from one wall over nearly all their extent:
+    a window frame, a curtain, a radiator, a picture or a whiteboard; structure, not an object."""
+    for (kind, plane), width in zip(structure.planes, structure.widths, strict=True):
+        if kind != "wall":
+            continue
+        dist = points @ plane[:3] + plane[3]
+        if np.quantile(dist, 0.95) < depth + width and np.quantile(dist, 0.05) > -2 * width:
+            return True
+    return False
+
+
+def wall_like(points: np.ndarray, thickness: float, min_area: float = 1.0) -> bool:
+    """True for a thin, tall vertical slab of at least ``min_area`` m² (a stretch of wall or a
+    partition the plane search left out, a curtain): structure, not an object."""
+    from backend.perception.boxes import fit_yaw_box
+
+    extents = fit_yaw_box(points).extents
+    return bool(extents[:2].min() < thickness and extents[2] > 1.0 and extents[:2].max() * extents[2] >= min_area)

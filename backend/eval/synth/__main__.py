@@ -24,6 +24,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=240)
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--objects", type=int, default=None, help="exact object count (default: 6–16 at random)")
+    parser.add_argument("--split", choices=("dev", "test"), default=None,
+                        help="design split (default: the seed's: dev 0-999, test 1000-1999)")
     parser.add_argument("--renderer", choices=RENDERERS, default="raycast")
     parser.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     parser.add_argument("--textured", action="store_true", help="fine random texture on every surface")
@@ -32,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         out = generate_scene(args.tier, args.seed, args.output, args.width, args.height, args.frames,
                              args.renderer, args.objects, cycles_samples=args.samples,
-                             textured=args.textured)
+                             textured=args.textured, split=args.split)
     except Fire3DError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
