@@ -169,7 +169,7 @@ def test_textured_room_as_rgb_only_gets_metric_poses_and_depth(tmp_path):
     from backend.eval.rgb import depth_scores, rgb_only_copy
     from backend.eval.synth import generate_scene
 
-    room = generate_scene("cluttered", 1, tmp_path / "room", 192, 144, 40, textured=True)  # small: seconds, not minutes
+    room = generate_scene("cluttered", 3, tmp_path / "room", 192, 144, 40, textured=True)  # small: seconds, not minutes
     truth = read_capture(room)
     rgb_only = rgb_only_copy(truth, tmp_path / "rgb_only")
     out = tmp_path / "capture"
