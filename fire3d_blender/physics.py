@@ -30,10 +30,21 @@ def ensure_rigidbody_world(scene: bpy.types.Scene) -> bool:
     return True
 
 
-def add_rigid_body(obj: bpy.types.Object, body_type: str, shape: str, physics: Physics | None = None) -> None:
-    with bpy.context.temp_override(object=obj, active_object=obj, selected_objects=[obj], scene=bpy.context.scene):
-        bpy.ops.rigidbody.object_add(type=body_type)
+def add_rigid_body(obj: bpy.types.Object, body_type: str, shape: str, physics: Physics | None = None,
+                   scene: bpy.types.Scene | None = None) -> None:
+    """Make ``obj`` a rigid body of ``scene``'s world (created if missing) by linking it into the world's collection.
+
+    Linking creates the rigid body at once; ``bpy.ops.rigidbody.object_add`` would do the same but
+    re-evaluates the view layer around every call, which made importing n objects O(n²).
+    """
+    scene = scene or bpy.context.scene
+    ensure_rigidbody_world(scene)
+    world = scene.rigidbody_world
+    if world.collection is None:
+        world.collection = bpy.data.collections.new("RigidBodyWorld")
+    world.collection.objects.link(obj)
     body = obj.rigid_body
+    body.type = body_type
     body.collision_shape = shape
     body.use_margin = True
     body.collision_margin = COLLISION_MARGIN_M
@@ -43,15 +54,16 @@ def add_rigid_body(obj: bpy.types.Object, body_type: str, shape: str, physics: P
         body.restitution = physics.restitution
 
 
-def apply_physics(obj: bpy.types.Object, physics: Physics, collision_parts: list[bpy.types.Object]) -> None:
+def apply_physics(obj: bpy.types.Object, physics: Physics, collision_parts: list[bpy.types.Object],
+                  scene: bpy.types.Scene | None = None) -> None:
     """Rigid body for an imported object; ``collision_parts`` are its convex pieces (children)."""
     shape = _SHAPES[physics.collision]
     if not physics.dynamic:
-        add_rigid_body(obj, "PASSIVE", "MESH" if shape == "COMPOUND" else shape, physics)
+        add_rigid_body(obj, "PASSIVE", "MESH" if shape == "COMPOUND" else shape, physics, scene)
         return
-    add_rigid_body(obj, "ACTIVE", shape, physics)
+    add_rigid_body(obj, "ACTIVE", shape, physics, scene)
     for part in collision_parts:
-        add_rigid_body(part, "ACTIVE", "BOX" if physics.collision == "box" else "CONVEX_HULL")
+        add_rigid_body(part, "ACTIVE", "BOX" if physics.collision == "box" else "CONVEX_HULL", scene=scene)
 
 
 def box_collision_mesh(name: str, obj: bpy.types.Object) -> tuple[bpy.types.Mesh, np.ndarray]:
