@@ -15,7 +15,17 @@ import numpy as np
 from mathutils import Matrix
 
 from . import camera_path, glb, materials, physics
-from .scene_format import CameraPath, SceneManifest, SceneObject, read_scene
+from .scene_format import CameraPath, SceneFormatError, SceneManifest, SceneObject, contained_file, read_scene
+
+
+def as_import_error(exc: Exception, what: str) -> SceneFormatError:
+    """``exc`` as the importer's one user-facing error (a SceneFormatError passes through unchanged)."""
+    if isinstance(exc, SceneFormatError):
+        return exc
+    if isinstance(exc, OSError):
+        return SceneFormatError(f"{what} could not be read: {exc.strerror or exc} ({exc.filename or ''})")
+    return SceneFormatError(f"{what} could not be imported ({type(exc).__name__}: {exc}); the scene was left as it "
+                            "was")
 
 OBSERVED_ATTRIBUTE = "fire3d_observed"
 """Colour attribute of every imported mesh whose GLB carries ``_OBSERVED``: white seen, black completed."""
@@ -89,12 +99,16 @@ class SceneImport:
 
         def resolve(relative: str) -> Path:
             for folder in folders:
-                if (Path(folder) / relative).is_file():
-                    return Path(folder) / relative
-            raise FileNotFoundError(f"{relative} of object {entry.id} is not in {', '.join(map(str, folders))}")
+                path = contained_file(Path(folder), relative, "mesh", f"object {entry.id}")
+                if path is not None:
+                    return path
+            raise SceneFormatError(f"{relative} of object {entry.id} is not in {', '.join(map(str, folders))}")
 
         if not self._created_world and self.scene.rigidbody_world is None:
             self._created_world = physics.ensure_rigidbody_world(self.scene)
+        if self.scene.rigidbody_world.collection is None:  # discard removes it with what else this import made
+            self.scene.rigidbody_world.collection = bpy.data.collections.new("RigidBodyWorld")
+            self.created.append(self.scene.rigidbody_world.collection)
         collection = self.background_collection if entry.kind == "background" else self.objects_collection
         obj = self._mesh_object(entry.name, resolve(entry.mesh), collection)
         obj.matrix_world = Matrix(entry.pose.tolist())
@@ -125,7 +139,7 @@ class SceneImport:
             part.display_type = "WIRE"
             part.hide_render = True
             part["fire3d_collision_part_of"] = entry.id
-        physics.apply_physics(obj, entry.physics, parts)
+        physics.apply_physics(obj, entry.physics, parts, self.scene)
         self.objects[entry.id] = obj
         return obj
 
@@ -176,14 +190,22 @@ class SceneImport:
 
 
 def import_scene_folder(scene: bpy.types.Scene, folder: str | Path) -> tuple[SceneImport, SceneManifest]:
-    """Import a whole scene folder; on any failure nothing is left in ``scene``."""
-    manifest = read_scene(folder)
+    """Import a whole scene folder; any failure is a SceneFormatError and leaves ``scene`` as it was."""
+    try:
+        manifest = read_scene(folder)
+    except Exception as exc:
+        raise as_import_error(exc, f"the scene folder {folder}") from exc
     job = SceneImport(scene, manifest.clip_name, source_job=str(Path(folder).absolute()))
+    entry = None
     try:
         for entry in manifest.objects:
             job.add_object(entry, [manifest.folder])
+        entry = None  # what fails now is no object's
         job.add_camera_path(manifest.cameras)
-    except BaseException:
+    except BaseException as exc:
         job.discard()
+        if isinstance(exc, Exception):
+            what = f"object {entry.id} of {manifest.folder}" if entry is not None else str(manifest.folder)
+            raise as_import_error(exc, what) from exc
         raise
     return job, manifest

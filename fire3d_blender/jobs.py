@@ -116,9 +116,13 @@ class SceneJob:
         for event in events:
             try:
                 self._handle(event)
-            except (ValueError, OSError, RuntimeError) as exc:  # bad GLB / scene.json, or Blender refused data
-                self.client.cancel()
-                self._fail("bad_scene", f"the backend's result could not be imported: {exc}")
+            except Exception as exc:  # a bad GLB / scene.json / event, or Blender refused data: end the job cleanly
+                message = f"the backend's result could not be imported: {importer.as_import_error(exc, 'it')}"
+                try:
+                    self.client.cancel()
+                except Exception as stop_exc:  # the backend is gone already; the import is undone all the same
+                    message += f" (stopping the backend failed too: {stop_exc})"
+                self._fail("bad_scene", message)
             if self.finished:
                 break
         return self.finished

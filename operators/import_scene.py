@@ -3,7 +3,6 @@
 import bpy
 
 from ..fire3d_blender import importer
-from ..fire3d_blender.glb import GLBError
 from ..fire3d_blender.scene_format import SceneFormatError
 
 
@@ -24,7 +23,7 @@ class FIRE3D_OT_import_scene(bpy.types.Operator):
     def execute(self, context):
         try:
             scene_import, manifest = importer.import_scene_folder(context.scene, bpy.path.abspath(self.directory))
-        except (SceneFormatError, GLBError, OSError) as exc:
+        except SceneFormatError as exc:  # every failure of an import (GLB errors included); the scene is unchanged
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         props = context.scene.fire3d
