@@ -126,13 +126,16 @@ class _Reader:
     def fail(self, message: str) -> GLBError:
         return GLBError(f"{self.path}: {message}; the file is damaged or was not written by FIRE3D")
 
+    def index(self, value, what: str) -> int:
+        try:
+            return _index(value, what)
+        except ValueError as exc:
+            raise self.fail(str(exc)) from None
+
     def item(self, array: str, index, what: str) -> dict:
         """``doc[array][index]`` as a JSON object, else a GLBError naming ``what``."""
         items = self.doc.get(array)
-        try:
-            index = _index(index, what)
-        except ValueError as exc:
-            raise self.fail(str(exc)) from None
+        index = self.index(index, what)
         if not isinstance(items, list) or not 0 <= index < len(items):
             count = len(items) if isinstance(items, list) else 0
             raise self.fail(f"{what} refers to {array}[{index}], but there are {count}")
@@ -203,7 +206,7 @@ class _Reader:
             return None
         if not isinstance(info, dict):
             raise self.fail("a texture reference is not a JSON object")
-        index = _checked(self, lambda: _index(info.get("index"), "a texture reference's index"))
+        index = self.index(info.get("index"), "a texture reference's index")
         if index not in self._textures:
             source = self.item("textures", index, "a material's texture").get("source")
             image = self.item("images", source, f"textures[{index}].source")
@@ -303,13 +306,6 @@ class _Reader:
         return placed
 
 
-def _checked(reader: _Reader, read):
-    try:
-        return read()
-    except ValueError as exc:
-        raise reader.fail(str(exc)) from None
-
-
 def read_glb(path: str | Path) -> MeshData:
     """All triangle primitives of ``path`` merged into one mesh in the object frame.
 
@@ -375,7 +371,7 @@ def read_glb(path: str | Path) -> MeshData:
             observed.append(reader.accessor(attrs["_OBSERVED"]).reshape(-1) if "_OBSERVED" in attrs else None)
             key = prim.get("material")
             if key is not None:
-                key = _checked(reader, lambda key=key: _index(key, f"{where}.material"))
+                key = reader.index(key, f"{where}.material")
             if key not in material_slot:
                 material_slot[key] = len(materials)
                 materials.append(reader.material(key) if key is not None else Material(name=f"{path.stem}_default"))

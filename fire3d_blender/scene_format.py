@@ -45,7 +45,8 @@ def nesting_depth(text: bytes | str) -> int:
 def check_relative(relative, what: str, where: str) -> str:
     """``relative`` when it is a plain path inside the scene folder: no ``..``, not absolute, not empty."""
     if not isinstance(relative, str) or not relative or "\0" in relative:
-        raise SceneFormatError(f"{where}: {what} must be a file path relative to the scene folder, got {relative!r:.80}")
+        raise SceneFormatError(f"{where}: {what} must be a file path relative to the scene folder, "
+                               f"got {relative!r:.80}")
     path = PurePosixPath(relative.replace("\\", "/"))
     if path.is_absolute() or PureWindowsPath(relative).drive or ".." in path.parts:
         raise SceneFormatError(f"{where}: {what} {relative!r:.80} points outside the scene folder; a scene may only "
