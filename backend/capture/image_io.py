@@ -1,6 +1,7 @@
 """Reading and writing the images of a capture, with errors that name the file."""
 
 import os
+import struct
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -12,6 +13,11 @@ from backend.errors import Fire3DError
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".webm")
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 1 << 26
+"""Largest image decoded (64 MP): a header declaring more is refused before any memory is allocated."""
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 @dataclass(frozen=True)
@@ -49,10 +55,63 @@ def _exists(path: ImagePath) -> bool:
     return path.is_file()
 
 
-def _imread(path: ImagePath) -> np.ndarray | None:
-    if isinstance(path, ArchiveMember):
-        return cv2.imdecode(np.frombuffer(path.read_bytes(), np.uint8), cv2.IMREAD_UNCHANGED)
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+def _jpeg_size(blob: bytes) -> tuple[int, int] | None:
+    """(width, height) from the first frame header of a JPEG, walking its marker segments."""
+    i = 2
+    while i + 9 <= len(blob):
+        if blob[i] != 0xFF:
+            return None
+        marker = blob[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in _JPEG_SOF:
+            height, width = struct.unpack_from(">HH", blob, i + 5)
+            return width, height
+        if 0xD0 <= marker <= 0xD9 or marker == 0x01:  # markers without a length
+            i += 2
+            continue
+        i += 2 + struct.unpack_from(">H", blob, i + 2)[0]
+    return None
+
+
+def _check_encoded(path: ImagePath, blob: bytes, what: str) -> None:
+    """Refuse a PNG or JPEG that is cut short or declares an absurd size, before decoding it.
+
+    OpenCV decodes a truncated JPEG without an error (the missing rows come out grey) and
+    allocates whatever a header declares, so both are checked here on the encoded bytes.
+    """
+    size = None
+    if blob.startswith(_PNG_SIGNATURE):
+        if len(blob) >= 24 and blob[12:16] == b"IHDR":
+            size = struct.unpack_from(">II", blob, 16)
+        if b"IEND" not in blob[-12:]:
+            raise Fire3DError(f"{path} is truncated (its PNG stream has no end): re-export that {what}.")
+    elif blob.startswith(b"\xff\xd8"):
+        size = _jpeg_size(blob)
+        if blob.rfind(b"\xff\xd9") < blob.rfind(b"\xff\xda"):  # no end-of-image after the last scan
+            raise Fire3DError(f"{path} is truncated (its JPEG data stops before the end of the image): "
+                              f"re-export that {what}.")
+    if size is not None and (max(size) > MAX_IMAGE_SIDE or size[0] * size[1] > MAX_IMAGE_PIXELS):
+        raise Fire3DError(f"{path} declares a {size[0]}x{size[1]} image, larger than the {MAX_IMAGE_SIDE}-pixel, "
+                          f"{MAX_IMAGE_PIXELS >> 20} MP limit: downscale the {what}, or check the file is "
+                          "not damaged.")
+
+
+def _imread(path: ImagePath, what: str) -> np.ndarray | None:
+    """The fully decoded image (OpenCV's IMREAD_UNCHANGED), checked first by :func:`_check_encoded`; None when
+    OpenCV cannot decode it."""
+    try:
+        blob = path.read_bytes()
+    except OSError as exc:
+        raise Fire3DError(f"{path} cannot be read ({exc.strerror}): check its permissions.") from None
+    _check_encoded(path, blob, what)
+    try:
+        img = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # OpenCV's own size limits, or a decoder that gave up
+        raise Fire3DError(f"{path} cannot be decoded as an image ({str(exc).strip().splitlines()[-1]}): "
+                          f"re-export that {what}.") from None
+    return None if img is None or img.size == 0 else img
 
 
 def read_raw_buffer(path: ImagePath, dtype, shape: tuple[int, int] | None) -> np.ndarray:
@@ -104,8 +163,8 @@ def read_rgb(path: str | os.PathLike | ArchiveMember) -> np.ndarray:
     path = path if isinstance(path, ArchiveMember) else Path(path)
     if not _exists(path):
         raise Fire3DError(f"{path} is missing: every frame listed in the capture needs its colour image.")
-    img = _imread(path)
-    if img is None or img.size == 0:
+    img = _imread(path, "colour image")
+    if img is None:
         raise Fire3DError(f"{path} cannot be read as an image (truncated or corrupt?): re-export that frame.")
     if img.dtype == np.uint16:
         img = (img // 257).astype(np.uint8)
@@ -137,12 +196,16 @@ def read_depth(path: str | os.PathLike | ArchiveMember, depth_scale: float, inva
         raw = read_exr_depth(path)
     elif path.suffix.lower() == ".npy":
         try:
-            raw = np.load(path, allow_pickle=False)
+            raw = np.load(path, mmap_mode="r", allow_pickle=False)  # the header's shape, checked before reading
         except Exception as exc:  # numpy raises several types for a damaged file
             raise Fire3DError(f"{path} cannot be read as a depth array ({exc}): re-export that frame.") from None
+        if raw.ndim < 2 or max(raw.shape[:2]) > MAX_IMAGE_SIDE or raw.size > MAX_IMAGE_PIXELS:
+            raise Fire3DError(f"{path} holds a depth array of shape {raw.shape}; a depth image is (H, W) with at "
+                              f"most {MAX_IMAGE_SIDE} pixels a side: re-export that frame.")
+        raw = np.array(raw)
     else:
-        raw = _imread(path)
-        if raw is None or raw.size == 0:
+        raw = _imread(path, "depth image")
+        if raw is None:
             raise Fire3DError(f"{path} cannot be read as a depth image (truncated or corrupt?): re-export it.")
     if raw.ndim == 3:
         raw = raw[..., 0]
@@ -168,8 +231,8 @@ def read_confidence(path: str | os.PathLike | ArchiveMember, raw_shape: tuple[in
         raise Fire3DError(f"{path} is missing: the depth confidence map of this frame is expected there.")
     if path.suffix.lower() == ".conf":
         return read_raw_buffer(path, np.uint8, raw_shape)
-    conf = _imread(path)
-    if conf is None or conf.size == 0:
+    conf = _imread(path, "depth confidence map")
+    if conf is None:
         raise Fire3DError(f"{path} cannot be read as a confidence image (truncated or corrupt?): re-export it.")
     if conf.ndim == 3:
         conf = conf[..., 0]

@@ -6,6 +6,7 @@ poses). Frame selection happens on that list, so a 2,000-frame recording read wi
 same for every format.
 """
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +17,8 @@ from backend.capture import image_io
 from backend.capture.image_io import ImagePath
 from backend.capture.types import Capture, CaptureConfig, Frame
 from backend.errors import Fire3DError
+
+log = logging.getLogger("backend.capture")
 
 
 @dataclass
@@ -201,10 +204,26 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float,
     return depth, confidence
 
 
+def check_inside(root: Path, path: Path) -> None:
+    """Refuse a frame file that lies outside the capture (a path with ``..``, an absolute path, a symbolic link out)."""
+    base = Path(root) if Path(root).is_dir() else Path(root).parent
+    try:
+        real, base = Path(path).resolve(), base.resolve()
+    except (OSError, RuntimeError):  # a symbolic link loop
+        raise Fire3DError(f"{path} cannot be resolved (a symbolic link loop?): replace it with the file.") from None
+    if base not in real.parents and real != base:
+        raise Fire3DError(f"{path} lies outside the capture {root} (it leads to {real}): a capture may only use "
+                          "files inside its own folder; copy the file in instead of linking or pointing to it.")
+
+
 def load(source: CaptureSource, options: CaptureConfig) -> Capture:
     """Decode the selected frames of ``source`` into a :class:`Capture`."""
     if not source.frames:
         raise Fire3DError(f"{source.root} holds no frames ({source.format} format): nothing to read.")
+    for fs in source.frames:
+        for path in (fs.rgb_path, fs.depth_path, fs.confidence_path):
+            if path is not None:
+                check_inside(source.root, path)
     if source.keyframes:
         chosen = _keyframe_sources(source, options)
     else:
@@ -220,7 +239,7 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
         videos[path] = image_io.read_video_frames(path, indices)
 
     depth_scale = options.depth_scale or source.depth_scale
-    frames = []
+    frames, resized = [], 0
     for fs in chosen:
         rgb = videos[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None else image_io.read_rgb(fs.rgb_path)
         K = None if fs.K is None else np.asarray(fs.K, dtype=np.float64)
@@ -239,8 +258,14 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
                       name=fs.name, timestamp=fs.timestamp, confidence=confidence,
                       source=fs.origin if (source.keyframes or fs.source is not None) else None)
         if options.resize is not None:
+            size = (frame.width, frame.height)
             frame = _resize(frame, options.resize)
+            if (frame.width, frame.height) != size:
+                resized += 1
         frames.append(frame)
+    if resized:
+        log.info("--resize: %d of %d frames resampled to %dx%d", resized, len(frames), frames[0].width,
+                 frames[0].height)
 
     return Capture(frames=frames, up=source.up, depth_scale=depth_scale, source=str(source.root),
                    source_format=source.format, leveling_rotation=source.leveling_rotation,

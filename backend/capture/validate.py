@@ -1,7 +1,8 @@
 """Checks a decoded capture must pass before any stage uses it or anything is written.
 
-Each failure is a :class:`Fire3DError` naming the frame's file and the fix. Missing, unreadable and
-size-mismatched images are caught earlier, by the loader, as they are decoded.
+Each failure is a :class:`Fire3DError` naming the frame's file and the fix. Missing, unreadable,
+truncated and oversized images, depth of another size than its colour image, and files outside the
+capture are caught earlier, by the loader, as they are decoded.
 """
 
 import numpy as np
@@ -72,6 +73,13 @@ def validate_capture(capture: Capture, options: CaptureConfig) -> None:
         raise Fire3DError(
             f"{capture.source}: {len(frames)} frame(s) after frame selection, but at least {options.min_frames} "
             "are needed: record more views, or lower --stride / raise --max-frames."
+        )
+    odd = next((f for f in frames if (f.width, f.height) != (frames[0].width, frames[0].height)), None)
+    if odd is not None:
+        raise Fire3DError(
+            f"{odd.name} is {odd.width}x{odd.height} but {frames[0].name} is {frames[0].width}x{frames[0].height}: "
+            "the frames of a capture must all have one size. Re-export them at one size, or pass --resize WxH to "
+            "resample every frame (and its intrinsics) to that size."
         )
     with_pose = [f.T_world_cam is not None for f in frames]
     if any(with_pose) and not all(with_pose):

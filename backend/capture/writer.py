@@ -5,6 +5,7 @@ The caller owns atomicity: ``python -m backend capture`` passes the temporary fo
 """
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import numpy as np
 
 from backend.capture import image_io
 from backend.capture.types import Capture
+from backend.errors import Fire3DError
 
 
 def _png_depth_scale(capture: Capture) -> float:
@@ -62,5 +64,36 @@ def write_capture(capture: Capture, out_dir: str | Path, copy_gt: bool = True) -
         meta["estimated"] = capture.estimated
     (out_dir / "capture.json").write_text(json.dumps(meta, indent=1))
     if copy_gt and capture.gt_dir is not None and Path(capture.gt_dir).is_dir():
-        shutil.copytree(capture.gt_dir, out_dir / "gt")
+        copy_ground_truth(Path(capture.gt_dir), out_dir / "gt")
     return out_dir
+
+
+def copy_ground_truth(src: Path, dst: Path) -> None:
+    """Copy ``src`` (a capture's ``gt/``) to ``dst`` without following symbolic links out of the capture.
+
+    A symbolic link to a file inside the capture is copied as that file; a link out of it, a link
+    to a folder, a broken link or a link loop is refused, so nothing outside the capture is ever
+    read into the output.
+    """
+    capture = src.parent.resolve()
+    for folder, dirs, files in os.walk(src, followlinks=False):
+        here = Path(folder)
+        (dst / here.relative_to(src)).mkdir(parents=True, exist_ok=True)
+        for name in dirs:
+            if (here / name).is_symlink():
+                raise Fire3DError(f"{here / name} is a symbolic link to a folder: replace it with the folder itself "
+                                  "(ground truth is copied without following links).")
+        for name in files:
+            path = here / name
+            real = path
+            if path.is_symlink():
+                try:
+                    real = path.resolve(strict=True)
+                except (OSError, RuntimeError):
+                    raise Fire3DError(f"{path} is a broken symbolic link or a link loop: replace it with the file "
+                                      "it stands for.") from None
+                if capture not in real.parents:
+                    raise Fire3DError(f"{path} is a symbolic link to {real}, outside the capture: copy that file "
+                                      "into the capture instead; nothing outside it is copied.")
+            if real.is_file():
+                shutil.copyfile(real, dst / path.relative_to(src))

@@ -24,12 +24,28 @@ def read_text(path: Path, what: str = "file") -> str:
         raise Fire3DError(f"{path} cannot be read as text ({exc}): re-export the {what}.") from None
 
 
+MAX_JSON_DEPTH = 100
+"""Deepest nesting a capture's JSON may have (real files are under 10 deep); checked before parsing."""
+
+
+def json_depth(text: str) -> int:
+    """Deepest bracket nesting of a JSON text, without parsing it (brackets inside strings count too)."""
+    chars = np.frombuffer(text.encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    steps = (chars == ord("[")).astype(np.int32) + (chars == ord("{"))
+    steps -= (chars == ord("]")).astype(np.int32) + (chars == ord("}"))
+    return int(np.cumsum(steps).max(initial=0))
+
+
 def read_json(path: Path, what: str = "file") -> dict:
     text = read_text(path, what)
+    if json_depth(text) > MAX_JSON_DEPTH:
+        raise Fire3DError(f"{path} is nested more than {MAX_JSON_DEPTH} levels deep: it is not a {what}.")
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise Fire3DError(f"{path} is not valid JSON (line {exc.lineno}: {exc.msg}): fix or re-export it.") from None
+    except RecursionError:
+        raise Fire3DError(f"{path} is nested too deeply: it is not a {what}.") from None
     if not isinstance(data, dict):
         raise Fire3DError(f"{path} must hold a JSON object, not {type(data).__name__}.")
     return data

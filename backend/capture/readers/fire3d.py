@@ -1,11 +1,10 @@
 """Our own capture v1 folder (DESIGN.md): ``capture.json`` + ``rgb/`` + ``depth/`` (+ ``gt/``)."""
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from backend.capture.readers.common import matrix, number
+from backend.capture.readers.common import matrix, number, read_json
 from backend.capture.source import CaptureSource, FrameSource
 from backend.capture.types import CaptureConfig
 from backend.errors import Fire3DError
@@ -27,15 +26,8 @@ def _matrix(value, shape, where: str) -> np.ndarray | None:
 def parse(path: Path, options: CaptureConfig) -> CaptureSource:
     root = path.parent if path.name == "capture.json" else path
     meta_path = root / "capture.json"
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise Fire3DError(f"{meta_path} cannot be read ({exc}).") from None
-    except json.JSONDecodeError as exc:
-        raise Fire3DError(
-            f"{meta_path} is not valid JSON (line {exc.lineno}: {exc.msg}): fix or re-export it."
-        ) from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+    meta = read_json(meta_path, "capture file")
+    if meta.get("format") != FORMAT:
         raise Fire3DError(f"{meta_path} is not a FIRE3D capture (expected \"format\": \"{FORMAT}\").")
     if meta.get("version") != VERSION:
         raise Fire3DError(
