@@ -22,9 +22,9 @@ class MeshingConfig:
     """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
     uv_padding: int = bounded(3, 0, 64)
     """Texels between charts."""
-    depth_tolerance: float = 0.02
+    depth_tolerance: float = bounded(0.02, 0.0, 1.0)
     """Metres a texel may differ from a frame's depth and still count as seen by it."""
-    depth_tolerance_rel: float = 0.01
+    depth_tolerance_rel: float = bounded(0.01, 0.0, 1.0)
     """Extra tolerance per metre of depth."""
     max_views: int = bounded(16, 0)
     """Frames each object's texture is baked from: those that see it largest from well-spread

@@ -22,44 +22,44 @@ class PerceptionConfig:
     """With ``pixel_stride`` None: how many pixel columns of each frame are fused."""
     min_views: int = bounded(2, 1)
     """A voxel seen by fewer distinct frames than this is floating noise (multi-view consistency)."""
-    plane_distance: float = 0.025
+    plane_distance: float = bounded(0.025, 0.001, 0.5)
     """Points this close to a structural plane belong to the background."""
-    plane_min_area: float = 0.5
+    plane_min_area: float = bounded(0.5, 0.0, 1000.0)
     """Planes with less than this area (m²) of inliers are never structure."""
-    wall_min_area: float = 3.0
+    wall_min_area: float = bounded(3.0, 0.0, 1000.0)
     """A vertical plane this large (m²) spanning floor to top is a wall even with points behind it."""
-    plane_max_planes: int = 12
+    plane_max_planes: int = bounded(12, 0, 100)
     """Stop the plane search after this many planes."""
-    structure_outside_fraction: float = 0.03
+    structure_outside_fraction: float = bounded(0.03, 0.0, 1.0)
     """A wall/floor/ceiling has at most this fraction of all points beyond it."""
-    neighbour_radius_voxels: float = 2.5
+    neighbour_radius_voxels: float = bounded(2.5, 1.0, 20.0)
     """Points closer than this many voxels are neighbours in the segmentation graph."""
-    normal_neighbours: int = 12
+    normal_neighbours: int = bounded(12, 3, 200)
     """Points each normal is fitted over (PCA of the nearest neighbours)."""
-    concavity_cut: float = 0.3
+    concavity_cut: float = bounded(0.3, 0.0, 2.0)
     """Cut a graph edge when the surfaces meet concavely by more than this (0 flat, 1.4 right angle)."""
-    color_cut: float = 2.0
+    color_cut: float = bounded(2.0, 0.0, 2.0)
     """Cut a graph edge when the two points' colours differ by more than this (RGB distance, at most
     √3); off by default because checker, stripe and wood textures would shatter objects."""
-    min_segment_points: int = 25
+    min_segment_points: int = bounded(25, 1, 100000)
     """Segments smaller than this join their largest touching neighbour, or are dropped when floating."""
     min_object_points: int = bounded(40, 1)
     """Final instances with fewer points than this are dropped."""
-    support_tolerance: float = 0.05
+    support_tolerance: float = bounded(0.05, 0.0, 1.0)
     """An object rests on a surface when its bottom is within this of the surface's top."""
-    thin_part: float = 0.12
+    thin_part: float = bounded(0.12, 0.0, 2.0)
     """Legs and chair backs: parts whose footprint is narrower than this may join what they hold up."""
-    min_surface_area: float = 0.08
+    min_surface_area: float = bounded(0.08, 0.0, 100.0)
     """Upward-facing surfaces at least this large (m²) can hold items (table tops, box lids)."""
-    base_height: float = 0.07
+    base_height: float = bounded(0.07, 0.0, 1.0)
     """A part on the floor lower than this is the base of what stands on it (plinth, lamp foot)."""
     noise_adaptive: bool = True
     """Widen normal fits and raise the crease threshold when the floor shows the depth is noisy."""
-    noisy_above: float = 0.004
+    noisy_above: float = bounded(0.004, 0.0, 1.0)
     """Floor spread (m) above which a capture counts as noisy."""
-    noisy_concavity_cut: float = 0.6
+    noisy_concavity_cut: float = bounded(0.6, 0.0, 2.0)
     """The crease threshold used on noisy captures."""
     nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
-    box_trim_quantile: float = 0.01
+    box_trim_quantile: float = bounded(0.01, 0.0, 0.49)
     """Footprint and height extents use this quantile from each end, so stray points do not inflate boxes."""
