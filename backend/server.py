@@ -241,7 +241,10 @@ class Server:
             raise Fire3DError("another reconstruction is running; wait for it or cancel it first", code="busy")
         if not Path(message["input"]).exists():
             raise Fire3DError(f"the clip {message['input']} does not exist; choose an existing file or folder")
-        config = load_config(message.get("options"))
+        options = message.get("options")
+        if options is not None and not isinstance(options, dict):
+            raise Fire3DError("reconstruct's options must be a JSON object of settings", code="protocol")
+        config = load_config(options)
         overwrite = message.get("overwrite", False)
         if not isinstance(overwrite, bool):
             raise Fire3DError("reconstruct's overwrite must be true or false", code="protocol")
