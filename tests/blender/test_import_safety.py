@@ -105,3 +105,38 @@ time.sleep(600)
     assert user_data_snapshot() == before
     assert extension.fire3d_blender.jobs.active_job() is None
     assert bpy.ops.fire3d.reconstruct_scene.poll()  # Reconstruct is available again
+
+
+@pytest.mark.xfail(strict=True, reason="issue 14 item 1, in backend_client.ReconstructionJob._end (the lead's file): "
+                                       "a cancel removes the output folder and any '.*NAME.partial-*' sibling even "
+                                       "when they were there before the job")
+def test_a_cancelled_job_removes_only_what_it_created(tmp_path):
+    from fire3d_blender import backend_client
+
+    body = (
+        "request = json.loads(sys.stdin.readline())\n"
+        "print(json.dumps({'id': request['id'], 'event': 'progress', 'stage': 'perception', 'fraction': 0.2}),"
+        " flush=True)\n"
+        "sys.stdin.readline()\n"
+        "print(json.dumps({'id': request['id'], 'event': 'error', 'code': 'cancelled', 'message': 'cancelled'}),"
+        " flush=True)\n"
+        "time.sleep(600)"
+    )
+    backend = misbehaving_backend(tmp_path, "cancels", body)
+    output = tmp_path / "jobs" / "room"
+    output.mkdir(parents=True)  # an empty folder the user made for the result
+    theirs = tmp_path / "jobs" / ".myroom.partial-keep"  # another job's temporary folder, not this one's
+    theirs.mkdir()
+    process = backend_client.BackendProcess(backend)
+    job = backend_client.ReconstructionJob(process, tmp_path, output, {}, cancel_grace_s=5.0)
+    job.start()
+    deadline = time.monotonic() + 30
+    while job.stage != "perception":
+        assert time.monotonic() < deadline
+        job.wait(0.5)
+    job.cancel()
+    while not job.finished:
+        assert time.monotonic() < deadline
+        job.wait(0.5)
+    process.stop()
+    assert output.is_dir() and theirs.is_dir()
