@@ -14,7 +14,7 @@ from pathlib import Path
 import bpy
 
 from . import backend_client, importer, preferences
-from .scene_format import parse_object, read_scene
+from .scene_format import SceneFormatError, parse_object, read_scene
 
 _backend: backend_client.BackendProcess | None = None
 _active: "SceneJob | None" = None
@@ -117,7 +117,8 @@ class SceneJob:
             try:
                 self._handle(event)
             except Exception as exc:  # a bad GLB / scene.json / event, or Blender refused data: end the job cleanly
-                message = f"the backend's result could not be imported: {importer.as_import_error(exc, 'it')}"
+                message = (f"the backend's result could not be imported: {exc}" if isinstance(exc, SceneFormatError)
+                           else str(importer.as_import_error(exc, "the backend's result")))
                 try:
                     self.client.cancel()
                 except Exception as stop_exc:  # the backend is gone already; the import is undone all the same
