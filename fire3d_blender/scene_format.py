@@ -147,7 +147,8 @@ def _matrix(value, shape: tuple[int, int], what: str, where: str) -> np.ndarray:
     except (TypeError, ValueError, OverflowError):
         matrix = np.zeros(0)
     if matrix.shape != shape or not np.all(np.isfinite(matrix)):
-        raise SceneFormatError(f"{where}: {what} must be a {shape[0]}x{shape[1]} matrix of finite numbers")
+        size = f"{shape[0]} finite numbers" if len(shape) == 1 else f"a {shape[0]}x{shape[1]} matrix of finite numbers"
+        raise SceneFormatError(f"{where}: {what} must be {size}")
     return matrix
 
 
@@ -161,9 +162,9 @@ def parse_obb(obb, where: str) -> dict | None:
         return None
     if not isinstance(obb, dict) or not all(key in obb for key in ("center", "rotation", "extents")):
         raise SceneFormatError(f"{where}: obb must be a JSON object with center, rotation and extents")
-    center = _matrix([obb["center"]], (1, 3), "obb.center", where)[0]
+    center = _matrix(obb["center"], (3,), "obb.center", where)
     rotation = _matrix(obb["rotation"], (3, 3), "obb.rotation", where)
-    extents = _matrix([obb["extents"]], (1, 3), "obb.extents", where)[0]
+    extents = _matrix(obb["extents"], (3,), "obb.extents", where)
     if not _is_rotation(rotation):
         raise SceneFormatError(f"{where}: obb.rotation must be a rotation matrix")
     if np.any(extents < 0):
