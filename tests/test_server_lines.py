@@ -159,6 +159,9 @@ def test_an_interrupted_server_job_leaves_no_partial_folder(tmp_path, how):
         started = proc.events_until(lambda e: e.get("event") in ("started", "error", "done"))[-1]
         assert started["event"] == "started", started
         assert Path(started["partial"]).is_dir()
+        proc.send(b'\xff{"id": [1], "op": "cancel"}')  # a bad line mid-job: answered, the job goes on
+        bad = proc.events_until(lambda e: e.get("id") is None and e.get("event") == "error")[-1]
+        assert bad["code"] == "protocol" and proc.process.poll() is None
         if how == "stdin closed":
             proc.process.stdin.close()
         else:
