@@ -306,6 +306,14 @@ class _Reader:
         return placed
 
 
+def _inverse_transpose(m: np.ndarray) -> np.ndarray | None:
+    """inv(m).T of a 3x3 matrix from its cofactors (None when singular); np.linalg.inv per object cost
+    milliseconds of BLAS start-up on a busy machine."""
+    cofactors = np.array([np.cross(m[1], m[2]), np.cross(m[2], m[0]), np.cross(m[0], m[1])])
+    det = float(m[0] @ cofactors[0])
+    return cofactors / det if abs(det) > 1e-12 else None
+
+
 def read_glb(path: str | Path) -> MeshData:
     """All triangle primitives of ``path`` merged into one mesh in the object frame.
 
@@ -327,9 +335,9 @@ def read_glb(path: str | Path) -> MeshData:
     base, has_uv = 0, False
     for mesh_index, world in placed:
         to_object = GLTF_TO_OBJECT @ world
-        if abs(np.linalg.det(to_object[:3, :3])) < 1e-12:
+        normal_matrix = _inverse_transpose(to_object[:3, :3])
+        if normal_matrix is None:
             raise reader.fail(f"a node placing meshes[{mesh_index}] has a degenerate (zero-scale) transform")
-        normal_matrix = np.linalg.inv(to_object[:3, :3]).T
         primitives = reader.item("meshes", mesh_index, "a node's mesh").get("primitives")
         if not isinstance(primitives, list) or not primitives:
             raise reader.fail(f"meshes[{mesh_index}] has no primitives")
