@@ -22,6 +22,7 @@ _FLOAT = 5126
 _INDEX_TYPES = (5121, 5123, 5125)  # glTF: indices are unsigned
 MAX_ELEMENTS = 1 << 27
 """Vertices (or data-less accessor elements) a GLB may declare: far above any FIRE3D object."""
+MAX_GLB_BYTES = 2 << 30
 MAX_JSON_DEPTH = 64
 """Deepest JSON nesting read, checked before parsing; real glTF documents are about 6 deep."""
 # glTF (x, y, z) -> object frame (x, -z, y)
@@ -109,17 +110,13 @@ def _json_chunk(path: Path, chunk: bytes) -> dict:
     return doc
 
 
-def _index(value, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ValueError(f"{what} must be an index (a whole number), got {value!r}")
-    return value
-
-
 class _Reader:
     """The JSON and binary chunks of one GLB, with every lookup checked against them."""
 
     def __init__(self, path: Path):
         self.path = path
+        if path.stat().st_size > MAX_GLB_BYTES:
+            raise GLBError(f"{path} is larger than {MAX_GLB_BYTES >> 30} GB; FIRE3D objects are far smaller")
         self.doc, self.binary = _chunks(path, path.read_bytes())
         self._textures: dict[int, Texture] = {}
 
@@ -127,10 +124,9 @@ class _Reader:
         return GLBError(f"{self.path}: {message}; the file is damaged or was not written by FIRE3D")
 
     def index(self, value, what: str) -> int:
-        try:
-            return _index(value, what)
-        except ValueError as exc:
-            raise self.fail(str(exc)) from None
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(f"{what} must be an index (a whole number), got {value!r:.40}")
+        return value
 
     def item(self, array: str, index, what: str) -> dict:
         """``doc[array][index]`` as a JSON object, else a GLBError naming ``what``."""
