@@ -165,9 +165,9 @@ class _Reader:
             raise GLBError(f"{self.path}: sparse accessors are not supported")
         component = acc.get("componentType")
         if component not in components or isinstance(component, bool):
-            raise self.fail(f"{where} has componentType {component!r}; expected one of {list(components)}")
+            raise self.fail(f"{where} has componentType {component!r:.40}; expected one of {list(components)}")
         if acc.get("type") not in types:
-            raise self.fail(f"{where} has type {acc.get('type')!r}; expected one of {list(types)}")
+            raise self.fail(f"{where} has type {acc.get('type')!r:.40}; expected one of {list(types)}")
         dtype = np.dtype(_COMPONENT[component])
         width = _WIDTH[acc["type"]]
         n = self.whole(acc, "count", None, where)
@@ -211,7 +211,7 @@ class _Reader:
             data, _ = self.buffer_view(image["bufferView"])
             mime = image.get("mimeType", "image/png")
             if mime not in ("image/png", "image/jpeg"):
-                raise self.fail(f"images[{source}] has mimeType {mime!r}; expected image/png or image/jpeg")
+                raise self.fail(f"images[{source}] has mimeType {mime!r:.40}; expected image/png or image/jpeg")
             self._textures[index] = Texture(
                 data=bytes(data), mime_type=mime, name=str(image.get("name") or f"{self.path.stem}_image{source}")
             )
