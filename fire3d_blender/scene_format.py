@@ -305,9 +305,9 @@ def parse_cameras(block, where: str) -> CameraPath | None:
         frames = block["frames"]
         sources = [str(f.get("source", "")) for f in frames]
         poses = np.asarray([f["T_world_cam"] for f in frames], dtype=np.float64)
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise SceneFormatError(f"{where}: cameras is malformed ({exc!r}); re-export the scene") from None
-    if (width < 1 or height < 1 or K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0
-            or poses.shape != (len(sources), 4, 4) or not np.all(np.isfinite(poses))):
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
+        raise SceneFormatError(f"{where}: cameras is malformed ({exc!r:.80}); re-export the scene") from None
+    if (not 1 <= width <= 65536 or not 1 <= height <= 65536 or K.shape != (3, 3) or not np.all(np.isfinite(K))
+            or K[0, 0] <= 0 or poses.shape != (len(sources), 4, 4) or not np.all(np.isfinite(poses))):
         raise SceneFormatError(f"{where}: cameras needs width, height, a 3x3 K and a 4x4 T_world_cam per frame")
     return CameraPath(width, height, K, sources, poses)

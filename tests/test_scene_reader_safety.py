@@ -328,8 +328,10 @@ def test_glbs_with_a_value_replaced_read_or_give_a_glb_error(tmp_path, choice, v
     _reads_or_refuses(glb.read_glb, path)
 
 
-SCENE_DOC = scene_json([entry("obj_000", "object", "objects/obj_000.glb"),
-                        entry("background", "background", "objects/background.glb")])
+SCENE_DOC = {**scene_json([entry("obj_000", "object", "objects/obj_000.glb"),
+                           entry("background", "background", "objects/background.glb")]),
+             "cameras": {"width": 64, "height": 48, "K": [[50, 0, 32], [0, 50, 24], [0, 0, 1]],
+                         "frames": [{"source": "clip.mp4#0", "T_world_cam": np.eye(4).tolist()}]}}
 SCENE_PATHS = list(_paths(SCENE_DOC))
 
 
