@@ -272,3 +272,25 @@ def test_truncated_or_flipped_capture_files_work_or_exit_2(template, tmp_path, c
             data[min(int(where * len(data)), len(data) - 1)] ^= mask
     (folder / name).write_bytes(bytes(data))
     run_capture(capsys, folder)
+
+
+@pytest.fixture(scope="module")
+def log_template(tmp_path_factory) -> Path:
+    from test_capture_validation import write_log_capture
+
+    return write_log_capture(tmp_path_factory.mktemp("log_template") / "log")
+
+
+TEXT_FILES = {"trajectory.log": "0123456789 .-+einaf#,\n", "intrinsic.json": '0123456789 .-e[]{}":,\nwidthhegK'}
+
+
+@FAST
+@given(name=st.sampled_from(sorted(TEXT_FILES)), data=st.data())
+def test_any_text_in_an_open3d_log_capture_works_or_exits_2(log_template, tmp_path, capsys, name, data):
+    """The text formats: random trajectories and intrinsics (NaN, huge numbers, short rows, brackets)."""
+    folder = _fresh(log_template, tmp_path, "log")
+    original = (folder / name).read_text()
+    text = data.draw(st.one_of(st.text(TEXT_FILES[name], max_size=300),
+                               st.integers(0, len(original)).map(lambda cut: original[:cut])))
+    (folder / name).write_text(text)
+    run_capture(capsys, folder)
