@@ -107,10 +107,8 @@ time.sleep(600)
     assert bpy.ops.fire3d.reconstruct_scene.poll()  # Reconstruct is available again
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14 item 1, in backend_client.ReconstructionJob._end (the lead's file): "
-                                       "a cancel removes the output folder and any '.*NAME.partial-*' sibling even "
-                                       "when they were there before the job")
 def test_a_cancelled_job_removes_only_what_it_created(tmp_path):
+    """The client's clean-up after a cancel spares a folder that was there before the job, and other jobs' folders."""
     from fire3d_blender import backend_client
 
     body = (
