@@ -206,6 +206,8 @@ def _load_depth(fs: FrameSource, rgb_shape: tuple[int, int], scale: float,
 
 def check_inside(root: Path, path: Path) -> None:
     """Refuse a frame file that lies outside the capture (a path with ``..``, an absolute path, a symbolic link out)."""
+    if isinstance(path, image_io.ArchiveMember):  # a member of a zip archive: the archive is the file on disk
+        path = path.archive
     base = Path(root) if Path(root).is_dir() else Path(root).parent
     try:
         real, base = Path(path).resolve(), base.resolve()
