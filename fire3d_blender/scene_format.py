@@ -17,8 +17,9 @@ VERSION = 1
 COLLISION_SHAPES = ("convex_hull", "convex_decomposition", "mesh", "box")
 KINDS = ("object", "background")
 MAX_OBJECTS = 5000
-"""Most objects a scene may hold: import time is linear (1,000 objects in seconds), this keeps a
-runaway scene.json from filling Blender for minutes."""
+"""Most objects a scene may hold. Import time grows about linearly (scripts/bench_import.py --scaling:
+1,000 objects in about 15 s on a shared 2-core machine); the cap keeps a runaway scene.json from
+filling Blender for minutes."""
 MAX_SCENE_JSON_BYTES = 256 << 20
 MAX_JSON_DEPTH = 64
 """Deepest JSON nesting read (scene.json is about 6 deep); checked before parsing."""
@@ -62,9 +63,9 @@ def contained_file(folder: Path, relative: str, what: str, where: str) -> Path |
         real, root = path.resolve(), Path(folder).resolve()
         exists = real.is_file()
     except (OSError, RuntimeError):  # a symlink loop
-        raise SceneFormatError(f"{where}: {what} {relative!r} cannot be resolved (a symbolic link loop?)") from None
+        raise SceneFormatError(f"{where}: {what} {relative!r:.80} cannot be resolved (a symbolic link loop?)") from None
     if real != root and root not in real.parents:
-        raise SceneFormatError(f"{where}: {what} {relative!r} is a symbolic link to {real}, outside the scene "
+        raise SceneFormatError(f"{where}: {what} {relative!r:.80} is a symbolic link to {real}, outside the scene "
                                "folder; copy the file into the folder instead")
     return path if exists else None
 
@@ -129,7 +130,7 @@ class SceneManifest:
 
 def _number(value, what: str, where: str, low: float = -math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneFormatError(f"{where}: {what} must be a finite number, got {value!r}")
+        raise SceneFormatError(f"{where}: {what} must be a finite number, got {value!r:.60}")
     try:
         number = float(value)
     except OverflowError:
@@ -141,7 +142,7 @@ def _number(value, what: str, where: str, low: float = -math.inf) -> float:
     return number
 
 
-def _matrix(value, shape: tuple[int, int], what: str, where: str) -> np.ndarray:
+def _matrix(value, shape: tuple[int, ...], what: str, where: str) -> np.ndarray:
     try:
         matrix = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
