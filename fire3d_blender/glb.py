@@ -372,7 +372,8 @@ def read_glb(path: str | Path) -> MeshData:
                 normals.append(n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12))
             else:
                 normals.append(None)
-            observed.append(reader.accessor(attrs["_OBSERVED"]).reshape(-1) if "_OBSERVED" in attrs else None)
+            observed.append(reader.accessor(attrs["_OBSERVED"], f"{where} _OBSERVED", ("SCALAR",), (_FLOAT, 5121, 5123),
+                                            count).reshape(-1) if "_OBSERVED" in attrs else None)
             key = prim.get("material")
             if key is not None:
                 key = reader.index(key, f"{where}.material")
