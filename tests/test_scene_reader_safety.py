@@ -147,7 +147,7 @@ BAD_GLB_EDITS = {
     "node matrix of the wrong size": (_set("nodes.0.matrix", [1, 0, 0]), "matrix"),
     "NaN translation": (_set("nodes.0.translation", [0, float("nan"), 0]), "translation"),
     "_OBSERVED of the wrong type": (lambda d, b: d["meshes"][0]["primitives"][0]["attributes"]
-                                    .update(_OBSERVED=_position(d)), "_OBSERVED has type"),
+                                    .update(_OBSERVED=_position(d)), r"_OBSERVED\) has type"),
     "material out of range": (lambda d, b: d["meshes"][0]["primitives"][0].update(material=5), "materials"),
 }
 
