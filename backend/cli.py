@@ -21,6 +21,7 @@ COMMANDS = {
     "batch": ("backend.batch_cli", "reconstruct many clips, in worker processes or on a Ray cluster"),
     "config": ("backend.config_cli", "print the default (or a resolved) configuration, or its schema"),
     "eval": ("backend.eval.cli", "benchmarks against ground truth"),
+    "train": ("backend.learned.train", "train a network of the learned engine on generated dev-split rooms"),
 }
 
 

@@ -13,6 +13,7 @@ from typing import Literal
 from backend import settings
 from backend.capture.types import CaptureConfig
 from backend.export.config import ExportConfig, PhysicsConfig
+from backend.learned.config import LearnedConfig
 from backend.meshing.config import MeshingConfig
 from backend.perception.config import PerceptionConfig
 from backend.reconstruction.config import ReconstructionConfig
@@ -42,6 +43,8 @@ class ReconstructConfig:
     """What the scene folder holds."""
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     """Rigid-body settings written to scene.json."""
+    learned: LearnedConfig = field(default_factory=LearnedConfig)
+    """The learned engine's network sizes, training and sampling (a checkpoint keeps the sizes it was trained with)."""
 
 
 ALIASES: dict[str, str] = {
@@ -69,7 +72,7 @@ ALIASES: dict[str, str] = {
 """Short names of the most used settings: ``--max-faces`` stands for ``--meshing.max-faces``, and
 ``{"max_faces": 20000}`` in ``options`` or a ``--config`` file for ``{"meshing": {"max_faces": 20000}}``."""
 
-SECTIONS = ("capture", "perception", "reconstruction", "meshing", "export", "physics")
+SECTIONS = ("capture", "perception", "reconstruction", "meshing", "export", "physics", "learned")
 
 
 def load_config(overrides: dict | None = None) -> ReconstructConfig:

@@ -20,4 +20,5 @@ class PerceptionEngine(Protocol):
 ENGINES = Registry("perception", {
     "geometric": "backend.perception.pipeline:GeometricPerception",
     "ground_truth": "backend.perception.ground_truth:GroundTruthPerception",
+    "learned": "backend.learned.engines:LearnedPerception",
 })

@@ -20,4 +20,5 @@ class ReconstructionEngine(Protocol):
 
 ENGINES = Registry("reconstruction", {
     "geometric": "backend.reconstruction.geometric:GeometricReconstruction",
+    "learned": "backend.learned.engines:LearnedReconstruction",
 })
