@@ -24,8 +24,12 @@ class EngineChoice:
 def choose_engines(config) -> EngineChoice:
     """Resolve ``auto`` (job level, then per stage) to registered engine names."""
     if config.engine == "auto":
-        job_engine, reason = ("learned", "a checkpoint is configured") if config.checkpoint else (
-            "geometric", "no learned checkpoint is configured")
+        if config.checkpoint:
+            from backend.learned.record import auto_choice
+
+            job_engine, reason = auto_choice(config.checkpoint)
+        else:
+            job_engine, reason = "geometric", "no learned checkpoint is configured"
     else:
         job_engine, reason = config.engine, f"engine {config.engine} was asked for"
     if job_engine == "learned" and not config.checkpoint:

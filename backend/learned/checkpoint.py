@@ -120,16 +120,10 @@ def load_network(folder: str | Path, name: str, device: str = "cpu") -> tuple[nn
     return module.to(device).eval(), spec
 
 
-def read_benchmark(folder: str | Path) -> dict | None:
-    """The checkpoint's recorded benchmark (``benchmark.json``), or None when it has none."""
-    path = Path(folder) / "benchmark.json"
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise Fire3DError(f"{path} is not readable JSON ({exc}); fix or delete it.", code="bad_checkpoint") from None
-    return data if isinstance(data, dict) else None
+def set_threads(cpu_threads: int) -> None:
+    """Apply :attr:`LearnedConfig.cpu_threads` (0 leaves torch's default)."""
+    if cpu_threads:
+        torch.set_num_threads(cpu_threads)
 
 
 def resolve_device(device: str) -> torch.device:

@@ -95,6 +95,9 @@ class LearnedConfig:
     """Queries whose validity is below this are not objects."""
     nms_iou: float = bounded(0.3, 0.0, 1.0)
     """Of two predicted boxes overlapping by more than this 3D IoU, the lower-scored is dropped."""
+    cpu_threads: int = bounded(0, 0)
+    """Threads torch uses on the CPU; 0 keeps torch's default (one per core). On a busy shared
+    machine 1 is several times faster than contending for every core."""
     batch_objects: int = bounded(64, 1)
     """Objects sampled together in one packed batch (more are split into several)."""
     train_steps: int = bounded(2000, 1)
@@ -129,11 +132,12 @@ PRESETS: dict[str, dict] = {
         "image_size": [320, 240], "frames": 60,
     },
     "tiny": {
-        "perception": {"points": 512, "width": 48, "encoder_layers": 2, "neighbours": 12, "decoder_layers": 2,
+        "perception": {"points": 384, "width": 32, "encoder_layers": 2, "neighbours": 8, "decoder_layers": 2,
                        "queries": 8},
-        "vae": {"resolution": 16, "latent_channels": 4, "width": 16},
+        "vae": {"resolution": 16, "latent_channels": 4, "width": 8},
         "flow": {"width": 32, "blocks": 2, "condition_points": 256, "condition_width": 32},
-        "steps": 8, "train_scenes": 2, "scene_objects": 3, "image_size": [96, 72], "frames": 12, "augment": False,
+        "steps": 8, "learning_rate": 3e-3, "batch_size": 2, "train_scenes": 2, "scene_objects": 3, "image_size": [96, 72], "frames": 12, "augment": False,
+        "cpu_threads": 1,
     },
 }
 """Named sets of overrides: ``small`` (the defaults), ``paper`` and ``tiny`` (the overfitting test)."""

@@ -13,7 +13,7 @@ import torch
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
 from backend.geometry import OBB
-from backend.learned.checkpoint import load_network, resolve_device
+from backend.learned.checkpoint import load_network, resolve_device, set_threads
 from backend.learned.config import LearnedConfig
 from backend.learned.data import condition_points, point_features
 from backend.learned.latent import object_grid
@@ -90,6 +90,7 @@ class LearnedPerception:
 
     def __init__(self, config):
         self.config = config
+        set_threads(config.learned.cpu_threads)
         self.device = resolve_device(config.device)
         self.net, _ = load_network(_checkpoint(config), "perception", self.device)
 
@@ -165,6 +166,7 @@ class LearnedReconstruction:
 
     def __init__(self, config):
         self.config = config
+        set_threads(config.learned.cpu_threads)
         self.device = resolve_device(config.device)
         folder = _checkpoint(config)
         self.vae, _ = load_network(folder, "vae", self.device)

@@ -147,9 +147,10 @@ class _Flow:
                               f"{config.vae.resolution}: train the flow with the VAE's sizes.", code="bad_option")
         self.config, self.device = config, device
         fields = torch.from_numpy(np.concatenate([e.fields for e in examples]).astype(np.float32))
-        with torch.no_grad():
-            (ms, _), (mm, _) = zip(*(vae.encode(fields[i:i + 16].to(device)) for i in range(0, len(fields), 16)))
-        self.shape, self.material = torch.cat(ms).cpu(), torch.cat(mm).cpu()
+        with torch.no_grad():  # the flow learns the latents' means
+            encoded = [vae.encode(fields[i:i + 16].to(device)) for i in range(0, len(fields), 16)]
+        self.shape = torch.cat([shape[0] for shape, _ in encoded]).cpu()
+        self.material = torch.cat([material[0] for _, material in encoded]).cpu()
         self.objects = []  # (points, colors, normals, pose, grid) of each object
         for e in examples:
             for g in range(len(e.centers)):
@@ -204,6 +205,7 @@ def train(network: str, config, out: str | Path, tiers: list[str], log=print) ->
     from backend.learned.data import dev_seeds, generate_room, load_example
     from backend.settings import to_dict
 
+    checkpoint.set_threads(config.cpu_threads)
     rank, world, device = _distributed()
     out = Path(out)
     seeds = dev_seeds(config.train_scenes)

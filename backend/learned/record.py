@@ -1,0 +1,48 @@
+"""A checkpoint's recorded benchmark (``DIR/benchmark.json``), read without importing torch.
+
+``python -m backend.learned.bench compare --checkpoint DIR --record`` writes it: the learned
+engine's figures next to the geometric engine's on the same test-split rooms, and per stage
+whether the learned one beats the geometric one. ``--engine auto`` reads it to decide.
+"""
+
+import json
+from pathlib import Path
+
+from backend.errors import Fire3DError
+
+FILE = "benchmark.json"
+
+
+def read_benchmark(folder: str | Path) -> dict | None:
+    """The recorded benchmark of checkpoint ``folder``, or None when it has none."""
+    path = Path(folder) / FILE
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise Fire3DError(f"{path} is not readable JSON ({exc}); fix it, or delete it so that --engine auto "
+                          "uses the geometric engine.", code="bad_checkpoint") from None
+    if not isinstance(data, dict) or data.get("format") != "fire3d-benchmark":
+        raise Fire3DError(f"{path} is not a fire3d-benchmark file; rewrite it with python -m backend.learned.bench "
+                          "compare --record.", code="bad_checkpoint")
+    return data
+
+
+def auto_choice(folder: str) -> tuple[str, str]:
+    """(engine, reason) for ``--engine auto`` with checkpoint ``folder``: learned only when its
+    recorded benchmark beats the geometric engine in both perception and reconstruction."""
+    record = read_benchmark(folder)
+    if record is None:
+        return "geometric", (f"the checkpoint {folder} has no recorded benchmark ({FILE}), so auto kept the "
+                             "geometric engine; run python -m backend.learned.bench compare --record, or ask for "
+                             "--engine learned")
+    learned, geometric = record.get("learned", {}), record.get("geometric", {})
+    beats = record.get("beats_geometric", {})
+    figures = (f"AP25 {learned.get('AP25', float('nan')):.3f} vs {geometric.get('AP25', float('nan')):.3f}, "
+               f"Chamfer {learned.get('chamfer_cm', float('nan')):.2f} vs "
+               f"{geometric.get('chamfer_cm', float('nan')):.2f} cm on {record.get('tier')} seeds {record.get('seeds')}")
+    if beats.get("perception") and beats.get("reconstruction"):
+        return "learned", f"the checkpoint's recorded benchmark beats the geometric engine ({figures})"
+    return "geometric", (f"the checkpoint's recorded benchmark does not beat the geometric engine ({figures}), so "
+                         "auto kept the geometric engine; ask for --engine learned to run it anyway")
