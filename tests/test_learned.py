@@ -83,6 +83,9 @@ def test_auto_runs_learned_only_when_its_recorded_benchmark_wins(tmp_path):
     assert (choice.perception, choice.reconstruction) == ("geometric", "geometric")
     assert "no learned checkpoint" in choice.reason
 
+    with pytest.raises(Fire3DError, match="does not exist"):
+        choose_engines(load_config({"checkpoint": str(tmp_path / "typo")}))
+
     choice = choose_engines(load_config({"checkpoint": str(tmp_path)}))
     assert choice.name == "geometric" and "no recorded benchmark" in choice.reason
 

@@ -32,6 +32,10 @@ def read_benchmark(folder: str | Path) -> dict | None:
 def auto_choice(folder: str) -> tuple[str, str]:
     """(engine, reason) for ``--engine auto`` with checkpoint ``folder``: learned only when its
     recorded benchmark beats the geometric engine in both perception and reconstruction."""
+    if not Path(folder).is_dir():
+        raise Fire3DError(f"the checkpoint folder {folder} does not exist: point --checkpoint (or the Checkpoint "
+                          "Folder preference) at a folder written by python -m backend train, or leave it unset "
+                          "for the geometric engine.", code="no_checkpoint")
     record = read_benchmark(folder)
     if record is None:
         return "geometric", (f"the checkpoint {folder} has no recorded benchmark ({FILE}), so auto kept the "

@@ -196,19 +196,26 @@ def _objective(net, method: str):
     return Objective()
 
 
-def train(network: str, config, out: str | Path, tiers: list[str], log=print) -> dict[str, float]:
-    """Train ``network`` into checkpoint folder ``out``; return the last logged losses."""
+def train(network: str, config, out: str | Path, tiers: list[str], log=print,
+          seeds: list[int] | None = None) -> dict[str, float]:
+    """Train ``network`` into checkpoint folder ``out``; return the last logged losses.
+
+    ``seeds``: the dev-split rooms to train on (default: the first ``train_scenes`` of the split).
+    """
     import torch
 
     from backend.errors import Fire3DError
     from backend.learned import checkpoint
-    from backend.learned.data import dev_seeds, generate_room, load_example
+    from backend.learned.data import DEV_SEED_START, dev_seeds, generate_room, load_example
     from backend.settings import to_dict
 
     checkpoint.set_threads(config.cpu_threads)
     rank, world, device = _distributed()
     out = Path(out)
-    seeds = dev_seeds(config.train_scenes)
+    seeds = dev_seeds(config.train_scenes) if seeds is None else seeds
+    if any(s < DEV_SEED_START for s in seeds):
+        raise Fire3DError(f"seeds below {DEV_SEED_START} are the test split and are never trained on.",
+                          code="bad_option")
     mine = [(tiers[i % len(tiers)], s) for i, s in enumerate(seeds)][rank::world]
     if not mine:
         raise Fire3DError(f"{world} processes but only {len(seeds)} training rooms: give each process at least one "
