@@ -4,7 +4,7 @@
   perception, Chamfer / F1 of the learned engine next to the geometric engine's on the same
   generated test-split rooms; ``--record`` writes them to ``DIR/benchmark.json`` (what ``auto``
   reads).
-- ``batching --checkpoint DIR --objects 16``: the same objects sampled one at a time and in one packed
+- ``batching [--checkpoint DIR | --preset small] --objects 16``: the same objects sampled one at a time and in one packed
   batch: the largest difference of their fields and the speed-up.
 - ``paper``: builds the ``paper`` preset, prints its parameter counts and times one forward pass
   of every network for 16 objects (CPU or the GPU).
@@ -43,11 +43,11 @@ def scene_figures(capture_dir: Path, perception, reconstruction) -> dict:
     """Perception scene result and per-object surface metrics (GT perception) of one room."""
     from backend.capture import read_capture
     from backend.capture.ground_truth import load_ground_truth
+    from backend.config import load_config
     from backend.eval import perception as perception_eval
     from backend.eval.mesh_metrics import surface_metrics
     from backend.job import Job
     from backend.perception.ground_truth import GroundTruthPerception
-    from backend.config import load_config
 
     capture = read_capture(capture_dir)
     gt = load_ground_truth(capture_dir)
@@ -161,7 +161,8 @@ def batching(vae, flow, config, n_objects: int, device, repeats: int = 2) -> dic
             fields[name] = sample_fields(vae, flow, conditions, keys, cfg, device)
             best = min(best, time.perf_counter() - t)
         timings[name] = best
-    return {"objects": n_objects, "max_abs_difference": float(np.abs(fields["batched"] - fields["one_at_a_time"]).max()),
+    difference = float(np.abs(fields["batched"] - fields["one_at_a_time"]).max())
+    return {"objects": n_objects, "max_abs_difference": difference,
             "s_one_at_a_time": timings["one_at_a_time"], "s_batched": timings["batched"],
             "speedup": timings["one_at_a_time"] / timings["batched"]}
 
@@ -171,11 +172,26 @@ def run_batching(args) -> int:
     from backend.learned.checkpoint import load_network, resolve_device
 
     device = resolve_device(args.device)
-    vae, _ = load_network(args.checkpoint, "vae", device)
-    flow, _ = load_network(args.checkpoint, "flow", device)
+    if args.checkpoint:
+        vae, _ = load_network(args.checkpoint, "vae", device)
+        flow, _ = load_network(args.checkpoint, "flow", device)
+        what = f"checkpoint {args.checkpoint}"
+    else:  # timing does not depend on the weights: untrained networks of the preset's sizes
+        import torch
+
+        from backend.learned.config import preset
+        from backend.learned.flow import CascadedFlow
+        from backend.learned.latent import FieldVAE
+
+        cfg = preset(args.preset)
+        torch.manual_seed(0)
+        vae = FieldVAE(cfg.vae).to(device).eval()
+        flow = CascadedFlow(cfg.flow, cfg.vae.latent_channels, cfg.vae.resolution // 4).to(device).eval()
+        what = f"untrained {args.preset} preset"
     r = batching(vae, flow, load_config().learned, args.objects, device)
-    print(f"{r['objects']} objects on {device}: one at a time {r['s_one_at_a_time']:.3f} s, one packed batch "
-          f"{r['s_batched']:.3f} s, speed-up {r['speedup']:.2f}x; largest field difference {r['max_abs_difference']:.2e}")
+    print(f"{what}, {r['objects']} objects on {device}: one at a time {r['s_one_at_a_time']:.3f} s, one packed batch "
+          f"{r['s_batched']:.3f} s, speed-up {r['speedup']:.2f}x; "
+          f"largest field difference {r['max_abs_difference']:.2e}")
     return 0
 
 
@@ -239,7 +255,8 @@ def main(argv=None) -> int:
     c.add_argument("--record", action="store_true", help="write the figures to CHECKPOINT/benchmark.json")
     c.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"])
     b = sub.add_parser("batching", help="packed batch vs one object at a time")
-    b.add_argument("--checkpoint", required=True)
+    b.add_argument("--checkpoint", help="its VAE and flow (default: untrained networks of --preset)")
+    b.add_argument("--preset", default="small", help="sizes of the untrained networks without --checkpoint")
     b.add_argument("--objects", type=int, default=16)
     b.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"])
     q = sub.add_parser("paper", help="instantiate the paper preset, count parameters, one forward pass")

@@ -136,7 +136,8 @@ PRESETS: dict[str, dict] = {
                        "queries": 8},
         "vae": {"resolution": 16, "latent_channels": 4, "width": 8},
         "flow": {"width": 32, "blocks": 2, "condition_points": 256, "condition_width": 32},
-        "steps": 8, "learning_rate": 3e-3, "batch_size": 2, "train_scenes": 2, "scene_objects": 3, "image_size": [96, 72], "frames": 12, "augment": False,
+        "steps": 8, "learning_rate": 3e-3, "batch_size": 2, "train_scenes": 2, "scene_objects": 3,
+        "image_size": [96, 72], "frames": 12, "augment": False,
         "cpu_threads": 1,
     },
 }

@@ -176,7 +176,7 @@ def hungarian_loss(out: dict[str, torch.Tensor], targets: list[dict], bins: BoxB
             valid_target[qi] = 1.0
             n_matched += len(qi)
 
-            def bin_loss(logits, residual, bin_idx, res):
+            def bin_loss(logits, residual, bin_idx, res, gi=gi):
                 bin_idx, res = bin_idx[gi], res[gi]
                 ce = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), bin_idx.reshape(-1), reduction="sum")
                 at = residual.gather(-1, bin_idx[..., None])[..., 0]

@@ -43,9 +43,10 @@ def auto_choice(folder: str) -> tuple[str, str]:
                              "--engine learned")
     learned, geometric = record.get("learned", {}), record.get("geometric", {})
     beats = record.get("beats_geometric", {})
+    seeds = f"{record.get('tier')} seeds {record.get('seeds')}"
     figures = (f"AP25 {learned.get('AP25', float('nan')):.3f} vs {geometric.get('AP25', float('nan')):.3f}, "
                f"Chamfer {learned.get('chamfer_cm', float('nan')):.2f} vs "
-               f"{geometric.get('chamfer_cm', float('nan')):.2f} cm on {record.get('tier')} seeds {record.get('seeds')}")
+               f"{geometric.get('chamfer_cm', float('nan')):.2f} cm on {seeds}")
     if beats.get("perception") and beats.get("reconstruction"):
         return "learned", f"the checkpoint's recorded benchmark beats the geometric engine ({figures})"
     return "geometric", (f"the checkpoint's recorded benchmark does not beat the geometric engine ({figures}), so "

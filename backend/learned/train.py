@@ -289,16 +289,17 @@ def train(network: str, config, out: str | Path, tiers: list[str], log=print,
 
 def run(args: argparse.Namespace) -> int:
     from backend import config as job_config
-    from backend.eval.synth import TIER_NAMES
     from backend.errors import Fire3DError
+    from backend.eval.synth import TIER_NAMES
     from backend.learned.config import preset
     from backend.settings import overrides_from_arguments
 
     given = overrides_from_arguments(args, job_config.ReconstructConfig, job_config.ALIASES)
     unknown = sorted(set(given) - {"learned"})
     if unknown:
-        raise Fire3DError(f"train reads only the learned section of a --config file; it also holds {', '.join(unknown)}."
-                          " Put the learned settings in a file of their own, nested under \"learned\".",
+        raise Fire3DError("train reads only the learned section of a --config file; it also holds "
+                          f"{', '.join(unknown)}. Put the learned settings in a file of their own, nested "
+                          "under \"learned\".",
                           code="bad_option")
     config = preset(args.preset, given.get("learned"))
     tiers = [t.strip() for t in args.tiers.split(",") if t.strip()]
