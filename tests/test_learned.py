@@ -136,3 +136,19 @@ def test_paper_preset_builds_and_runs_a_forward_pass():
         field = vae.decode(shape, material)
     assert field.shape == (1, 6, 64, 64, 64)
     assert float(field[:, 0].abs().max()) <= 1.0 and 0.0 <= float(field[:, 1:].min())
+
+
+def test_train_command_refuses_bad_input_with_exit_2(tmp_path, capsys):
+    from backend.cli import main
+
+    assert main(["train", "vae", "--out", str(tmp_path / "ck"), "--tiers", "bogus"]) == 2
+    assert "unknown tier(s) bogus" in capsys.readouterr().err
+    assert main(["train", "flow", "--out", str(tmp_path / "ck"), "--learned.vae.resolution", "30"]) == 2
+    assert not (tmp_path / "ck").exists()
+
+
+def test_training_never_sees_the_test_split(tmp_path):
+    from backend.learned.train import train
+
+    with pytest.raises(Fire3DError, match="test split"):
+        train("vae", preset("tiny"), tmp_path, ["sparse"], seeds=[5])

@@ -58,6 +58,13 @@ class VAEConfig:
     truncation_voxels: float = 3.0
     """The TSDF is clipped to this many voxels and scaled to [−1, 1]."""
 
+    def check(self) -> None:
+        if self.resolution % 4:
+            from backend.errors import Fire3DError
+
+            raise Fire3DError(f"option learned.vae.resolution must be a multiple of 4 (two stride-2 stages), not "
+                              f"{self.resolution}.", code="bad_option")
+
 
 @dataclass
 class FlowConfig:
