@@ -4,8 +4,8 @@
   perception, Chamfer / F1 of the learned engine next to the geometric engine's on the same
   generated test-split rooms; ``--record`` writes them to ``DIR/benchmark.json`` (what ``auto``
   reads).
-- ``batching [--checkpoint DIR | --preset small] --objects 16``: the same objects sampled one at a time and in one packed
-  batch: the largest difference of their fields and the speed-up.
+- ``batching [--checkpoint DIR | --preset small] --objects 16``: the same objects sampled one at a
+  time and in one packed batch: the largest difference of their fields and the speed-up.
 - ``paper``: builds the ``paper`` preset, prints its parameter counts and times one forward pass
   of every network for 16 objects (CPU or the GPU).
 

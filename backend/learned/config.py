@@ -122,7 +122,7 @@ class LearnedConfig:
     frames: int = bounded(30, 1)
     """Frames per generated training room."""
     augment: bool = True
-    """Turn each training room by a random angle about +Z (and objects' points, for the flow)."""
+    """Turn each room the instance network trains on by a random angle about +Z."""
     checkpoint_every: int = bounded(200, 1)
     """Steps between saved checkpoints (training resumes from the last one)."""
 
