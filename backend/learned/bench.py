@@ -62,11 +62,10 @@ def scene_figures(capture_dir: Path, perception, reconstruction) -> dict:
     fields = reconstruction.reconstruct(capture, gt_instances, job)
     seconds_reconstruction = time.perf_counter() - t
     by_id = {f"obj_{k:03d}": o for k, o in enumerate(gt.objects)}
-    surfaces = []
-    for object_id, mesh in zip(fields.ids, object_meshes(fields)):
-        if mesh is not None:
-            surfaces.append(surface_metrics(mesh, by_id[object_id].load_mesh()))
-    return {"perception": result, "surfaces": surfaces, "missing": sum(m is None for m in object_meshes(fields)),
+    meshes = object_meshes(fields)
+    surfaces = [surface_metrics(mesh, by_id[object_id].load_mesh())
+                for object_id, mesh in zip(fields.ids, meshes) if mesh is not None]
+    return {"perception": result, "surfaces": surfaces, "missing": sum(m is None for m in meshes),
             "s_perception": seconds_perception, "s_reconstruction": seconds_reconstruction}
 
 
@@ -123,8 +122,10 @@ def compare(args) -> int:
     if args.record:
         record = {"format": "fire3d-benchmark", "version": 1, "tier": args.tier, "seeds": args.seeds,
                   "size": [args.width, args.height], "frames": args.frames, **rows, "beats_geometric": result}
-        Path(args.checkpoint, "benchmark.json").write_text(json.dumps(record, indent=1) + "\n")
-        print(f"recorded in {Path(args.checkpoint, 'benchmark.json')}")
+        from backend.learned.record import FILE
+
+        Path(args.checkpoint, FILE).write_text(json.dumps(record, indent=1) + "\n")
+        print(f"recorded in {Path(args.checkpoint, FILE)}")
     return 0
 
 
