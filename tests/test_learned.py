@@ -128,14 +128,16 @@ def test_paper_preset_builds_and_runs_a_forward_pass():
     count = sum(p.numel() for m in (net, vae, flow) for p in m.parameters())
     print(f"paper preset: {count / 1e6:.1f} M parameters")
     assert count > 20e6
-    with torch.no_grad():
-        out = net(torch.randn(1, 64, 9))  # the paper network on a handful of points (full size: bench paper)
+    with torch.no_grad():  # every paper network on a small input (full size: python -m backend.learned.bench paper)
+        out = net(torch.randn(1, 64, 9))
         assert out["masks"].shape == (1, cfg.perception.queries, 64)
-        shape, material = flow.sample(torch.rand(32, 9) * 2 - 1, torch.zeros(32, dtype=torch.long), [0], steps=1,
-                                      guidance=cfg.guidance, seed=0)
-        # Decoding one 64³ field is ~100 GFLOP: python -m backend.learned.bench paper times it.
-        assert shape.shape == material.shape == (1, cfg.vae.latent_channels, 16, 16, 16)
-        assert torch.isfinite(shape).all() and torch.isfinite(material).all()
+        C, W = cfg.vae.latent_channels, cfg.flow.condition_width
+        volume, code = torch.randn(1, W + 1, 4, 4, 4), torch.randn(1, W)
+        shape = flow.shape(torch.randn(1, C, 4, 4, 4), torch.rand(1), volume, code)
+        material = flow.material(torch.randn(1, C, 4, 4, 4), torch.rand(1), volume, code, shape)
+        field = vae.decode(shape, material)
+    assert field.shape == (1, 6, 16, 16, 16)
+    assert float(field[:, 0].abs().max()) <= 1.0 and 0.0 <= float(field[:, 1:].min())
 
 
 def test_train_command_refuses_bad_input_with_exit_2(tmp_path, capsys):

@@ -58,13 +58,6 @@ class VAEConfig:
     truncation_voxels: float = 3.0
     """The TSDF is clipped to this many voxels and scaled to [−1, 1]."""
 
-    def check(self) -> None:
-        if self.resolution % 4:
-            from backend.errors import Fire3DError
-
-            raise Fire3DError(f"option learned.vae.resolution must be a multiple of 4 (two stride-2 stages), not "
-                              f"{self.resolution}.", code="bad_option")
-
 
 @dataclass
 class FlowConfig:
@@ -159,4 +152,8 @@ def preset(name: str, overrides: dict | None = None) -> LearnedConfig:
     if name not in PRESETS:
         raise Fire3DError(f"there is no learned preset {name!r}; the presets are {', '.join(PRESETS)}.",
                           code="bad_option")
-    return from_dict(LearnedConfig, merge(PRESETS[name], overrides or {}))
+    config = from_dict(LearnedConfig, merge(PRESETS[name], overrides or {}))
+    if config.vae.resolution % 4:
+        raise Fire3DError(f"option learned.vae.resolution must be a multiple of 4 (two stride-2 stages), not "
+                          f"{config.vae.resolution}.", code="bad_option")
+    return config
