@@ -47,6 +47,6 @@ def test_tiny_preset_overfits_two_rooms(tmp_path):
     figures = engine_figures(rooms, "learned", str(tmp_path))
     torch.set_num_threads(threads)  # training set one thread (the tiny preset's cpu_threads)
     print(figures)
-    assert figures["AP25"] >= 0.9
-    assert figures["objects_empty"] == 0
-    assert figures["chamfer_cm"] <= 1.5
+    assert figures["AP25"] >= 0.9, figures
+    assert figures["objects_empty"] == 0, figures
+    assert figures["chamfer_cm"] <= 1.5, figures
