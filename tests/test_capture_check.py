@@ -93,29 +93,43 @@ def test_cli_check_writes_report_and_picture(tmp_path, bad, repo_root):
 
 
 class ServerProcess:
-    """The real backend server over its real stdin/stdout."""
+    """The real backend server over its real stdin/stdout (its lines read on a thread, so waits can time out)."""
 
     def __init__(self, repo_root):
+        import queue
+        import threading
+
         self.process = subprocess.Popen([sys.executable, "-m", "backend.server"], cwd=repo_root, stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        self.lines: queue.Queue = queue.Queue()
+        threading.Thread(target=lambda: [self.lines.put(line) for line in self.process.stdout], daemon=True).start()
 
     def send(self, message: dict) -> None:
         self.process.stdin.write(json.dumps(message) + "\n")
         self.process.stdin.flush()
 
-    def until(self, *events: str) -> list[dict]:
+    def until(self, *events: str, timeout_s: float = 240.0) -> list[dict]:
         """Events up to the first of ``events``; an error that was not asked for fails the test at once."""
-        seen = []
-        for line in self.process.stdout:
-            seen.append(json.loads(line))
+        import queue
+        import time
+
+        seen, deadline = [], time.monotonic() + timeout_s
+        while True:
+            try:
+                seen.append(json.loads(self.lines.get(timeout=max(0.1, deadline - time.monotonic()))))
+            except queue.Empty:
+                raise AssertionError(f"no {events} within {timeout_s:.0f} s: {seen}") from None
             if seen[-1]["event"] in events:
                 return seen
             assert seen[-1]["event"] != "error", seen
-        raise AssertionError(f"the server ended before {events}: {seen}")
 
     def close(self) -> None:
         self.process.stdin.close()
-        assert self.process.wait(timeout=60) == 0
+        try:
+            assert self.process.wait(timeout=60) == 0
+        finally:
+            self.process.kill()
+
 
 
 def test_a_job_that_asks_waits_after_a_failed_check_until_told(tmp_path, bad, repo_root):

@@ -106,6 +106,9 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
 
     # COLMAP's progress and solver warnings would bury the job's own messages; its errors still show.
     pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), int(pycolmap.logging.Level.ERROR.value))
+    # One seed and one thread per step: the same clip always gives the same cameras (threads reorder RANSAC
+    # draws and bundle-adjustment sums, and on a small clip that changes which frames register).
+    pycolmap.set_random_seed(0)
     timings: dict[str, float] = {}
     n = len(frames)
     sizes = {f.rgb.shape[:2] for f in frames}
@@ -133,6 +136,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         extraction.sift.max_num_features = config.max_features
         extraction.sift.first_octave = -1 if max(frames[0].rgb.shape[:2]) <= 800 else 0  # small frames: upsample
         extraction.use_gpu = False
+        extraction.num_threads = 1
         pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
                                   reader_options=reader, extraction_options=extraction,
                                   device=pycolmap.Device.cpu)
@@ -143,6 +147,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         t = time.perf_counter()
         matcher = pycolmap.FeatureMatchingOptions()
         matcher.use_gpu = False
+        matcher.num_threads = 1
         if matching == "exhaustive":
             pycolmap.match_exhaustive(db, matching_options=matcher, device=pycolmap.Device.cpu)
         else:
@@ -169,6 +174,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         options = pycolmap.IncrementalPipelineOptions()
         options.multiple_models = True  # a failed start (a degenerate first pair) does not end the search
         options.random_seed = 0
+        options.num_threads = 1
         options.ba_refine_principal_point = False
         # Small keyframes (320x240) see a few hundred features each: relax the defaults, tuned for megapixels.
         options.min_num_matches = 15
