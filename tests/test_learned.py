@@ -153,4 +153,4 @@ def test_training_never_sees_the_test_split(tmp_path):
     from backend.learned.train import train
 
     with pytest.raises(Fire3DError, match="test split"):
-        train("vae", preset("tiny"), tmp_path, ["sparse"], seeds=[5])
+        train("vae", preset("tiny"), tmp_path, ["sparse"], seeds=[1005])

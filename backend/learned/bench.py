@@ -1,6 +1,6 @@
 """Measurements of the learned engine: ``python -m backend.learned.bench ...``.
 
-- ``compare --checkpoint DIR --tier T --seeds 0-11``: perception AP25 / AP50 and, with ground-truth
+- ``compare --checkpoint DIR --tier T --seeds 1000-1011``: perception AP25 / AP50 and, with ground-truth
   perception, Chamfer / F1 of the learned engine next to the geometric engine's on the same
   generated test-split rooms; ``--record`` writes them to ``DIR/benchmark.json`` (what ``auto``
   reads).
@@ -248,7 +248,7 @@ def main(argv=None) -> int:
     c = sub.add_parser("compare", help="learned vs geometric on generated test-split rooms")
     c.add_argument("--checkpoint", required=True)
     c.add_argument("--tier", default="sparse")
-    c.add_argument("--seeds", default="0-3", help="test-split seeds (below 1000), e.g. 0-11")
+    c.add_argument("--seeds", default="1000-1003", help="test-split seeds (1000-1999), e.g. 1000-1011")
     c.add_argument("--width", type=int, default=160)
     c.add_argument("--height", type=int, default=120)
     c.add_argument("--frames", type=int, default=30)

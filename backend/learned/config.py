@@ -35,11 +35,11 @@ class PerceptionNetConfig:
     """Bins for the box yaw over [0, π) (a box is symmetric under half turns)."""
     size_bins: int = bounded(16, 2)
     """Bins per axis for log box size between :attr:`min_size` and :attr:`max_size`."""
-    room_extent: float = 8.0
+    room_extent: float = bounded(8.0, 0.5, 100.0)
     """Metres: box centres are binned over [−extent/2, extent/2] in x and y and [0, extent/2] in z."""
-    min_size: float = 0.03
+    min_size: float = bounded(0.03, 0.001, 10.0)
     """Metres: the smallest box side the size bins cover."""
-    max_size: float = 3.0
+    max_size: float = bounded(3.0, 0.01, 50.0)
     """Metres: the largest box side the size bins cover."""
 
 
@@ -53,9 +53,9 @@ class VAEConfig:
     """C of the shape latent (resolution/4)³ × C; the material latent has as many."""
     width: int = bounded(32, 4)
     """Channels of the first convolution (doubled at each downsampling)."""
-    kl_weight: float = 1e-4
+    kl_weight: float = bounded(1e-4, 0.0, 10.0)
     """Weight of the KL term in training."""
-    truncation_voxels: float = 3.0
+    truncation_voxels: float = bounded(3.0, 0.5, 64.0)
     """The TSDF is clipped to this many voxels and scaled to [−1, 1]."""
 
 
@@ -89,7 +89,7 @@ class LearnedConfig:
     """Euler steps of each flow stage at sampling time."""
     guidance: float = bounded(1.5, 0.0, 20.0)
     """Classifier-free guidance scale (1: none; 0: unconditional)."""
-    seed: int = 0
+    seed: int = bounded(0, 0, 2**31 - 1)
     """Seed of the sampling noise (per object, so batched and one-at-a-time runs agree)."""
     validity_threshold: float = bounded(0.5, 0.0, 1.0)
     """Queries whose validity is below this are not objects."""
@@ -110,7 +110,7 @@ class LearnedConfig:
     """Dev-split rooms generated for training."""
     scene_objects: int | None = bounded(None, 1, 16)
     """Objects per generated training room; None draws 6–16 as the benchmark does."""
-    image_size: tuple[int, int] = (160, 120)
+    image_size: tuple[int, int] = bounded((160, 120), 16, 4096)
     """Width and height of the generated training frames."""
     frames: int = bounded(30, 1)
     """Frames per generated training room."""

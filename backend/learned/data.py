@@ -1,8 +1,8 @@
 """Training examples from the project's scene generator, dev split only.
 
-The generator has no dev/test split yet, so the split is declared here: the benchmark's seeds
-(0–999, e.g. the README's 0–11) are the *test* split and are never trained on; training uses
-seeds from :data:`DEV_SEED_START` up. Each generated room is fused exactly as perception fuses
+The split is the generator's (:data:`backend.eval.synth.designs.SPLITS`): dev seeds and designs are
+trained on; test seeds, and the designs that exist only in the test split, are never seen in
+training. Each generated room is fused exactly as perception fuses
 a capture, every fused point takes its ground-truth instance label, and every object gets its
 target field: the TSDF of its ground-truth mesh and its ground-truth material on the cubic grid
 of :func:`backend.learned.latent.object_grid`. Rooms and their examples are cached as npz
@@ -14,18 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from backend.eval.synth.designs import SPLITS
 from backend.geometry import OBB, transform_points
 from backend.learned.config import LearnedConfig
 from backend.learned.latent import CHANNELS, CubeGrid, object_grid
 
-DEV_SEED_START = 1000
-"""First seed of the dev split; seeds below it are the test split (benchmarks), never trained on."""
-TEST_SEEDS = range(0, DEV_SEED_START)
+DEV_SEEDS = SPLITS["dev"].seeds
+"""The seeds training may use; every other seed is the test split's (or in no split)."""
 
 
 def dev_seeds(n: int, start: int = 0) -> list[int]:
     """The dev split's ``n`` seeds from the ``start``-th on."""
-    return list(range(DEV_SEED_START + start, DEV_SEED_START + start + n))
+    return list(DEV_SEEDS[start:start + n])
 
 
 @dataclass

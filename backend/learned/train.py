@@ -206,15 +206,16 @@ def train(network: str, config, out: str | Path, tiers: list[str], log=print,
 
     from backend.errors import Fire3DError
     from backend.learned import checkpoint
-    from backend.learned.data import DEV_SEED_START, dev_seeds, generate_room, load_example
+    from backend.learned.data import DEV_SEEDS, dev_seeds, generate_room, load_example
     from backend.settings import to_dict
 
     checkpoint.set_threads(config.cpu_threads)
     rank, world, device = _distributed()
     out = Path(out)
     seeds = dev_seeds(config.train_scenes) if seeds is None else seeds
-    if any(s < DEV_SEED_START for s in seeds):
-        raise Fire3DError(f"seeds below {DEV_SEED_START} are the test split and are never trained on.",
+    if any(s not in DEV_SEEDS for s in seeds):
+        raise Fire3DError(f"training uses dev-split seeds only ({DEV_SEEDS.start}-{DEV_SEEDS.stop - 1}); the others "
+                          "are the test split's and are never trained on.",
                           code="bad_option")
     mine = [(tiers[i % len(tiers)], s) for i, s in enumerate(seeds)][rank::world]
     if not mine:
