@@ -86,6 +86,21 @@ def clips_from(paths: list[str], list_file: str | None = None) -> list[Clip]:
     return clips
 
 
+def scene_files(folder: Path) -> dict[str, bytes]:
+    """Every file of a scene folder by relative path, scene.json without its timings: what must be equal,
+    byte for byte, whichever way (one at a time, worker processes, Ray) a clip was reconstructed."""
+    files = {}
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file():
+            data = path.read_bytes()
+            if path.name == "scene.json":
+                scene = json.loads(data)
+                scene.pop("timings_s")
+                data = json.dumps(scene, sort_keys=True).encode()
+            files[str(path.relative_to(folder))] = data
+    return files
+
+
 def _object_count(scene_json: Path) -> int | None:
     try:
         return sum(1 for o in json.loads(scene_json.read_text())["objects"] if o.get("kind") == "object")

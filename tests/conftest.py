@@ -20,3 +20,27 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"development data not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+GT_SMALL = {"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_frames": 0}
+"""Reconstruction settings of the small scene below: ground-truth perception, every frame, small textures."""
+
+
+@pytest.fixture(scope="session")
+def small_capture(tmp_path_factory) -> Path:
+    """A small sparse benchmark room with ground truth: 4 objects, 24 frames of 160×120."""
+    from backend.eval.synth import generate_scene
+
+    return generate_scene("sparse", 1, tmp_path_factory.mktemp("cap") / "sparse1", width=160, height=120,
+                          n_frames=24, n_objects=4)
+
+
+@pytest.fixture(scope="session")
+def scene_dir(small_capture, tmp_path_factory) -> Path:
+    """``small_capture`` reconstructed with ground-truth perception (read, never changed, by the tests using it)."""
+    from backend.config import load_config
+    from backend.pipeline import run_reconstruction
+
+    out = tmp_path_factory.mktemp("scene") / "scene"
+    run_reconstruction(small_capture, out, load_config(GT_SMALL))
+    return out

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from backend.batch import SUMMARY_NAME, Clip, clips_from, run_batch
+from backend.batch import SUMMARY_NAME, Clip, clips_from, run_batch, scene_files
 from backend.cli import main
 from backend.config import load_config
 from backend.errors import Fire3DError
@@ -27,20 +27,6 @@ def clips(tmp_path_factory) -> list[Path]:
     root = tmp_path_factory.mktemp("clips")
     return [generate_scene("sparse", seed, root / f"room_{seed}", width=160, height=120, n_frames=12, n_objects=2)
             for seed in (0, 1)]
-
-
-def scene_files(folder: Path) -> dict[str, bytes]:
-    """Every file of a scene folder, scene.json without its timings (the one thing that differs)."""
-    files = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_file():
-            data = path.read_bytes()
-            if path.name == "scene.json":
-                scene = json.loads(data)
-                scene.pop("timings_s")
-                data = json.dumps(scene, sort_keys=True).encode()
-            files[str(path.relative_to(folder))] = data
-    return files
 
 
 @pytest.fixture(scope="module")

@@ -1,32 +1,11 @@
 """Seen vs guessed: every object's GLB marks which vertices a camera saw (``_OBSERVED``), scene.json
 gives the observed share, and the benchmark scores the two parts apart."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
-
-from backend.config import load_config
-from backend.pipeline import run_reconstruction
-
-GT_SMALL = {"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_frames": 0}
-
-
-@pytest.fixture(scope="module")
-def small_capture(tmp_path_factory) -> Path:
-    from backend.eval.synth import generate_scene
-
-    return generate_scene("sparse", 1, tmp_path_factory.mktemp("cap") / "sparse1", width=160, height=120,
-                          n_frames=24, n_objects=4)
-
-
-@pytest.fixture(scope="module")
-def scene_dir(small_capture, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("scene") / "scene"
-    run_reconstruction(small_capture, out, load_config(GT_SMALL))
-    return out
 
 
 def _objects(scene_dir):

@@ -1,33 +1,16 @@
 """Complete textured objects from a benchmark capture: geometry, textures, batching, atomicity."""
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import GT_SMALL
 
 from backend.config import load_config
 from backend.errors import Cancelled
 from backend.job import Job
 from backend.pipeline import run_reconstruction
-
-GT_SMALL = {"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_frames": 0}
-
-
-@pytest.fixture(scope="module")
-def small_capture(tmp_path_factory) -> Path:
-    from backend.eval.synth import generate_scene
-
-    return generate_scene("sparse", 1, tmp_path_factory.mktemp("cap") / "sparse1", width=160, height=120,
-                          n_frames=24, n_objects=4)
-
-
-@pytest.fixture(scope="module")
-def scene_dir(small_capture, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("scene") / "scene"
-    run_reconstruction(small_capture, out, load_config(GT_SMALL))
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -10,24 +10,10 @@ scene.json's timings aside.
 """
 
 import argparse
-import json
 import shutil
 import tempfile
 import time
 from pathlib import Path
-
-
-def _files(folder: Path) -> dict[str, bytes]:
-    files = {}
-    for path in sorted(folder.rglob("*")):
-        if path.is_file():
-            data = path.read_bytes()
-            if path.name == "scene.json":
-                scene = json.loads(data)
-                scene.pop("timings_s")
-                data = json.dumps(scene, sort_keys=True).encode()
-            files[str(path.relative_to(folder))] = data
-    return files
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", default="160x120", help="clip resolution WxH")
     args = p.parse_args(argv)
 
-    from backend.batch import Clip, run_batch
+    from backend.batch import Clip, run_batch, scene_files
     from backend.config import load_config
     from backend.eval.synth import generate_scene
     from backend.settings import to_dict
@@ -84,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'run':<24}{'wall s':>8}{'clips/min':>11}{'clip wall s':>13}{'clip CPU s':>12}{'idle s/clip':>13}"
           f"{'same bytes':>12}")
     for label, (out, wall, clip_s, cpu_s, failed, slots) in runs.items():
-        same = all(_files(out / c.name) == _files(base_out / c.name) for c in clips)
+        same = all(scene_files(out / c.name) == scene_files(base_out / c.name) for c in clips)
         # the time a slot (worker or Ray CPU) held no clip: start-up, scheduling, hand-over, the tail
         idle = (wall * slots - clip_s) / len(clips)
         print(f"{label:<24}{wall:8.1f}{60 * len(clips) / wall:11.2f}{clip_s:13.1f}{cpu_s:12.1f}{idle:13.2f}"
