@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from backend.job import Stopped
+    from backend.job import stopped_by
 
     args = build_parser().parse_args(argv)
     try:
@@ -46,12 +46,15 @@ def main(argv: list[str] | None = None) -> int:
     except Cancelled as exc:
         print(f"cancelled: {exc}", file=sys.stderr)
         return 130
-    except Stopped as exc:
-        print(f"cancelled: {exc}", file=sys.stderr)
-        return 128 + exc.signum
-    except KeyboardInterrupt:
-        print("cancelled: interrupted; no output was written", file=sys.stderr)
-        return 130
     except Fire3DError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BaseException as exc:  # SIGTERM / SIGHUP (perhaps wrapped by an extension module), or Ctrl-C
+        stop = stopped_by(exc)
+        if stop is not None:
+            print(f"cancelled: {stop}", file=sys.stderr)
+            return 128 + stop.signum
+        if isinstance(exc, KeyboardInterrupt):
+            print("cancelled: interrupted; no output was written", file=sys.stderr)
+            return 130
+        raise

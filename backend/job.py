@@ -100,6 +100,18 @@ class Stopped(KeyboardInterrupt):
         self.signum = signum
 
 
+def stopped_by(exc: BaseException) -> Stopped | None:
+    """The :class:`Stopped` behind ``exc``: a signal that arrived inside an extension module (while it was
+    being imported, say) comes back wrapped in that module's own error."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, Stopped):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 @contextmanager
 def stop_on_signals(token: CancelToken) -> Iterator[None]:
     """While the block runs, SIGTERM and SIGHUP cancel ``token`` and interrupt the main thread with
