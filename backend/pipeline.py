@@ -30,6 +30,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     from backend.reconstruction.room import estimate_room
 
     job = job or Job()
+    Path(folder).mkdir(parents=True, exist_ok=True)
     choice = choose_engines(config)
     perception = PERCEPTION.create(choice.perception, config)
     reconstruction = RECONSTRUCTION.create(choice.reconstruction, config)
