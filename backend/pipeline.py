@@ -30,11 +30,11 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     from backend.reconstruction.room import estimate_room
 
     job = job or Job()
-    Path(folder).mkdir(parents=True, exist_ok=True)
     choice = choose_engines(config)
     perception = PERCEPTION.create(choice.perception, config)
     reconstruction = RECONSTRUCTION.create(choice.reconstruction, config)
     timings: dict[str, float] = {}
+    Path(folder).mkdir(parents=True, exist_ok=True)
 
     start = time.perf_counter()
     job.report("capture", 0.0, f"reading {input_path}")
