@@ -47,17 +47,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="capture settings (nested as scene.json's \"config\") for the estimation")
 
 
-def parse_seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    return out
-
-
 def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """(s, R, t) minimising ``|| s R source + t - target ||`` over (N, 3) point sets."""
     ms, mt = source.mean(0), target.mean(0)
@@ -172,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
     from backend.capture import read_capture
     from backend.capture.ground_truth import load_ground_truth
     from backend.capture.types import CaptureConfig
+    from backend.eval.perception import parse_seeds
     from backend.eval.synth import generate_scene
     from backend.settings import read_json_file
 
