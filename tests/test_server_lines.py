@@ -7,6 +7,7 @@ import select
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,9 +26,16 @@ class ServerProcess:
     """``python -m backend.server`` as Blender starts it, with a line reader that never blocks for ever."""
 
     def __init__(self, cwd: Path = REPO):
+        # stderr into a file, not a pipe: nobody drains a pipe while a job runs, and a server whose stderr
+        # pipe is full blocks in its next log line (then it cannot even stop when signalled).
+        self._stderr = tempfile.TemporaryFile()
         self.process = subprocess.Popen([sys.executable, "-m", "backend.server"], cwd=REPO, stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                                        stdout=subprocess.PIPE, stderr=self._stderr)
         self._buffer = b""
+
+    def stderr(self) -> str:
+        self._stderr.seek(0)
+        return self._stderr.read().decode(errors="replace")
 
     def send(self, raw: bytes) -> None:
         self.process.stdin.write(raw if raw.endswith(b"\n") else raw + b"\n")
@@ -41,7 +49,7 @@ class ServerProcess:
             ready, _, _ = select.select([self.process.stdout], [], [], left)
             if ready:
                 chunk = os.read(self.process.stdout.fileno(), 65536)
-                assert chunk, f"the server exited ({self.process.poll()}): {self.process.stderr.read().decode()}"
+                assert chunk, f"the server exited ({self.process.poll()}): {self.stderr()}"
                 self._buffer += chunk
         line, self._buffer = self._buffer.split(b"\n", 1)
         return json.loads(line)
