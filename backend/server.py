@@ -307,11 +307,13 @@ def main() -> int:
                 return 0
     except SystemExit as exc:  # SIGTERM / SIGHUP
         code = int(exc.code or 0)
-        signal_reason = "the backend was stopped"
         for s in STOP_SIGNALS:
             signal.signal(s, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
-        server.stop_jobs(signal_reason)
-        return code
+        server.stop_jobs("the backend was stopped")
+        # Every job has cleaned up and said so: skip the interpreter's teardown, which native thread pools
+        # and half-imported extension modules can stall or turn into another exit status (as in the CLI).
+        sys.stderr.flush()
+        os._exit(code)
     # stdin closed (the client went away): stop jobs so no partial folder is left behind
     server.stop_jobs("the client went away")
     return code
