@@ -8,9 +8,11 @@ Each .blend starts from an empty scene (or from ``--base FILE.blend``), so it ho
 the base file had, the reconstruction, and a camera and a sun light this script adds when the
 base has none. Options: --engine, --device, --checkpoint, --texture-size, --max-faces,
 --job-folder, --backend-python, --timeout, --base, --preview out.png (a small Workbench render;
-with several inputs, a folder), and --scene FOLDER... instead of --input to import existing
-scene folders. With several inputs, --output is a folder that receives <clip name>.blend each;
-one clip failing does not stop the others. Exits 0 when every clip succeeded, 1 with the
+with several inputs, a folder), --rest-check FRAMES (simulate that many frames after import and print
+how many rigid bodies stayed within 2 cm; the .blend is saved at its start frame) with --rest-report
+FILE.json (each object's largest movement in metres, per input), and --scene FOLDER... instead of
+--input to import existing scene folders. With several inputs, --output is a folder that receives
+<clip name>.blend each; one clip failing does not stop the others. Exits 0 when every clip succeeded, 1 with the
 backend's message on stderr when one failed, 2 on bad arguments.
 
 This file runs as a script, not as part of a package. It uses the FIRE3D extension already
@@ -21,6 +23,7 @@ enabled in Blender when there is one, and otherwise enables the extension it bel
 
 import argparse
 import atexit
+import json
 import math
 import os
 import sys
@@ -30,6 +33,7 @@ from pathlib import Path
 import bpy
 
 ALIAS = "fire3d_local"
+REST_LIMIT_M = 0.02  # "stays put": what a rigid body may move under --rest-check
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -49,7 +53,16 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--backend-python", help="interpreter of the backend environment")
     parser.add_argument("--timeout", type=int, help="seconds without an answer before the backend counts as hung")
     parser.add_argument("--preview", help="also render a small preview PNG here")
-    return parser.parse_args(argv)
+    parser.add_argument("--rest-check", type=int, metavar="FRAMES",
+                        help="simulate this many frames after import and report which rigid bodies moved 2 cm or more")
+    parser.add_argument("--rest-report", metavar="FILE.json",
+                        help="with --rest-check: write each object's largest movement (metres) per input here")
+    args = parser.parse_args(argv)
+    if args.rest_report and not args.rest_check:
+        parser.error("--rest-report needs --rest-check FRAMES")
+    if args.rest_check is not None and args.rest_check < 1:
+        parser.error("--rest-check takes a number of frames, at least 1")
+    return args
 
 
 def enable_extension():
@@ -148,8 +161,25 @@ def render_preview(path: str) -> None:
          render.filepath, scene.display.shading.color_type) = saved
 
 
-def run_one(jobs, source: str, is_scene: bool, blend: Path, preview: Path | None, base: str | None) -> str | None:
-    """Reconstruct (or import) one clip into a fresh scene and save it; the error message, or None."""
+def check_rest(extension, scene: bpy.types.Scene, collection: bpy.types.Collection, frames: int) -> dict[str, float]:
+    """Simulate ``frames`` frames; print how many of the imported rigid bodies stayed within 2 cm."""
+    physics = sys.modules[f"{extension.__name__}.fire3d_blender.physics"]
+    objects = [obj for obj in collection.all_objects if obj.get("fire3d_kind") == "object" and obj.rigid_body]
+    if scene.rigidbody_world is None or not objects:
+        print("FIRE3D rest check: no rigid bodies to simulate")
+        return {}
+    moved = physics.rest_check(scene, objects, frames)
+    still = sum(distance < REST_LIMIT_M for distance in moved.values())
+    movers = sorted(((d, name) for name, d in moved.items() if d >= REST_LIMIT_M), reverse=True)
+    print(f"FIRE3D rest check: {still} of {len(moved)} rigid bodies moved < {REST_LIMIT_M * 100:.0f} cm over "
+          f"{frames} frames" + ("; moved: " + ", ".join(f"{n} {d * 100:.1f} cm" for d, n in movers) if movers else ""))
+    return moved
+
+
+def run_one(extension, source: str, is_scene: bool, blend: Path, preview: Path | None, base: str | None,
+            rest_frames: int | None = None) -> tuple[str | None, dict[str, float] | None]:
+    """Reconstruct (or import) one clip into a fresh scene and save it: (the error message or None,
+    with ``rest_frames`` each object's movement under simulation)."""
     start_scene(base)
     scene = bpy.context.scene
     try:
@@ -158,17 +188,18 @@ def run_one(jobs, source: str, is_scene: bool, blend: Path, preview: Path | None
         else:
             result = bpy.ops.fire3d.reconstruct_scene(clip=os.path.abspath(source))
     except RuntimeError as exc:  # the operator's ERROR report: the backend's message
-        return str(exc).removeprefix("Error: ").strip()
+        return str(exc).removeprefix("Error: ").strip(), None
     if result != {"FINISHED"}:
-        return scene.fire3d.error or scene.fire3d.stage or "the job did not finish"
+        return scene.fire3d.error or scene.fire3d.stage or "the job did not finish", None
     collection = [c for c in scene.collection.children if c.name.startswith("FIRE3D ")][-1]
     add_camera_and_light(scene, collection)
+    moved = check_rest(extension, scene, collection, rest_frames) if rest_frames else None
     blend.parent.mkdir(parents=True, exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))
     if preview is not None:
         render_preview(str(preview))
     print(f"FIRE3D: {scene.fire3d.last_objects} objects from {scene.fire3d.last_scene} saved to {blend}")
-    return None
+    return None, moved
 
 
 def main(argv: list[str]) -> int:
@@ -185,7 +216,7 @@ def main(argv: list[str]) -> int:
     extension = enable_extension()
     configure(extension, args)
     jobs = sys.modules[f"{extension.__name__}.fire3d_blender.jobs"]
-    failed = []
+    failed, rest = [], {}
     try:
         for source in sources:
             name = Path(source.rstrip("/\\")).stem or "scene"
@@ -193,12 +224,17 @@ def main(argv: list[str]) -> int:
             preview = None
             if args.preview:
                 preview = Path(args.preview).absolute() / f"{name}.png" if several else Path(args.preview).absolute()
-            error = run_one(jobs, source, is_scene, blend, preview, args.base)
+            error, moved = run_one(extension, source, is_scene, blend, preview, args.base, args.rest_check)
             if error is not None:
                 print(f"FIRE3D failed on {source}: {error}", file=sys.stderr)
                 failed.append(source)
+            elif moved is not None:
+                rest[source] = moved
     finally:
         jobs.stop_backend()
+    if args.rest_report:
+        Path(args.rest_report).write_text(json.dumps({"frames": args.rest_check, "limit_m": REST_LIMIT_M,
+                                                      "moved_m": rest}, indent=1))
     if several:
         print(f"FIRE3D: {len(sources) - len(failed)} of {len(sources)} clips saved to {output}"
               + (f"; failed: {', '.join(failed)}" if failed else ""))

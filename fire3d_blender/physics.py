@@ -77,3 +77,32 @@ def box_collision_mesh(name: str, obj: bpy.types.Object) -> tuple[bpy.types.Mesh
                                                    [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
     mesh.update()
     return mesh, (low + high) / 2
+
+
+def _world_corners(obj: bpy.types.Object) -> np.ndarray:
+    matrix = np.array(obj.matrix_world)
+    return np.array(obj.bound_box) @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def rest_check(scene: bpy.types.Scene, objects: list[bpy.types.Object], frames: int = 120) -> dict[str, float]:
+    """How far each object travels over the first ``frames`` frames of ``scene``'s rigid-body simulation.
+
+    Per object name, the largest distance any corner of its bounding box moved (metres), so a chair
+    tipping over about its base counts, not only one whose origin slides. A simulation-ready scene
+    keeps nearly all of them under 2 cm. Afterwards the scene is back at the frame it was on and the
+    cache has its old range: nothing the user set stays changed.
+    """
+    cache = scene.rigidbody_world.point_cache
+    saved = scene.frame_current, cache.frame_start, cache.frame_end
+    first = cache.frame_start
+    cache.frame_end = max(cache.frame_end, first + frames)
+    try:
+        scene.frame_set(first)
+        start = {obj.name: _world_corners(obj) for obj in objects}
+        for frame in range(first + 1, first + frames + 1):  # the solver only steps frame by frame
+            scene.frame_set(frame)
+        return {obj.name: float(np.linalg.norm(_world_corners(obj) - start[obj.name], axis=1).max())
+                for obj in objects}
+    finally:
+        cache.frame_start, cache.frame_end = saved[1], saved[2]
+        scene.frame_set(saved[0])

@@ -14,6 +14,8 @@ BENCHMARKS = {
                        "Chamfer, F1, normal consistency, PSNR and seconds per stage against GT meshes"),
     "speed": ("backend.eval.speed", "seconds, CPU seconds and peak memory per stage on the demo room, a 4- and a "
               "40-object room and a real capture, ours vs the plain Open3D pipeline"),
+    "rest": ("backend.eval.rest", "reconstruct benchmark rooms, simulate them in Blender: share of rigid bodies "
+                                  "that move < 2 cm"),
     "rgb": ("backend.eval.rgb", "poses, metric depth and scale estimated from RGB only: registered share, ATE, "
                                 "scale error, AbsRel, completeness, seconds per step"),
 }

@@ -199,7 +199,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--work-dir", help="where generated captures and scenes go (default: a temporary folder)")
 
 
-def _reconstruct(capture: Path, out: Path, gt_perception: bool, texture_size: int) -> float:
+def reconstruct_benchmark(capture: Path, out: Path, gt_perception: bool, texture_size: int) -> float:
     """Reconstruct a benchmark capture (every frame) into ``out``, replacing an earlier run's scene there."""
     from backend.config import load_config
     from backend.pipeline import run_reconstruction
@@ -233,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
             if not (cap / "capture.json").is_file():
                 generate_scene(args.tier, 0, cap, args.width, args.height, args.frames, n_objects=n)
             out = work / f"scaling_{args.tier}_n{n}_scene"
-            wall = _reconstruct(cap, out, args.gt_perception, args.texture_size)
+            wall = reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size)
             from backend.export.scene_writer import read_scene
 
             manifest = read_scene(out)
@@ -251,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
     captures = benchmark_captures([args.tier], args.seeds, args.width, args.height, args.frames, work)[args.tier]
     for cap in captures:
         out = work / f"{cap.name}_scene{'_gt' if args.gt_perception else ''}"
-        _reconstruct(cap, out, args.gt_perception, args.texture_size)
+        reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size)
         r = evaluate_scene(cap, out)
         results.append(r)
         rows.append((r.name, r.n_pred, r.timings_s))

@@ -158,22 +158,19 @@ def test_importing_twice_gives_two_collections_and_keeps_user_data(bpy_scene, ha
 
 
 @pytest.mark.parametrize("scene_fixture", ["handmade_scene", "exported_scene"])
-def test_imported_scene_rests_under_simulation(bpy_scene, request, scene_fixture):
+def test_imported_scene_rests_under_simulation(extension, bpy_scene, request, scene_fixture):
     folder = request.getfixturevalue(scene_fixture)
     bpy.ops.fire3d.import_scene(directory=str(folder))
     objects = [o for o in imported_collections(bpy_scene)[0].all_objects if o.get("fire3d_kind") == "object"]
     floor = next(o for o in bpy.data.objects if o.get("fire3d_kind") == "background")
     floor_top = world_vertices(floor)[:, 2].max()
-    bpy_scene.render.fps, bpy_scene.frame_start, bpy_scene.frame_end = 24, 1, 120
     cache = bpy_scene.rigidbody_world.point_cache
-    cache.frame_start, cache.frame_end = 1, 120
-    bpy_scene.frame_set(1)
-    start = {o.name: np.array(o.matrix_world.translation) for o in objects}
-    for frame in range(2, 121):
-        bpy_scene.frame_set(frame)
-    moved = np.array([np.linalg.norm(np.array(o.matrix_world.translation) - start[o.name]) for o in objects])
+    cache_range, frame = (cache.frame_start, cache.frame_end), bpy_scene.frame_current
+    moved = extension.fire3d_blender.physics.rest_check(bpy_scene, objects, frames=120)
+    assert np.mean(np.array(list(moved.values())) < 0.02) >= 0.9, moved
+    # the check leaves the scene as it found it, every object where the import put it: on the floor, not in it
+    assert (cache.frame_start, cache.frame_end) == cache_range and bpy_scene.frame_current == frame
     lowest = np.array([world_vertices(o)[:, 2].min() for o in objects])
-    assert np.mean(moved < 0.02) >= 0.9, dict(zip([o.name for o in objects], moved))
     assert lowest.min() > floor_top - 0.01
 
 

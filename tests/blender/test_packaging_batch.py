@@ -102,12 +102,20 @@ def run_batch(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
-def test_batch_imports_a_scene_folder_into_a_blend_with_a_preview(tmp_path, handmade_scene):
-    blend, preview = tmp_path / "out" / "room.blend", tmp_path / "out" / "room.png"
-    result = run_batch(tmp_path, "--scene", str(handmade_scene), "--output", str(blend), "--preview", str(preview))
+def test_batch_imports_a_scene_folder_into_a_blend_with_a_preview_and_a_rest_check(tmp_path, handmade_scene):
+    blend, preview, report = tmp_path / "out" / "room.blend", tmp_path / "out" / "room.png", tmp_path / "rest.json"
+    result = run_batch(tmp_path, "--scene", str(handmade_scene), "--output", str(blend), "--preview", str(preview),
+                       "--rest-check", "60", "--rest-report", str(report))
     assert result.returncode == 0, result.stderr
+    # saved where scene.json puts every object: the simulation ran, and the .blend is back at its start
     check_blend_matches_scene(blend, handmade_scene, tmp_path)
     assert preview.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    moved = json.loads(report.read_text())["moved_m"][str(handmade_scene)]
+    objects = [e["name"] for e in json.loads((handmade_scene / "scene.json").read_text())["objects"]
+               if e["kind"] == "object"]
+    assert sorted(moved) == sorted(objects)
+    still = sum(distance < 0.02 for distance in moved.values())
+    assert still >= 0.9 * len(moved) and f"{still} of {len(moved)} rigid bodies moved < 2 cm" in result.stdout
 
 
 BASE_FILE = """
