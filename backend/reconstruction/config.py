@@ -30,6 +30,10 @@ class ReconstructionConfig:
     """Within this many voxels of an observed point the field is the point-to-plane distance."""
     symmetry_agreement: float = bounded(0.9, 0.0, 1.0)
     """Share of observed points whose mirror image must be uncarved to accept a symmetry plane."""
+    base_reach: float = bounded(0.1, 0.0, 1.0)
+    """Metres: a part whose lowest seen point is at most this far above the object's base, with
+    nothing seen under it, reaches down to the base (unseen leg tips, a box's unseen bottom edge),
+    so the object stands on all of its legs."""
     attribute_radius: float = bounded(0.15, 0.0, 10.0)
     """Metres: samples farther than this from every observed point take default attributes (they
     are deep inside or far outside, never on the surface). A constant, so an object's field does

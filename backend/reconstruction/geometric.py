@@ -12,7 +12,9 @@ For every object at once (all grids packed into one array of sample points):
    rarely see right under its top); samples any depth image passes through wall off real
    insides. Mirror symmetry about the box's vertical mid-planes: when the observed surface
    agrees with its mirror image, hidden samples whose mirror was seen empty are carved too,
-   and observed surface is mirrored into hidden space.
+   and observed surface is mirrored into hidden space. Supports: a part seen ending just above
+   the base reaches down to it (unseen leg tips), and pockets the object closes in on every side,
+   its support closing the bottom, are solid (a box's unseen underside).
 3. **Field.** Near observed points the signed distance is the point-to-plane distance to the
    nearest observed point (sub-voxel accurate); elsewhere it comes from the smoothed occupancy.
    The field is intersected with the box, so bases are flat on the support and nothing pokes
@@ -79,6 +81,35 @@ def _mirror_agreement(occ: np.ndarray, surf: np.ndarray, axis: int) -> float:
     return float((surf & np.flip(occ, axis=axis)).sum() / n)
 
 
+def _reach_down(occ: np.ndarray, hidden: np.ndarray, free: np.ndarray, base: int, reach: int) -> np.ndarray:
+    """Hidden samples that stand an object on its base: in each column whose lowest solid sample
+    lies at most ``reach`` samples above the base layer ``base``, with nothing seen free below
+    it, the samples below it (a leg's unseen tip, a box's unseen bottom edge). Without them an
+    object rests on whichever of its parts happened to be seen down to the floor, and tips."""
+    above = occ[:, :, base:]
+    lowest = np.where(above.any(axis=2), above.argmax(axis=2), -1)
+    free_below = np.cumsum(free[:, :, base:], axis=2)
+    seen_free = np.take_along_axis(free_below, np.maximum(lowest - 1, 0)[:, :, None], axis=2)[:, :, 0]
+    reaches = (lowest > 0) & (lowest <= reach) & (seen_free == 0)
+    k = np.arange(above.shape[2])
+    fill = np.zeros_like(occ)
+    fill[:, :, base:] = reaches[:, :, None] & (k[None, None, :] < lowest[:, :, None])
+    return fill & hidden
+
+
+def _enclosed(occ: np.ndarray, hidden: np.ndarray, free: np.ndarray, base: int) -> np.ndarray:
+    """Hidden pockets the object closes in on every side, with its support closing the bottom: a
+    box's or a bag's unseen underside, which lies nearer the floor around it than its own top and
+    so went to the floor. A pocket any camera saw into (a shelf's compartment) stays open, and so
+    does everything open to the sides (the space under a table)."""
+    closed = occ.copy()
+    closed[:, :, :base] = True  # the support plane under the base
+    labels, _ = ndimage.label(~closed)
+    outside = np.union1d(np.unique(np.concatenate([labels[[0, -1]].ravel(), labels[:, [0, -1]].ravel(),
+                                                   labels[:, :, -1].ravel()])), np.unique(labels[free]))
+    return ~closed & ~np.isin(labels, outside) & hidden
+
+
 def reconstruct_objects(capture: Capture, instances: Instances, config: ReconstructionConfig | None = None,
                         job=None) -> ObjectFields:
     """Voxel fields for every object instance of ``instances`` (background excluded), batched."""
@@ -130,7 +161,6 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     dist_all[rest_idx], nn_all[rest_idx] = tree.query(world[rest_idx], k=1, distance_upper_bound=band, workers=-1)
     found = nn_all < len(instances.points)
     labels = np.append(labels, -1)  # index len(points) = no point within the band
-    solid = not_free & (labels[nn_all] == owner)
 
     # Own observed surface is always solid (thin parts: legs, shelf boards).
     own_pts = [instances.points[inst.point_indices] for inst in objects]
@@ -145,6 +175,7 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
         flat = (idx[:, 0] * g.dims[1] + idx[:, 1]) * g.dims[2] + idx[:, 2]
         surf[offsets[b] + flat] = True
     surf &= in_box
+    solid = not_free & (labels[nn_all] == owner)
     solid |= surf
 
     if job is not None:
@@ -174,6 +205,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
             if _mirror_agreement(occ, sf, axis) >= cfg.symmetry_agreement:
                 occ &= ~(hidden & np.flip(fr, axis=axis))
                 occ |= hidden & np.flip(sf, axis=axis) & box
+        occ |= _reach_down(occ & box, hidden, fr, cfg.padding_voxels, int(cfg.base_reach / g.voxel))
+        occ |= _enclosed(occ & box, hidden, fr, cfg.padding_voxels)
         solid[s] = occ.reshape(-1)
 
     # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.
