@@ -1,10 +1,12 @@
 """Is an exported scene simulation-ready? Drop it into pybullet and see what moves.
 
-Objects become dynamic convex hulls of their GLB meshes with scene.json's mass, friction and
-restitution; the background a static concave triangle mesh. Gravity −Z, 240 Hz.
+Objects become dynamic convex hulls of their GLB meshes (or compounds of their convex pieces, for
+``convex_decomposition``) with scene.json's mass, friction and restitution; the background a
+static concave triangle mesh. Gravity −Z, 240 Hz.
 """
 
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +39,17 @@ def _welded(path: Path) -> trimesh.Trimesh:
     return welded
 
 
+def _compound(client: int, pieces: list[np.ndarray]) -> int:
+    """One collision shape of several convex pieces (pybullet takes compound meshes only as files)."""
+    with tempfile.TemporaryDirectory(prefix="fire3d-pieces-") as tmp:
+        files = []
+        for k, vertices in enumerate(pieces):
+            files.append(os.path.join(tmp, f"{k}.obj"))
+            trimesh.convex.convex_hull(vertices).export(files[-1])
+        return pybullet.createCollisionShapeArray([pybullet.GEOM_MESH] * len(files), fileNames=files,
+                                                  meshScales=[[1.0, 1.0, 1.0]] * len(files), physicsClientId=client)
+
+
 def _quaternion_matrix(quaternion_xyzw) -> np.ndarray:
     return np.asarray(pybullet.getMatrixFromQuaternion(quaternion_xyzw)).reshape(3, 3)
 
@@ -57,8 +70,12 @@ def simulate_scene(scene_dir: str | os.PathLike, seconds: float = 2.0) -> dict[s
             if entry.physics.dynamic:
                 # the body's frame sits at the centre of mass, so pybullet's inertia is the mesh's
                 com = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
-                shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
-                                                      physicsClientId=client)
+                if entry.physics.collision_parts:  # convex pieces, as scene.json asks
+                    shape = _compound(client, [_welded(scene_dir / part).vertices - com
+                                               for part in entry.physics.collision_parts])
+                else:
+                    shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=(mesh.vertices - com).tolist(),
+                                                          physicsClientId=client)
                 position = transform_points(entry.pose, com[None])[0]
                 mass = entry.physics.mass_kg
             else:

@@ -39,6 +39,12 @@ class PhysicsConfig:
     """Coulomb friction coefficient (wood or fabric on wood)."""
     restitution: float = bounded(0.1, 0.0, 1.0)
     """Bounciness; furniture barely bounces."""
+    decompose_overlapping: bool = True
+    """A concave object whose convex hull would reach into a neighbour (a desk with a chair tucked
+    under it, a shelf holding items) collides through convex pieces (V-HACD) instead of its hull,
+    which a solver would push the neighbour out of at the first frame."""
+    decomposition_resolution: int = bounded(50000, 10000, 2000000)
+    """Voxels V-HACD decomposes each such object in; more is finer and slower (about 1 s each at 50000)."""
 
     def density_for(self, box_volume_m3: float) -> float:
         if box_volume_m3 < self.small_max_m3:

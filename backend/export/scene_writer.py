@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import Fire3DError
+from backend.export.collision import convex_pieces, overlapping_concave
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
@@ -62,6 +63,13 @@ def _stage_timings(timings: dict[str, float], export_s: float) -> dict[str, floa
     return out
 
 
+def _collision_mesh(name: str, piece) -> TexturedMesh:
+    """A convex collision piece as a GLB mesh: untextured (grey), never rendered."""
+    grey = np.full((4, 4, 3), 128, np.uint8)
+    return TexturedMesh(name, np.asarray(piece.vertices, np.float32), np.asarray(piece.faces),
+                        np.zeros((len(piece.vertices), 2), np.float32), grey, grey)
+
+
 def _display_name(asset: ObjectAsset) -> str:
     if asset.name:
         return asset.name
@@ -101,6 +109,15 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+    pieces = {}
+    if physics.decompose_overlapping:
+        by_id = {a.id: a for a in assets}
+        concave = overlapping_concave(assets, offsets)
+        if concave and job is not None:
+            job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
+        decomposed = convex_pieces([(by_id[i].vertices, by_id[i].faces) for i in concave],
+                                   physics.decomposition_resolution, job)
+        pieces = dict(zip(concave, decomposed, strict=True))
 
     folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
@@ -120,6 +137,12 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(asset.vertices, asset.faces, asset.obb.extents, physics))
+        if asset.id in pieces:
+            body.collision, body.collision_parts = "convex_decomposition", []
+            for k, piece in enumerate(pieces[asset.id]):
+                part_path = f"objects/{asset.id}_collision_{k:02d}.glb"
+                write_mesh_glb(folder / part_path, _collision_mesh(f"{name}_collision_{k:02d}", piece), pngs=pngs)
+                body.collision_parts.append(part_path)
         entry = SceneObject(id=asset.id, kind=asset.kind, name=name, mesh=mesh_path, pose=pose,
                             obb=OBB(asset.obb.center + offset, asset.obb.rotation, asset.obb.extents),
                             confidence=float(asset.confidence), physics=body, settle_offset_m=offset,

@@ -176,6 +176,27 @@ def make_exported_scene(out: Path, n_objects: int, texture: int) -> int:
     return 0
 
 
+def make_tucked_scene(out: Path, hulls_only: bool) -> None:
+    """A desk (a top on two side panels) with a stool pushed under it, written by the real exporter;
+    ``hulls_only`` turns off the convex pieces that keep the desk's hull out of the stool's space."""
+    from backend.export.config import PhysicsConfig
+    from backend.export.plain_asset import asset_from_mesh
+    from backend.export.scene_writer import write_scene
+
+    def standing(extents, x=0.0, z=0.0):
+        return trimesh.creation.box(extents=extents).apply_translation([x, 0.0, z + extents[2] / 2])
+
+    floor = standing([6.0, 6.0, 0.1])
+    desk = trimesh.boolean.union([standing([1.2, 0.6, 0.04], z=0.71), standing([0.04, 0.6, 0.72], x=-0.58),
+                                  standing([0.04, 0.6, 0.72], x=0.58)], engine="manifold")
+    stool = standing([0.35, 0.35, 0.45])
+    assets = [asset_from_mesh(floor, _yaw_pose(0, 0, -0.1, 0), "background", kind="background", texture_size=32),
+              asset_from_mesh(desk, _yaw_pose(0, 0, 0, 0.3), "obj_000", texture_size=32),
+              asset_from_mesh(stool, _yaw_pose(0.05, 0.02, 0, 0.5), "obj_001", texture_size=32)]
+    write_scene(assets, out, engine="geometric", capture_info={"path": "/captures/tucked", "frames": 1}, timings={},
+                physics=PhysicsConfig(decompose_overlapping=not hulls_only), scene_glb=False)
+
+
 def world_vertices(scene_dir: Path, out: Path) -> None:
     scene = json.loads((scene_dir / "scene.json").read_text())
     arrays = {}
@@ -199,6 +220,9 @@ def main() -> int:
     p.add_argument("out", type=Path)
     p.add_argument("--objects", type=int, default=6)
     p.add_argument("--texture", type=int, default=64)
+    p = sub.add_parser("make-tucked-scene")
+    p.add_argument("out", type=Path)
+    p.add_argument("--hulls-only", action="store_true")
     p = sub.add_parser("world-vertices")
     p.add_argument("scene", type=Path)
     p.add_argument("out", type=Path)
@@ -207,6 +231,8 @@ def main() -> int:
         make_scene(args.out, args.objects, args.texture, args.detailed)
     elif args.command == "make-exported-scene":
         return make_exported_scene(args.out, args.objects, args.texture)
+    elif args.command == "make-tucked-scene":
+        make_tucked_scene(args.out, args.hulls_only)
     else:
         world_vertices(args.scene, args.out)
     return 0

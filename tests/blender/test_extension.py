@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import ALIAS, misbehaving_backend, reference_world_vertices
+from conftest import ALIAS, misbehaving_backend, reference_world_vertices, run_backend_helper
 
 bpy = pytest.importorskip("bpy")
 
@@ -172,6 +172,23 @@ def test_imported_scene_rests_under_simulation(extension, bpy_scene, request, sc
     assert (cache.frame_start, cache.frame_end) == cache_range and bpy_scene.frame_current == frame
     lowest = np.array([world_vertices(o)[:, 2].min() for o in objects])
     assert lowest.min() > floor_top - 0.01
+
+
+@pytest.mark.parametrize("hulls_only", [False, True])
+def test_a_stool_tucked_under_a_desk_stays_put_through_the_desks_convex_pieces(extension, bpy_scene, tmp_path,
+                                                                                hulls_only):
+    folder = tmp_path / "tucked"
+    result = run_backend_helper("make-tucked-scene", str(folder), *(["--hulls-only"] if hulls_only else []))
+    assert result.returncode == 0, result.stderr
+    desk = next(e for e in json.loads((folder / "scene.json").read_text())["objects"] if e["id"] == "obj_000")
+    assert desk["physics"]["collision"] == ("convex_hull" if hulls_only else "convex_decomposition")
+    bpy.ops.fire3d.import_scene(directory=str(folder))
+    objects = [o for o in imported_collections(bpy_scene)[0].all_objects if o.get("fire3d_kind") == "object"]
+    moved = extension.fire3d_blender.physics.rest_check(bpy_scene, objects, frames=60)
+    if hulls_only:  # the desk's hull fills the stool's space: the solver throws them apart
+        assert max(moved.values()) > 0.05, moved
+    else:
+        assert max(moved.values()) < 0.02, moved
 
 
 # --- live jobs: the modal operator's timer calls SceneJob.step; background mode blocks on it ---

@@ -1,0 +1,105 @@
+"""Convex pieces for concave objects whose hull would reach into a neighbour (backend.export.collision)."""
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from backend.export.collision import convex_pieces, overlapping_concave
+from backend.export.plain_asset import asset_from_mesh
+from backend.geometry import transform_points
+from backend.job import Cancelled, CancelToken, Job
+
+
+def standing(extents, x=0.0, z=0.0) -> trimesh.Trimesh:
+    return trimesh.creation.box(extents=extents).apply_translation([x, 0.0, z + extents[2] / 2])
+
+
+def desk() -> trimesh.Trimesh:
+    """A top on two side panels: its convex hull is a solid block, the space under the top is free."""
+    return trimesh.boolean.union([standing([1.2, 0.6, 0.04], z=0.71), standing([0.04, 0.6, 0.72], x=-0.58),
+                                  standing([0.04, 0.6, 0.72], x=0.58)], engine="manifold")
+
+
+def pose(x=0.0, y=0.0, yaw=0.0) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])[:3, :3]
+    T[:3, 3] = [x, y, 0.0]
+    return T
+
+
+def scene(stool_x: float):
+    floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
+    floor.pose[2, 3] = -0.1
+    return [floor, asset_from_mesh(desk(), pose(yaw=0.3), "obj_000"),
+            asset_from_mesh(standing([0.35, 0.35, 0.45]), pose(stool_x, 0.02, 0.5), "obj_001"),
+            asset_from_mesh(standing([0.3, 0.3, 0.3]), pose(2.0, 2.0), "obj_002")]
+
+
+def zero_offsets(assets):
+    return {a.id: np.zeros(3) for a in assets}
+
+
+def test_only_the_desk_whose_hull_holds_the_stool_is_decomposed():
+    tucked = scene(stool_x=0.05)
+    assert overlapping_concave(tucked, zero_offsets(tucked)) == ["obj_000"]  # the stool is its own hull
+    apart = scene(stool_x=1.5)
+    assert overlapping_concave(apart, zero_offsets(apart)) == []  # nothing to fight: every hull stays
+
+
+def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free():
+    assets = scene(stool_x=0.05)
+    desk_asset, stool = assets[1], assets[2]
+    (pieces,) = convex_pieces([(desk_asset.vertices, desk_asset.faces)])
+    assert 2 <= len(pieces) <= 32 and all(p.is_convex and p.is_watertight for p in pieces)
+    # every part of the desk is inside some piece (within V-HACD's voxel size)
+    samples = trimesh.sample.sample_surface(trimesh.Trimesh(desk_asset.vertices, desk_asset.faces), 2000, seed=0)[0]
+    inside = np.max([trimesh.proximity.signed_distance(p, samples) for p in pieces], axis=0)
+    assert inside.min() > -0.02
+    # and no piece reaches more than a voxel or two into the stool under it
+    stool_points = transform_points(np.linalg.inv(desk_asset.pose),
+                                    transform_points(stool.pose, trimesh.sample.volume_mesh(
+                                        trimesh.Trimesh(stool.vertices, stool.faces), 3000)))
+    depth = np.max([trimesh.proximity.signed_distance(p, stool_points) for p in pieces], axis=0)
+    assert depth.max() < 0.03
+
+
+def decomposing_processes() -> list[int]:
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if b"backend.export.collision" in cmdline.read_bytes():
+                found.append(int(cmdline.parent.name))
+        except OSError:  # ended while we looked
+            pass
+    return found
+
+
+def test_a_cancelled_decomposition_stops_and_leaves_no_child_process():
+    assets = scene(stool_x=0.05)
+    token = CancelToken()
+    threading.Timer(0.5, token.cancel).start()
+    with pytest.raises(Cancelled):
+        convex_pieces([(assets[1].vertices, assets[1].faces)] * 4, resolution=400000, job=Job(token=token))
+    assert decomposing_processes() == []
+
+
+@pytest.mark.parametrize("decompose", [True, False])
+def test_an_exported_desk_over_a_stool_stays_put_only_with_its_pieces(tmp_path, decompose):
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.config import PhysicsConfig
+    from backend.export.scene_writer import read_scene, write_scene
+
+    written = write_scene(scene(stool_x=0.05), tmp_path / "scene", engine="geometric",
+                          capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False,
+                          physics=PhysicsConfig(decompose_overlapping=decompose))
+    collision = {e.id: e.physics.collision for e in read_scene(written).objects}
+    assert collision == {"background": "mesh", "obj_000": "convex_decomposition" if decompose else "convex_hull",
+                         "obj_001": "convex_hull", "obj_002": "convex_hull"}
+    moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
+    if decompose:
+        assert max(moved.values()) < 0.02, moved
+    else:  # the desk's hull fills the stool's space: the solver throws them apart
+        assert max(moved.values()) > 0.05, moved
