@@ -36,7 +36,9 @@ set(FIRE3D_SOURCES
   src/bindings.cpp
   src/meshing/surface_nets_cpu.cpp
   src/meshing/decimate_cpu.cpp
-  src/baking/bake_cpu.cpp)
+  src/baking/bake_cpu.cpp
+  src/carving/nearest_cpu.cpp
+  src/carving/visibility_cpu.cpp)
 # Plane-sweep stereo (RGB-only captures): CPU only; the GPU path is torch (backend.capture.rgb.stereo).
 list(APPEND FIRE3D_SOURCES src/stereo/plane_sweep_cpu.cpp)
 if(FIRE3D_WITH_CUDA)

@@ -449,3 +449,49 @@ def test_thread_count_does_not_change_results():
     finally:
         fn.set_num_threads(before)
     assert results[0] == results[1]
+
+
+# ---- carving: nearest points --------------------------------------------------------------------
+
+def test_nearest_points_equal_scipy_ckdtree():
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(5)
+    # A clustered cloud (surfaces of a few boxes) and grid samples in and around it, as carving queries them.
+    points = np.concatenate([rng.uniform(lo, np.add(lo, size), (4000, 3))
+                             for lo, size in [((0, 0, 0), (1, 0.02, 1)), ((0.2, 0.3, 0), (0.5, 0.5, 0.01)),
+                                              ((-0.5, -0.5, 0.3), (0.05, 1.5, 0.05))]])
+    axes = [np.linspace(-0.8, 1.2, 37, dtype=np.float32)] * 3
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    queries = np.concatenate([grid, rng.uniform(-3, 3, (2000, 3)).astype(np.float32)])
+    tree = cKDTree(points)
+    for bound in (np.inf, 0.15, 0.01):
+        want_d, want_i = tree.query(queries, k=1, distance_upper_bound=bound)
+        got_d, got_i = fn.nearest_points(points, queries, bound)
+        np.testing.assert_array_equal(got_d, want_d)
+        np.testing.assert_array_equal(got_i, want_i)
+    assert np.isinf(got_d).any() and np.isfinite(got_d).any()
+
+
+def test_nearest_points_ties_go_to_the_lowest_index_in_any_order_and_thread_count():
+    rng = np.random.default_rng(6)
+    base = rng.uniform(0, 1, (500, 3))
+    points = np.concatenate([base, base, base[:100]])  # every point three or two times over
+    queries = rng.uniform(-0.2, 1.2, (5000, 3)).astype(np.float32)
+    order = rng.permutation(len(queries))
+    before = fn.get_num_threads()
+    try:
+        results = []
+        for threads in (1, 2):
+            fn.set_num_threads(threads)
+            d, i = fn.nearest_points(points, queries)
+            d_perm, i_perm = fn.nearest_points(points, queries[order])
+            np.testing.assert_array_equal(d_perm, d[order])
+            np.testing.assert_array_equal(i_perm, i[order])
+            results.append((d, i))
+    finally:
+        fn.set_num_threads(before)
+    assert np.all(results[0][1] < 500)
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+    empty_d, empty_i = fn.nearest_points(np.zeros((0, 3)), queries[:3])
+    assert np.all(np.isinf(empty_d)) and np.all(empty_i == 0)

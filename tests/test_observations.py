@@ -108,6 +108,30 @@ def test_visibility_of_points_around_a_wall():
     np.testing.assert_array_equal(counts.observed, [2, 2, 2, 0, 0, 1])
 
 
+def test_native_visibility_counts_equal_the_per_frame_classes(room):
+    """float32 points are counted in the native module: the same classes as the NumPy per-frame test."""
+    capture, _ = room
+    rng = np.random.default_rng(1)
+    # The whole room and beyond it (behind cameras, outside images), and points on observed surfaces
+    # where the margin decides between classes.
+    points = [rng.uniform([-3.0, -3.5, -0.5], [3.0, 3.5, 3.0], (30_000, 3))]
+    for frame in capture.frames[:3]:
+        surface, _, _ = backproject(frame, stride=4)
+        points.append(surface + rng.normal(0.0, 0.02, surface.shape))
+    points = np.concatenate(points).astype(np.float32)
+    for margin, frames in [(DepthMargin(), None), (DepthMargin(base=0.01, per_m=0.003, per_m2=0.004), [0, 2, 5])]:
+        counts = count_visibility(capture, points, margin, frames=frames)
+        want = np.zeros((3, len(points)), np.int32)
+        for i in range(len(capture.frames)) if frames is None else frames:
+            code = classify_visibility(capture.frames[i], points, margin)
+            for k, cls in enumerate((Visibility.FREE, Visibility.SURFACE, Visibility.OCCLUDED)):
+                want[k] += code == cls
+        assert want[1].sum() > 1000  # the surface points exercise the margin
+        np.testing.assert_array_equal(counts.free, want[0])
+        np.testing.assert_array_equal(counts.surface, want[1])
+        np.testing.assert_array_equal(counts.occluded, want[2])
+
+
 def test_visibility_counts_carve_the_room(room):
     capture, scene = room
     rng = np.random.default_rng(0)

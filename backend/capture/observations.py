@@ -378,11 +378,14 @@ def count_visibility(
     """Classify ``points`` (M, 3) in every frame (or ``frames``) and count the classes.
 
     This is visibility carving's evidence: a voxel with ``free > 0`` was seen through.
-    Pass float32 points for speed; memory is a few arrays of M per frame.
+    Pass float32 points for speed: they are counted in the native module (the same float32
+    arithmetic as :func:`classify_visibility`, identical counts); float64 points in NumPy.
     """
-    xyz = _planar(points)
     margin = margin or DepthMargin()
     indices = range(len(capture.frames)) if frames is None else frames
+    if np.asarray(points).dtype == np.float32:
+        return _count_visibility_native(capture, points, margin, indices)
+    xyz = _planar(points)
     counts = np.zeros((4, len(xyz[0])), np.int32)
     for i in indices:
         code = _classify_planar(capture.frames[i], xyz, margin)
@@ -390,6 +393,21 @@ def count_visibility(
         counts[1] += code == Visibility.SURFACE
         counts[2] += code == Visibility.OCCLUDED
     free, surface, occluded = counts[0], counts[1], counts[2]
+    return VisibilityCounts(free, surface, occluded)
+
+
+def _count_visibility_native(capture: Capture, points: np.ndarray, margin: DepthMargin, indices) -> VisibilityCounts:
+    """:func:`count_visibility` of float32 points in the native module: the same float32 arithmetic
+    (identical counts), one pass over the points with every frame, on all cores."""
+    import fire3d_native
+
+    frames = [capture.frames[i] for i in indices]
+    for frame in frames:
+        _require_posed_depth(frame)
+    projections = [(f.K @ np.linalg.inv(f.T_world_cam)[:3]).astype(np.float32) for f in frames]
+    depths = [np.asarray(f.depth, dtype=np.float32) for f in frames]
+    free, surface, occluded = fire3d_native.count_visibility(points, depths, projections, margin.base, margin.per_m,
+                                                             margin.per_m2)
     return VisibilityCounts(free, surface, occluded)
 
 

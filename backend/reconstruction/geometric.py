@@ -24,9 +24,9 @@ The background is the room's closed shell (see :mod:`backend.reconstruction.room
 
 from dataclasses import dataclass
 
+import fire3d_native
 import numpy as np
 from scipy import ndimage
-from scipy.spatial import cKDTree
 
 from backend.capture.observations import DepthMargin, count_visibility
 from backend.capture.types import Capture
@@ -118,16 +118,14 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     labels = np.full(len(instances.points), -1, np.int64)  # -1 = background / unlabelled
     for b, inst in enumerate(objects):
         labels[inst.point_indices] = b
-    # Samples still solid after carving need their nearest point however far (deep insides);
-    # the rest only near the surface, for the field and colours: a bounded query is far cheaper.
-    tree = cKDTree(instances.points)
-    band = cfg.attribute_radius
-    dist_all = np.full(total, np.inf)
-    nn_all = np.full(total, len(instances.points), np.int64)
-    solid_idx = np.flatnonzero(not_free)
-    dist_all[solid_idx], nn_all[solid_idx] = tree.query(world[solid_idx], k=1, workers=-1)
-    rest_idx = np.flatnonzero(~not_free)
-    dist_all[rest_idx], nn_all[rest_idx] = tree.query(world[rest_idx], k=1, distance_upper_bound=band, workers=-1)
+    # Samples still solid after carving keep their nearest point however far (deep insides); the
+    # rest only within the attribute radius, for the field and colours (a constant, so an object's
+    # field does not depend on its batch). One native exact query of every sample (cKDTree's
+    # distances, ties to the lowest index), warm-started from the previous grid sample's answer.
+    dist_all, nn_all = fire3d_native.nearest_points(instances.points, world)
+    beyond_band = ~not_free & ~(dist_all < cfg.attribute_radius)
+    dist_all[beyond_band] = np.inf
+    nn_all[beyond_band] = len(instances.points)
     found = nn_all < len(instances.points)
     labels = np.append(labels, -1)  # index len(points) = no point within the band
     solid = not_free & (labels[nn_all] == owner)

@@ -12,6 +12,8 @@
 #include <vector>
 
 #include "baking/bake.h"
+#include "carving/nearest.h"
+#include "carving/visibility.h"
 #include "meshing/decimate.h"
 #include "meshing/surface_nets.h"
 #include "stereo/plane_sweep.h"
@@ -169,6 +171,45 @@ std::tuple<Out<float>, Out<int32_t>, Out<int64_t>, Out<int64_t>> decimate(
             to_numpy(std::move(r.vertex_offsets), {(size_t)B + 1}), to_numpy(std::move(r.face_offsets), {(size_t)B + 1})};
 }
 
+// ---- carving: visibility counts (CPU only) --------------------------------------------------------
+
+std::tuple<Out<int32_t>, Out<int32_t>, Out<int32_t>> count_visibility(In<float> points, In<float> depth, In<int64_t> depth_offsets,
+                                                                       In<int32_t> sizes, In<float> projection, float base,
+                                                                       float per_m, float per_m2) {
+    if (points.ndim() != 2 || points.shape(1) != 3) throw std::invalid_argument("count_visibility: points must be (M, 3)");
+    const int64_t N = (int64_t)sizes.size() / 2;
+    if ((int64_t)sizes.size() != 2 * N || (int64_t)projection.size() != 12 * N)
+        throw std::invalid_argument("count_visibility: sizes must be (N, 2) and projection (N, 3, 4)");
+    check_offsets(depth_offsets, N, (int64_t)depth.size(), "count_visibility: depth_offsets");
+    for (int64_t f = 0; f < N; ++f)
+        if ((int64_t)sizes.data()[2 * f] * sizes.data()[2 * f + 1] != depth_offsets.data()[f + 1] - depth_offsets.data()[f])
+            throw std::invalid_argument("count_visibility: frame " + std::to_string(f) + " has a size that does not match its depth image");
+    const int64_t M = (int64_t)points.shape(0);
+    std::vector<int32_t> free(M), surface(M), occluded(M);
+    carving::DepthFrames frames{depth.data(), depth_offsets.data(), sizes.data(), projection.data(), N};
+    {
+        nb::gil_scoped_release release;
+        carving::count_visibility_cpu(points.data(), M, frames, carving::Margin{base, per_m, per_m2}, free.data(), surface.data(),
+                                      occluded.data());
+    }
+    return {to_numpy(std::move(free), {(size_t)M}), to_numpy(std::move(surface), {(size_t)M}),
+            to_numpy(std::move(occluded), {(size_t)M})};
+}
+
+std::tuple<Out<double>, Out<int64_t>> nearest(In<double> points, In<float> queries, double max_distance) {
+    if (points.ndim() != 2 || points.shape(1) != 3 || queries.ndim() != 2 || queries.shape(1) != 3)
+        throw std::invalid_argument("nearest: points and queries must be (N, 3) and (M, 3)");
+    if (!(max_distance >= 0.0)) throw std::invalid_argument("nearest: max_distance must be non-negative");
+    const int64_t N = (int64_t)points.shape(0), M = (int64_t)queries.shape(0);
+    std::vector<double> distance(M);
+    std::vector<int64_t> index(M);
+    {
+        nb::gil_scoped_release release;
+        carving::nearest_cpu(points.data(), N, queries.data(), M, max_distance, distance.data(), index.data());
+    }
+    return {to_numpy(std::move(distance), {(size_t)M}), to_numpy(std::move(index), {(size_t)M})};
+}
+
 // ---- stereo: plane-sweep matching cost -------------------------------------------------------------
 
 Out<float> plane_sweep(In<float> reference, In<float> sources, In<double> homographies, int window, int keep) {
@@ -223,6 +264,9 @@ NB_MODULE(_core, mod) {
             nb::arg("progress").none());
     mod.def("decimate", &decimate, nb::arg("vertices"), nb::arg("faces"), nb::arg("vertex_offsets"), nb::arg("face_offsets"),
             nb::arg("max_faces"), nb::arg("min_normal_cos"), nb::arg("progress").none());
+    mod.def("count_visibility", &count_visibility, nb::arg("points"), nb::arg("depth"), nb::arg("depth_offsets"),
+            nb::arg("sizes"), nb::arg("projection"), nb::arg("base"), nb::arg("per_m"), nb::arg("per_m2"));
+    mod.def("nearest", &nearest, nb::arg("points"), nb::arg("queries"), nb::arg("max_distance"));
     mod.def("plane_sweep", &plane_sweep, nb::arg("reference"), nb::arg("sources"), nb::arg("homographies"),
             nb::arg("window"), nb::arg("keep"));
 }

@@ -1,4 +1,5 @@
-"""FIRE3D native kernels: batched manifold surface nets, quadric decimation and texture baking.
+"""FIRE3D native kernels: batched manifold surface nets, quadric decimation, texture baking,
+visibility counting and nearest points for carving.
 
 C++17 + OpenMP always; CUDA kernels when the module was built with them (``FIRE3D_CUDA=ON`` or
 ``AUTO`` at build time) and a GPU is present. Both paths share their per-element code and give
@@ -26,11 +27,13 @@ __all__ = [
     "Texture",
     "bake_textures",
     "built_with_cuda",
+    "count_visibility",
     "cuda_available",
     "decimate",
     "get_num_threads",
     "mesh_sdf",
     "mesh_sparse_sdf",
+    "nearest_points",
     "plane_sweep_cost",
     "resolve_device",
     "set_num_threads",
@@ -311,6 +314,47 @@ def decimate(
     vertices, faces_out, v_off, f_off = _core.decimate(v_all, f_all, vertex_offsets, face_offsets, budgets,
                                                        float(min_normal_cos), progress)
     return [Mesh(v, f) for v, f in zip(_split(vertices, v_off), _split(faces_out, f_off))]
+
+
+# ---- carving ---------------------------------------------------------------------------------------
+
+
+def count_visibility(points: np.ndarray, depths: Sequence[np.ndarray], projections: Sequence[np.ndarray],
+                     base: float, per_m: float = 0.0, per_m2: float = 0.0
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How many depth frames saw each point as free space, surface and occluded (CPU, all cores).
+
+    ``points`` (M, 3) world coordinates; per frame a depth image (H, W) in metres (0 = invalid) and
+    a 3×4 projection ``K · T_cam_world[:3]``. A point in front of a camera whose nearest pixel has a
+    valid depth ``o`` is free when its own depth ``d`` is less than ``o − tol``, occluded when more
+    than ``o + tol``, surface otherwise, with ``tol = base + per_m·o + per_m2·o²``. All maths in
+    float32, in the order of ``backend.capture.observations``' NumPy version (identical counts).
+    Returns three (M,) int32 arrays: free, surface, occluded. Releases the GIL.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+    depths = [np.asarray(d, np.float32) for d in depths]
+    if len(depths) != len(projections):
+        raise ValueError("count_visibility: one projection per depth image")
+    sizes = np.array([d.shape for d in depths], np.int32).reshape(-1, 2)
+    offsets = np.concatenate([[0], np.cumsum([d.size for d in depths])]).astype(np.int64)
+    packed = np.concatenate([d.ravel() for d in depths]) if depths else np.zeros(0, np.float32)
+    P = np.ascontiguousarray(np.asarray(projections, np.float32).reshape(-1, 3, 4))
+    return _core.count_visibility(points, packed, offsets, sizes, P, float(base), float(per_m), float(per_m2))
+
+
+def nearest_points(points: np.ndarray, queries: np.ndarray, max_distance: float = np.inf
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest of ``points`` (N, 3) to each of ``queries`` (M, 3), exactly (a k-d tree, all cores).
+
+    Returns (distance (M,) float64, index (M,) int64), like SciPy's ``cKDTree.query(k=1)``: the same
+    distances (float64 arithmetic in its order, queries read as float32), ties to the lowest index;
+    with a finite ``max_distance`` only points closer than it count and a query with none gets
+    distance inf and index N. Neighbouring queries (grid samples in order) run fastest: each
+    starts from the previous answer. Releases the GIL.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    queries = np.ascontiguousarray(queries, dtype=np.float32).reshape(-1, 3)
+    return _core.nearest(points, queries, float(max_distance))
 
 
 # ---- stereo ----------------------------------------------------------------------------------------
