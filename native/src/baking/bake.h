@@ -169,8 +169,10 @@ F3D_HD void bk_shade_frame(const FrameView& f, int fi, const BakeParams& prm, co
     if (!(z > 1e-4f)) return;
     // Facing test first: it needs no image access and rejects the far side of the object.
     float vx = cam[16] - p[0], vy = cam[17] - p[1], vz = cam[18] - p[2];
+    float facing = n[0] * vx + n[1] * vy + n[2] * vz;
+    if (!(facing > 0.0f) && prm.min_cos >= 0.0f) return;  // back-facing: rejected below anyway, without the sqrt
     float vlen = sqrtf(vx * vx + vy * vy + vz * vz);
-    float cosv = (n[0] * vx + n[1] * vy + n[2] * vz) / vlen;
+    float cosv = facing / vlen;
     if (!(cosv > prm.min_cos)) return;
     float u = cam[12] * x / z + cam[14];
     float v = cam[13] * y / z + cam[15];

@@ -185,6 +185,29 @@ std::vector<int64_t> dilation_frontier(const uint8_t* filled, int T) {
     return out;
 }
 
+// Whether every point of the world box [lo, hi] is behind frame fi's camera or projects outside its
+// image (bk_shade_frame rejects them all), judged from the box corners with a pixel of slack
+// (projection keeps a convex set in front of the camera convex).
+bool tile_outside_view(const FrameView& view, int fi, const float lo[3], const float hi[3]) {
+    const float* cam = view.cameras + (int64_t)fi * kCameraFloats;
+    double zmin = INFINITY, zmax = -INFINITY, umin = INFINITY, umax = -INFINITY, vmin = INFINITY, vmax = -INFINITY;
+    for (int corner = 0; corner < 8; ++corner) {
+        const double p[3] = {(corner & 1) ? hi[0] : lo[0], (corner & 2) ? hi[1] : lo[1], (corner & 4) ? hi[2] : lo[2]};
+        double q[3];
+        for (int r = 0; r < 3; ++r) q[r] = cam[4 * r] * p[0] + cam[4 * r + 1] * p[1] + cam[4 * r + 2] * p[2] + cam[4 * r + 3];
+        zmin = std::min(zmin, q[2]);
+        zmax = std::max(zmax, q[2]);
+        const double u = cam[12] * q[0] / q[2] + cam[14], v = cam[13] * q[1] / q[2] + cam[15];
+        umin = std::min(umin, u);
+        umax = std::max(umax, u);
+        vmin = std::min(vmin, v);
+        vmax = std::max(vmax, v);
+    }
+    if (zmax < 0.0) return true;   // wholly behind the camera (z <= 1e-4 is rejected)
+    if (zmin < 1e-3) return false;  // straddles the camera plane: no pixel bound from the corners
+    return umax < -1.5 || umin > view.width + 0.5 || vmax < -1.5 || vmin > view.height + 0.5;
+}
+
 inline void atomic_min(int32_t* addr, int32_t value) {
     int32_t cur = __atomic_load_n(addr, __ATOMIC_RELAXED);
     while (value < cur && !__atomic_compare_exchange_n(addr, &cur, value, true, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
@@ -253,8 +276,17 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
             acc[c][0] = acc[c][1] = acc[c][2] = 0.0f;
             wsum[c] = 0.0f;
         }
-        for (int fi = 0; fi < n_frames; ++fi)
+        if (n_covered == 0) continue;
+        float lo[3] = {p[0][0], p[0][1], p[0][2]}, hi[3] = {lo[0], lo[1], lo[2]};
+        for (int c = 1; c < n_covered; ++c)
+            for (int a = 0; a < 3; ++a) {
+                lo[a] = std::min(lo[a], p[c][a]);
+                hi[a] = std::max(hi[a], p[c][a]);
+            }
+        for (int fi = 0; fi < n_frames; ++fi) {
+            if (tile_outside_view(view, frame_ids[fi], lo, hi)) continue;  // no texel of the tile can land in it
             for (int c = 0; c < n_covered; ++c) bk_shade_frame(view, frame_ids[fi], prm, p[c], n[c], acc[c], &wsum[c]);
+        }
         for (int c = 0; c < n_covered; ++c) {
             const int64_t t = covered[c];
             float rgb[3];
