@@ -132,6 +132,27 @@ def test_native_visibility_counts_equal_the_per_frame_classes(room):
         np.testing.assert_array_equal(counts.occluded, want[2])
 
 
+def test_native_visibility_counts_only_frames_the_normals_face(room):
+    capture, _ = room
+    rng = np.random.default_rng(2)
+    frame = capture.frames[1]
+    surface, _, _ = backproject(frame, stride=3)
+    points = (surface + rng.normal(0.0, 0.01, surface.shape)).astype(np.float32)
+    normals = rng.normal(size=points.shape).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    margin = DepthMargin(base=0.02, per_m=0.01, per_m2=0.0)
+    counts = count_visibility(capture, points, margin, normals=normals, min_facing_cos=0.2)
+    want = np.zeros(len(points), np.int32)
+    for f in capture.frames:
+        to_camera = f.T_world_cam[:3, 3] - points
+        cos = np.einsum("ij,ij->i", to_camera, normals) / np.maximum(np.linalg.norm(to_camera, axis=1), 1e-9)
+        want += (cos > 0.2) & (classify_visibility(f, points, margin) == Visibility.SURFACE)
+    assert 0 < want.sum() < counts.surface.size * len(capture.frames)
+    np.testing.assert_array_equal(counts.surface, want)
+    with pytest.raises(ValueError, match="float32"):
+        count_visibility(capture, points.astype(np.float64), margin, normals=normals)
+
+
 def test_visibility_counts_carve_the_room(room):
     capture, scene = room
     rng = np.random.default_rng(0)

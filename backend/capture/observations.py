@@ -374,17 +374,25 @@ def count_visibility(
     points: np.ndarray,
     margin: DepthMargin | None = None,
     frames: list[int] | None = None,
+    *,
+    normals: np.ndarray | None = None,
+    min_facing_cos: float = 0.0,
 ) -> VisibilityCounts:
     """Classify ``points`` (M, 3) in every frame (or ``frames``) and count the classes.
 
     This is visibility carving's evidence: a voxel with ``free > 0`` was seen through.
     Pass float32 points for speed: they are counted in the native module (the same float32
     arithmetic as :func:`classify_visibility`, identical counts); float64 points in NumPy.
+    With ``normals`` (M, 3; float32 points only), a frame counts for a point only where the point
+    faces its camera: the cosine between the normal and the direction to the camera centre is
+    above ``min_facing_cos``.
     """
     margin = margin or DepthMargin()
     indices = range(len(capture.frames)) if frames is None else frames
+    if normals is not None and np.asarray(points).dtype != np.float32:
+        raise ValueError("count_visibility: normals need float32 points")
     if np.asarray(points).dtype == np.float32:
-        return _count_visibility_native(capture, points, margin, indices)
+        return _count_visibility_native(capture, points, margin, indices, normals, min_facing_cos)
     xyz = _planar(points)
     counts = np.zeros((4, len(xyz[0])), np.int32)
     for i in indices:
@@ -396,7 +404,8 @@ def count_visibility(
     return VisibilityCounts(free, surface, occluded)
 
 
-def _count_visibility_native(capture: Capture, points: np.ndarray, margin: DepthMargin, indices) -> VisibilityCounts:
+def _count_visibility_native(capture: Capture, points: np.ndarray, margin: DepthMargin, indices,
+                             normals: np.ndarray | None = None, min_facing_cos: float = 0.0) -> VisibilityCounts:
     """:func:`count_visibility` of float32 points in the native module: the same float32 arithmetic
     (identical counts), one pass over the points with every frame, on all cores."""
     import fire3d_native
@@ -406,8 +415,10 @@ def _count_visibility_native(capture: Capture, points: np.ndarray, margin: Depth
         _require_posed_depth(frame)
     projections = [(f.K @ np.linalg.inv(f.T_world_cam)[:3]).astype(np.float32) for f in frames]
     depths = [np.asarray(f.depth, dtype=np.float32) for f in frames]
-    free, surface, occluded = fire3d_native.count_visibility(points, depths, projections, margin.base, margin.per_m,
-                                                             margin.per_m2)
+    free, surface, occluded = fire3d_native.count_visibility(
+        points, depths, projections, margin.base, margin.per_m, margin.per_m2, normals=normals,
+        camera_centres=np.array([f.T_world_cam[:3, 3] for f in frames], np.float64).reshape(-1, 3),
+        min_facing_cos=min_facing_cos)
     return VisibilityCounts(free, surface, occluded)
 
 

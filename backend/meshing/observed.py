@@ -9,7 +9,7 @@ artists and robots can tell measured surface from invented surface.
 
 import numpy as np
 
-from backend.capture.observations import DepthMargin, Visibility, classify_visibility
+from backend.capture.observations import DepthMargin, count_visibility
 from backend.capture.types import Capture
 from backend.meshing.config import MeshingConfig
 
@@ -31,12 +31,8 @@ def observed_vertices(capture: Capture, vertices: list[np.ndarray], normals: lis
     world = np.concatenate([v @ T[:3, :3].T + T[:3, 3] for v, T in zip(vertices, poses)]).astype(np.float32)
     world_n = np.concatenate([n @ T[:3, :3].T for n, T in zip(normals, poses)]).astype(np.float32)
     margin = DepthMargin(base=cfg.depth_tolerance, per_m=cfg.depth_tolerance_rel, per_m2=0.0)
-    seen = np.zeros(len(world), bool)
-    for frame in capture.frames:
-        to_camera = frame.T_world_cam[:3, 3] - world
-        cos = np.einsum("ij,ij->i", to_camera, world_n) / np.maximum(np.linalg.norm(to_camera, axis=1), 1e-9)
-        facing = cos > FACING_COS_MIN
-        seen |= facing & (classify_visibility(frame, world, margin) == Visibility.SURFACE)
+    # One native pass over every vertex and frame: seen where some frame it faces has it on its surface.
+    seen = count_visibility(capture, world, margin, normals=world_n, min_facing_cos=FACING_COS_MIN).surface > 0
     splits = np.cumsum([len(v) for v in vertices])[:-1]
     return [s.astype(np.float32) for s in np.split(seen, splits)]
 

@@ -2,10 +2,12 @@
 // this module takes packed arrays already validated and converted there.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <omp.h>
 
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <tuple>
@@ -173,24 +175,28 @@ std::tuple<Out<float>, Out<int32_t>, Out<int64_t>, Out<int64_t>> decimate(
 
 // ---- carving: visibility counts (CPU only) --------------------------------------------------------
 
-std::tuple<Out<int32_t>, Out<int32_t>, Out<int32_t>> count_visibility(In<float> points, In<float> depth, In<int64_t> depth_offsets,
-                                                                       In<int32_t> sizes, In<float> projection, float base,
-                                                                       float per_m, float per_m2) {
+std::tuple<Out<int32_t>, Out<int32_t>, Out<int32_t>> count_visibility(In<float> points, std::optional<In<float>> normals,
+                                                                       In<float> depth, In<int64_t> depth_offsets, In<int32_t> sizes,
+                                                                       In<float> projection, In<double> centres, float base, float per_m,
+                                                                       float per_m2, double min_facing_cos) {
     if (points.ndim() != 2 || points.shape(1) != 3) throw std::invalid_argument("count_visibility: points must be (M, 3)");
+    if (normals && normals->size() != points.size()) throw std::invalid_argument("count_visibility: normals must be (M, 3) like the points");
     const int64_t N = (int64_t)sizes.size() / 2;
     if ((int64_t)sizes.size() != 2 * N || (int64_t)projection.size() != 12 * N)
         throw std::invalid_argument("count_visibility: sizes must be (N, 2) and projection (N, 3, 4)");
+    if (normals && (int64_t)centres.size() != 3 * N) throw std::invalid_argument("count_visibility: centres must be (N, 3)");
     check_offsets(depth_offsets, N, (int64_t)depth.size(), "count_visibility: depth_offsets");
     for (int64_t f = 0; f < N; ++f)
         if ((int64_t)sizes.data()[2 * f] * sizes.data()[2 * f + 1] != depth_offsets.data()[f + 1] - depth_offsets.data()[f])
             throw std::invalid_argument("count_visibility: frame " + std::to_string(f) + " has a size that does not match its depth image");
     const int64_t M = (int64_t)points.shape(0);
     std::vector<int32_t> free(M), surface(M), occluded(M);
-    carving::DepthFrames frames{depth.data(), depth_offsets.data(), sizes.data(), projection.data(), N};
+    carving::DepthFrames frames{depth.data(), depth_offsets.data(), sizes.data(), projection.data(), centres.data(), N};
+    const float* normals_data = normals ? normals->data() : nullptr;
     {
         nb::gil_scoped_release release;
-        carving::count_visibility_cpu(points.data(), M, frames, carving::Margin{base, per_m, per_m2}, free.data(), surface.data(),
-                                      occluded.data());
+        carving::count_visibility_cpu(points.data(), normals_data, min_facing_cos, M, frames, carving::Margin{base, per_m, per_m2},
+                                      free.data(), surface.data(), occluded.data());
     }
     return {to_numpy(std::move(free), {(size_t)M}), to_numpy(std::move(surface), {(size_t)M}),
             to_numpy(std::move(occluded), {(size_t)M})};
@@ -264,8 +270,9 @@ NB_MODULE(_core, mod) {
             nb::arg("progress").none());
     mod.def("decimate", &decimate, nb::arg("vertices"), nb::arg("faces"), nb::arg("vertex_offsets"), nb::arg("face_offsets"),
             nb::arg("max_faces"), nb::arg("min_normal_cos"), nb::arg("progress").none());
-    mod.def("count_visibility", &count_visibility, nb::arg("points"), nb::arg("depth"), nb::arg("depth_offsets"),
-            nb::arg("sizes"), nb::arg("projection"), nb::arg("base"), nb::arg("per_m"), nb::arg("per_m2"));
+    mod.def("count_visibility", &count_visibility, nb::arg("points"), nb::arg("normals").none(), nb::arg("depth"),
+            nb::arg("depth_offsets"), nb::arg("sizes"), nb::arg("projection"), nb::arg("centres"), nb::arg("base"),
+            nb::arg("per_m"), nb::arg("per_m2"), nb::arg("min_facing_cos"));
     mod.def("nearest", &nearest, nb::arg("points"), nb::arg("queries"), nb::arg("max_distance"));
     mod.def("plane_sweep", &plane_sweep, nb::arg("reference"), nb::arg("sources"), nb::arg("homographies"),
             nb::arg("window"), nb::arg("keep"));

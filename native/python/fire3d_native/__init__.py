@@ -320,7 +320,8 @@ def decimate(
 
 
 def count_visibility(points: np.ndarray, depths: Sequence[np.ndarray], projections: Sequence[np.ndarray],
-                     base: float, per_m: float = 0.0, per_m2: float = 0.0
+                     base: float, per_m: float = 0.0, per_m2: float = 0.0, *, normals: np.ndarray | None = None,
+                     camera_centres: np.ndarray | None = None, min_facing_cos: float = 0.0
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """How many depth frames saw each point as free space, surface and occluded (CPU, all cores).
 
@@ -329,6 +330,8 @@ def count_visibility(points: np.ndarray, depths: Sequence[np.ndarray], projectio
     valid depth ``o`` is free when its own depth ``d`` is less than ``o − tol``, occluded when more
     than ``o + tol``, surface otherwise, with ``tol = base + per_m·o + per_m2·o²``. All maths in
     float32, in the order of ``backend.capture.observations``' NumPy version (identical counts).
+    With ``normals`` (M, 3) and ``camera_centres`` (N, 3), a frame counts for a point only where the
+    point faces it (cosine to the camera above ``min_facing_cos``, in float64).
     Returns three (M,) int32 arrays: free, surface, occluded. Releases the GIL.
     """
     points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
@@ -339,7 +342,13 @@ def count_visibility(points: np.ndarray, depths: Sequence[np.ndarray], projectio
     offsets = np.concatenate([[0], np.cumsum([d.size for d in depths])]).astype(np.int64)
     packed = np.concatenate([d.ravel() for d in depths]) if depths else np.zeros(0, np.float32)
     P = np.ascontiguousarray(np.asarray(projections, np.float32).reshape(-1, 3, 4))
-    return _core.count_visibility(points, packed, offsets, sizes, P, float(base), float(per_m), float(per_m2))
+    if normals is not None:
+        normals = np.ascontiguousarray(normals, dtype=np.float32).reshape(-1, 3)
+        centres = np.ascontiguousarray(camera_centres, dtype=np.float64).reshape(-1, 3)
+    else:
+        centres = np.zeros((0, 3))
+    return _core.count_visibility(points, normals, packed, offsets, sizes, P, centres, float(base), float(per_m),
+                                  float(per_m2), float(min_facing_cos))
 
 
 def nearest_points(points: np.ndarray, queries: np.ndarray, max_distance: float = np.inf

@@ -8,6 +8,8 @@
 //   free      when d − o < −tol,
 //   surface   when |d − o| ≤ tol,
 //   occluded  when d − o > tol,      tol = base + per_m·o + per_m2·o².
+// With normals (and each frame's camera centre), a frame counts for a point only where the point
+// faces it: cos(normal, point → camera) > min_facing_cos, in double (backend.meshing.observed).
 // Points run in parallel (chunks of points, every frame per chunk, so a chunk's counters stay in cache);
 // a frame that cannot see any point of a chunk (judged from the chunk's bounding box) is skipped for it.
 #pragma once
@@ -22,6 +24,7 @@ struct DepthFrames {
     const int64_t* depth_offsets;  // (N + 1) start of each frame's image in ``depth``
     const int32_t* sizes;          // (N, 2) H_i, W_i
     const float* projection;       // (N, 3, 4) float32
+    const double* centres;         // (N, 3) camera centres in world coordinates (with normals only)
     int64_t count;                 // N
 };
 
@@ -31,9 +34,9 @@ struct Margin {
     float per_m2;
 };
 
-// free, surface, occluded: (M) counters, overwritten.
-void count_visibility_cpu(const float* points, int64_t n_points, const DepthFrames& frames, const Margin& margin,
-                          int32_t* free, int32_t* surface, int32_t* occluded);
+// normals: (M, 3) or null; free, surface, occluded: (M) counters, overwritten.
+void count_visibility_cpu(const float* points, const float* normals, double min_facing_cos, int64_t n_points,
+                          const DepthFrames& frames, const Margin& margin, int32_t* free, int32_t* surface, int32_t* occluded);
 
 }  // namespace carving
 }  // namespace fire3d

@@ -33,8 +33,8 @@ bool chunk_outside_view(const double box[2][3], const float* P, int w, int h) {
 
 }  // namespace
 
-void count_visibility_cpu(const float* points, int64_t n_points, const DepthFrames& frames, const Margin& margin,
-                          int32_t* free, int32_t* surface, int32_t* occluded) {
+void count_visibility_cpu(const float* points, const float* normals, double min_facing_cos, int64_t n_points,
+                          const DepthFrames& frames, const Margin& margin, int32_t* free, int32_t* surface, int32_t* occluded) {
     constexpr int64_t kChunk = 2048;
     const int64_t chunks = (n_points + kChunk - 1) / kChunk;
 #pragma omp parallel for schedule(dynamic, 4)
@@ -60,6 +60,13 @@ void count_visibility_cpu(const float* points, int64_t n_points, const DepthFram
                 // Same operation order as the NumPy reference (no contraction: -ffp-contract=off).
                 const float d = P[8] * x + P[9] * y + P[10] * z + P[11];
                 if (!(d > 1e-6f)) continue;
+                if (normals) {
+                    const double* c = frames.centres + 3 * f;
+                    const double tx = c[0] - (double)x, ty = c[1] - (double)y, tz = c[2] - (double)z;
+                    const double dot = tx * normals[3 * i] + ty * normals[3 * i + 1] + tz * normals[3 * i + 2];
+                    const double len = std::sqrt(tx * tx + ty * ty + tz * tz);
+                    if (!(dot / std::max(len, 1e-9) > min_facing_cos)) continue;
+                }
                 const float inv_d = 1.0f / d;
                 const float u = std::floor((P[0] * x + P[1] * y + P[2] * z + P[3]) * inv_d + 0.5f);
                 const float v = std::floor((P[4] * x + P[5] * y + P[6] * z + P[7]) * inv_d + 0.5f);
