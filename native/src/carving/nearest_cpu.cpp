@@ -74,36 +74,39 @@ inline double box_d2(const double* q, const Node& n) {
     return s;
 }
 
-// Lexicographic minimum of (d², index) over points with d² < limit2 (best: the bound so far, updated).
-void search(const Tree& t, const double* q, double limit2, double& best2, int64_t& best, std::vector<int64_t>& stack) {
+struct Pending {
+    int64_t node;
+    double d2;  // squared distance from the query to the node's box
+};
+
+// Lexicographic minimum of (d², index) over the tree's points (best: the bound so far, updated).
+void search(const Tree& t, const double* q, double& best2, int64_t& best, std::vector<Pending>& stack) {
     stack.clear();
-    stack.push_back(0);
+    stack.push_back({0, box_d2(q, t.nodes[0])});
     while (!stack.empty()) {
-        const Node& n = t.nodes[stack.back()];
+        const Pending top = stack.back();
         stack.pop_back();
-        const double bd = box_d2(q, n);
-        if (bd > best2 || !(bd < limit2)) continue;
+        if (top.d2 > best2) continue;  // equal distances are still searched: ties go to the lowest index
+        const Node& n = t.nodes[top.node];
         if (n.left < 0) {
             for (int64_t i = n.begin; i < n.end; ++i) {
                 const double d2 = point_d2(q, &t.xyz[3 * i]);
-                if (!(d2 < limit2)) continue;
+                if (d2 > best2) continue;
                 const int64_t idx = t.order[i];
-                if (d2 < best2 || (d2 == best2 && idx < best)) {
+                if (d2 < best2 || idx < best) {
                     best2 = d2;
                     best = idx;
                 }
             }
             continue;
         }
-        // Nearer child last on the stack, so it is searched first.
+        // Nearer child last on the stack, so it is searched first; boxes beyond the bound are never pushed.
         const double dl = box_d2(q, t.nodes[n.left]), dr = box_d2(q, t.nodes[n.right]);
-        if (dl <= dr) {
-            stack.push_back(n.right);
-            stack.push_back(n.left);
-        } else {
-            stack.push_back(n.left);
-            stack.push_back(n.right);
-        }
+        const Pending left{n.left, dl}, right{n.right, dr};
+        const Pending& near = dl <= dr ? left : right;
+        const Pending& far = dl <= dr ? right : left;
+        if (far.d2 <= best2) stack.push_back(far);
+        if (near.d2 <= best2) stack.push_back(near);
     }
 }
 
@@ -131,7 +134,7 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
     const int64_t chunks = (n_queries + kChunk - 1) / kChunk;
 #pragma omp parallel
     {
-        std::vector<int64_t> stack;
+        std::vector<Pending> stack;
         stack.reserve(256);
 #pragma omp for schedule(dynamic, 4)
         for (int64_t c = 0; c < chunks; ++c) {
@@ -146,7 +149,7 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
                 }
                 // Unbounded search, then the bound: the same answer as a bounded search (the nearest
                 // point closer than the bound is the nearest point), and far cheaper with a warm start.
-                search(t, q, inf, best2, best, stack);
+                search(t, q, best2, best, stack);
                 previous = best;
                 if (best2 < limit2) {
                     distance[i] = std::sqrt(best2);
