@@ -108,6 +108,51 @@ def test_visibility_of_points_around_a_wall():
     np.testing.assert_array_equal(counts.observed, [2, 2, 2, 0, 0, 1])
 
 
+def test_native_visibility_counts_equal_the_per_frame_classes(room):
+    """float32 points are counted in the native module: the same classes as the NumPy per-frame test."""
+    capture, _ = room
+    rng = np.random.default_rng(1)
+    # The whole room and beyond it (behind cameras, outside images), and points on observed surfaces
+    # where the margin decides between classes.
+    points = [rng.uniform([-3.0, -3.5, -0.5], [3.0, 3.5, 3.0], (30_000, 3))]
+    for frame in capture.frames[:3]:
+        surface, _, _ = backproject(frame, stride=4)
+        points.append(surface + rng.normal(0.0, 0.02, surface.shape))
+    points = np.concatenate(points).astype(np.float32)
+    for margin, frames in [(DepthMargin(), None), (DepthMargin(base=0.01, per_m=0.003, per_m2=0.004), [0, 2, 5])]:
+        counts = count_visibility(capture, points, margin, frames=frames)
+        want = np.zeros((3, len(points)), np.int32)
+        for i in range(len(capture.frames)) if frames is None else frames:
+            code = classify_visibility(capture.frames[i], points, margin)
+            for k, cls in enumerate((Visibility.FREE, Visibility.SURFACE, Visibility.OCCLUDED)):
+                want[k] += code == cls
+        assert want[1].sum() > 1000  # the surface points exercise the margin
+        np.testing.assert_array_equal(counts.free, want[0])
+        np.testing.assert_array_equal(counts.surface, want[1])
+        np.testing.assert_array_equal(counts.occluded, want[2])
+
+
+def test_native_visibility_counts_only_frames_the_normals_face(room):
+    capture, _ = room
+    rng = np.random.default_rng(2)
+    frame = capture.frames[1]
+    surface, _, _ = backproject(frame, stride=3)
+    points = (surface + rng.normal(0.0, 0.01, surface.shape)).astype(np.float32)
+    normals = rng.normal(size=points.shape).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    margin = DepthMargin(base=0.02, per_m=0.01, per_m2=0.0)
+    counts = count_visibility(capture, points, margin, normals=normals, min_facing_cos=0.2)
+    want = np.zeros(len(points), np.int32)
+    for f in capture.frames:
+        to_camera = f.T_world_cam[:3, 3] - points
+        cos = np.einsum("ij,ij->i", to_camera, normals) / np.maximum(np.linalg.norm(to_camera, axis=1), 1e-9)
+        want += (cos > 0.2) & (classify_visibility(f, points, margin) == Visibility.SURFACE)
+    assert 0 < want.sum() < counts.surface.size * len(capture.frames)
+    np.testing.assert_array_equal(counts.surface, want)
+    with pytest.raises(ValueError, match="float32"):
+        count_visibility(capture, points.astype(np.float64), margin, normals=normals)
+
+
 def test_visibility_counts_carve_the_room(room):
     capture, scene = room
     rng = np.random.default_rng(0)
