@@ -56,6 +56,24 @@ def test_table_with_items_kept_whole_and_separate():
     assert len(instances.objects) == 3
 
 
+def test_default_threshold_leaves_out_pieces_that_cannot_stand():
+    """A thin pole standing alone on the floor (what is left of a lamp whose shade went unseen)
+    scores below ``perception.min_score``: by default only the box comes out; at 0, both."""
+    from dataclasses import replace
+
+    from backend.perception import PerceptionConfig
+
+    objects = [([box_mesh([0.5, 0.3, 0.25], [0.5, 0.4, 0.5])], [0.8, 0.2, 0.2]),
+               ([box_mesh([-0.6, -0.4, 0.45], [0.05, 0.05, 0.9])], [0.2, 0.6, 0.8])]
+    capture, gt = render_room(objects, n_frames=10)
+    config = PerceptionConfig()
+    default = perceive(capture, config)
+    everything = perceive(capture, replace(config, min_score=0.0))
+    assert len(default.objects) == 1 and iou_best(boxes(default), gt[0]) > 0.5
+    assert iou_best(boxes(everything), gt[1]) > 0.25
+    assert max(o.score for o in everything.objects) == max(o.score for o in default.objects)
+
+
 def test_room_without_objects_is_all_background():
     capture, _ = render_room([], n_frames=6)
     instances = perceive(capture)

@@ -6,8 +6,9 @@ pooled over every scene of a run. A ground-truth object counts when at least one
 mIoU: every labelled pixel of every ground-truth frame is back-projected (with the capture's
 depth and pose, as perception saw it) and takes the instance of the nearest predicted point
 within ``label_radius``; per ground-truth object the best IoU over predicted objects, averaged.
-Precision counts every predicted object (the pipeline has no score threshold: every instance
-becomes an object of the scene).
+Our engine is scored on what it outputs by default: objects below ``perception.min_score`` never
+reach the scene, so they are not ranked either, and precision counts every object that is output
+(the baseline has no threshold and outputs every cluster).
 
 ``--suite`` scores the tiers (sparse, cluttered, noisy, scan, one_sided) of the dev split (tune
 on it) and the test split (designs and seeds never tuned on: synth/designs.py), each next to the

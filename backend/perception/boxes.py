@@ -37,14 +37,28 @@ def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float =
     return OBB.from_yaw([mid[0], mid[1], (top + bottom) / 2], yaw, extents)
 
 
-def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float) -> float:
+def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float, held: bool = False,
+                   floating: bool = False) -> float:
     """Validity in [0, 1] from size (points), shape (a flat sheet is more likely a stray surface
-    than an object) and view coverage (how often the points were observed)."""
-    size = 1.0 - np.exp(-n_points / 150.0)
+    than an object), view coverage (how often the points were observed) and stability.
+
+    ``held``: it rests on another object; ``floating``: nothing holds it and it hangs well above
+    the floor. On the dev split a thin upright piece that nothing holds (a chair back cut from its
+    seat, a lamp's pole, a leg) was never a real object, and a floating piece rarely; a compact
+    item resting on a surface is real even when the voxel grid leaves it few points.
+    """
+    compact = float(box.extents.min()) >= 0.3 * float(box.extents.max())
+    size = 1.0 - np.exp(-n_points / (50.0 if held and compact else 150.0))
     thin = float(np.min(box.extents))
     shape = 1.0 if thin >= 0.04 else 0.4 + 15.0 * thin
     coverage = float(np.clip(mean_views / max(typical_views, 1e-9), 0.0, 1.0)) ** 0.5
-    return float(np.clip(size * shape * (0.6 + 0.4 * coverage), 0.0, 1.0))
+    score = size * shape * (0.6 + 0.4 * coverage)
+    width = float(box.extents[:2].min())
+    if not held and width < 0.08 and box.extents[2] > 2 * width:
+        score *= 0.3  # a thin upright slab or pole cannot stand on its own: a piece of something
+    if floating:
+        score *= 0.5
+    return float(np.clip(score, 0.0, 1.0))
 
 
 def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float) -> np.ndarray:

@@ -68,6 +68,10 @@ class PerceptionConfig:
     fragment_score: float = bounded(0.5, 0.0, 1.0)
     """Score factor for an object resting inside the box of what holds it (a cushion on a sofa, an
     item on a shelf): it may be a piece of its holder."""
+    min_score: float = bounded(0.4, 0.0, 1.0)
+    """Objects scored below this are left out of the scene (their points belong to nothing); the
+    default, chosen on the benchmark's dev split, keeps precision about 0.85 or better there.
+    0 keeps every instance."""
     nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
     box_trim_quantile: float = bounded(0.01, 0.0, 0.49)

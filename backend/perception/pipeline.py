@@ -13,7 +13,7 @@ from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
 from backend.perception.structure import against_wall, find_structure, on_structure, wall_like
-from backend.perception.support import find_supports, merge_parts, split_items_off_surfaces
+from backend.perception.support import HIDDEN_UNDERSIDE, find_supports, merge_parts, split_items_off_surfaces
 from backend.perception.types import Instance, Instances
 
 
@@ -104,19 +104,26 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         index = rest[seg == k]
         box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
         boxes.append(box)
-        score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views)
-        if fragment[seg == k].mean() > 0.5:
+        floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
+        in_holder = fragment[seg == k].mean() > 0.5
+        score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views,
+                               held=supports[k] is not None or in_holder, floating=floating)
+        if in_holder:
             score *= config.fragment_score  # may be a piece of what holds it
         scores.append(score)
         members.append(index)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
+    kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}
     instances = []
     if structure.mask.any():
         bg = np.nonzero(structure.mask)[0]
         instances.append(Instance("background", "background", 1.0, fit_yaw_box(points[bg], trim=0.0), bg))
     for k in kept:
-        support = supports[k]
+        support, seen = supports[k], set()
+        while support is not None and support not in new_id and support not in seen:
+            seen.add(support)  # it rests on something left out: it rests on what holds that
+            support = supports[support]
         instances.append(Instance(new_id[int(k)], "object", scores[k], boxes[k], members[k],
                                   support="background" if support is None else new_id.get(support)))
     timings["boxes"] = time.perf_counter() - t

@@ -14,6 +14,10 @@ from scipy.sparse import coo_matrix
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 
+HIDDEN_UNDERSIDE = 0.25
+"""An unsupported part whose bottom is lower than this above the floor stands on it (its underside
+went unseen); higher, it hangs or floats."""
+
 
 @dataclass
 class Part:
@@ -186,7 +190,7 @@ def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
         if best is not None:
             supports.append(best)
             bottoms.append(pa.bottom)
-        elif pa.bottom - floor_z < 0.25:
+        elif pa.bottom - floor_z < HIDDEN_UNDERSIDE:
             supports.append(None)  # its underside is hidden; it stands on the floor
             bottoms.append(floor_z)
         else:
