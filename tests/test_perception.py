@@ -169,8 +169,11 @@ def test_icl_living_room(shared_data):
     instances = perceive(capture)
     assert instances.background is not None
     objects = [o for o in instances.objects if o.score >= 0.5]
-    # sofa, chair, table, shelves and some smaller items; never one blob, never shattered
-    assert 4 <= len(objects) <= 25
+    # the first 60 frames see the chair, the cabinet, the vase on it and maybe more; never one
+    # blob, never shattered
+    assert 3 <= len(objects) <= 25
+    # nothing seen there stands taller than 1.2 m: the curtain and the window's posts are structure
+    assert all(o.obb.extents[2] < 1.2 for o in instances.objects), [o.obb.extents for o in instances.objects]
     bg = instances.points[instances.background.point_indices]
     room = bg.max(axis=0) - bg.min(axis=0)
     for o in objects:

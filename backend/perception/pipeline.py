@@ -12,7 +12,7 @@ from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.segmentation import drop_small, segment_objects
-from backend.perception.structure import against_wall, find_structure, on_structure, wall_like
+from backend.perception.structure import against_wall, find_structure, on_structure, tall_and_narrow, wall_like
 from backend.perception.support import HIDDEN_UNDERSIDE, find_supports, merge_parts, split_items_off_surfaces
 from backend.perception.types import Instance, Instances
 
@@ -50,14 +50,16 @@ def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: in
 
 
 def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, structure,
-                        config: PerceptionConfig) -> np.ndarray:
-    """Segments that are leftover wall, floor or wall fixtures move to the background (label −1)."""
+                        config: PerceptionConfig, whole: bool = False) -> np.ndarray:
+    """Segments that are leftover wall, floor or wall fixtures move to the background (label −1).
+    ``whole``: the segments are whole objects now, so tall narrow ones (curtains, posts) are
+    structure too (before the fragment merge a floor lamp's pole is one)."""
     seg = seg.copy()
     for k in range(int(seg.max(initial=-1)) + 1):
         members = seg == k
         part = points[rest[members]]
         if len(part) and (on_structure(part, structure) or against_wall(part, structure, config.wall_fixture_depth)
-                or wall_like(part, config.wall_fixture_depth)):
+                or wall_like(part, config.wall_fixture_depth) or (whole and tall_and_narrow(part))):
             structure.mask[rest[members]] = True
             seg[members] = -1
     return seg
@@ -92,7 +94,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
     seg = _take_out_structure(points, rest, seg, structure, config)
     seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
-    seg = _take_out_structure(points, rest, seg, structure, config)
+    seg = _take_out_structure(points, rest, seg, structure, config, whole=True)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
@@ -105,10 +107,9 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
         boxes.append(box)
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
-        in_holder = fragment[seg == k].mean() > 0.5
         score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views,
-                               held=supports[k] is not None or in_holder, floating=floating)
-        if in_holder:
+                               held=supports[k] is not None, floating=floating)
+        if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
         scores.append(score)
         members.append(index)
