@@ -44,8 +44,8 @@ def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: fl
 
     ``held``: it rests on another object; ``floating``: nothing holds it and it hangs well above
     the floor. On the dev split a thin upright piece that nothing holds (a chair back cut from its
-    seat, a lamp's pole, a leg) was never a real object, and a floating piece rarely; a compact
-    item resting on a surface is real even when the voxel grid leaves it few points.
+    seat, a lamp's pole, a leg) was never a real object, and a large floating piece rarely; a
+    compact item resting on a surface is real even when the voxel grid leaves it few points.
     """
     compact = float(box.extents.min()) >= 0.3 * float(box.extents.max())
     size = 1.0 - np.exp(-n_points / (50.0 if held and compact else 150.0))
@@ -56,8 +56,8 @@ def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: fl
     width = float(box.extents[:2].min())
     if not held and width < 0.08 and box.extents[2] > 2 * width:
         score *= 0.3  # a thin upright slab or pole cannot stand on its own: a piece of something
-    if floating:
-        score *= 0.5
+    if floating and box.extents.max() > 0.25:
+        score *= 0.5  # a seat or a board in mid-air lost what holds it; a small item sits on something unseen
     return float(np.clip(score, 0.0, 1.0))
 
 
