@@ -103,3 +103,40 @@ def test_an_exported_desk_over_a_stool_stays_put_only_with_its_pieces(tmp_path, 
         assert max(moved.values()) < 0.02, moved
     else:  # the desk's hull fills the stool's space: the solver throws them apart
         assert max(moved.values()) > 0.05, moved
+
+
+def two_legged_table() -> trimesh.Trimesh:
+    """A table top on only its two near legs: how it comes back when no camera saw the far ones."""
+    top = standing([1.0, 0.6, 0.04], z=0.71)
+    legs = [standing([0.05, 0.05, 0.72]).apply_translation([sx * 0.45, -0.26, 0.0]) for sx in (-1, 1)]
+    return trimesh.boolean.union([top, *legs], engine="manifold")
+
+
+def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.collision import tips_over
+    from backend.export.config import PhysicsConfig
+    from backend.export.scene_writer import read_scene, write_scene
+
+    table = two_legged_table()
+    assert tips_over(table.vertices, table.faces, table.extents)
+    whole = trimesh.boolean.union([table, standing([0.05, 0.05, 0.72]).apply_translation([0.45, 0.26, 0.0]),
+                                   standing([0.05, 0.05, 0.72]).apply_translation([-0.45, 0.26, 0.0])],
+                                  engine="manifold")
+    box = standing([0.3, 0.3, 0.3])
+    assert not tips_over(whole.vertices, whole.faces, whole.extents)
+    assert not tips_over(box.vertices, box.faces, box.extents)
+
+    floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
+    floor.pose[2, 3] = -0.1
+    for stand in (True, False):
+        written = write_scene([floor, asset_from_mesh(table, pose(yaw=0.4), "obj_000")], tmp_path / str(stand),
+                              engine="geometric", capture_info={"path": "x", "frames": 1}, timings={},
+                              scene_glb=False, physics=PhysicsConfig(stand_on_footprint=stand))
+        (entry,) = [e for e in read_scene(written).objects if e.kind == "object"]
+        moved = simulate_scene(written, seconds=2.0)["obj_000"].displacement_m
+        if stand:
+            assert entry.physics.collision == "convex_decomposition" and len(entry.physics.collision_parts) == 1
+            assert moved < 0.02
+        else:
+            assert moved > 0.1  # as reconstructed, it falls on its face

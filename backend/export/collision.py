@@ -84,6 +84,37 @@ def _pybullet():
     return sys.modules["pybullet"]
 
 
+def tips_over(vertices: np.ndarray, faces: np.ndarray, extents: np.ndarray, contact_m: float = 0.01,
+              margin: float = 0.1) -> bool:
+    """Would the object, standing on its base as reconstructed, fall over? True when its centre of
+    mass, or its object origin (the bottom centre of its box, which Blender takes as the centre of
+    mass), lies outside the polygon of the vertices that touch the base, or closer than ``margin`` ×
+    its smaller footprint side to that polygon's edge: a table whose far legs no camera saw stands on
+    two legs and a top."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    vertices = np.asarray(vertices, np.float64)
+    contact = vertices[vertices[:, 2] < vertices[:, 2].min() + contact_m, :2]
+    try:
+        polygon = ConvexHull(contact)
+    except (QhullError, ValueError):  # fewer than three points, or all on a line: a knife edge
+        return True
+    mesh = _welded(vertices, faces)
+    centre = (mesh.center_mass if mesh.is_watertight and mesh.volume > 0 else mesh.convex_hull.center_mass)[:2]
+    inset = margin * float(min(extents[0], extents[1]))
+    distances = np.array([[0.0, 0.0], centre]) @ polygon.equations[:, :2].T + polygon.equations[:, 2]
+    return bool(np.any(distances.max(axis=1) > -inset))
+
+
+def standing_hull(vertices: np.ndarray, extents: np.ndarray) -> trimesh.Trimesh:
+    """The convex hull of the object and the bottom face of its box: what it collides through when it
+    would otherwise tip over (its unseen legs, or the unseen part of its base, stand in)."""
+    vertices = np.asarray(vertices, np.float64)
+    x, y, z = extents[0] / 2, extents[1] / 2, vertices[:, 2].min()
+    corners = np.array([[-x, -y, z], [x, -y, z], [x, y, z], [-x, y, z]])
+    return trimesh.convex.convex_hull(np.vstack([vertices, corners]))
+
+
 def _read_pieces(path: Path) -> list[np.ndarray]:
     pieces, current = [], None
     for line in path.read_text().splitlines():

@@ -43,6 +43,10 @@ class PhysicsConfig:
     """A concave object whose convex hull would reach into a neighbour (a desk with a chair tucked
     under it, a shelf holding items) collides through convex pieces (V-HACD) instead of its hull,
     which a solver would push the neighbour out of at the first frame."""
+    stand_on_footprint: bool = True
+    """An object that would tip over as reconstructed (its centre of mass outside what touches the
+    floor: a table whose far legs no camera saw) collides through the hull of itself and its box's
+    bottom face, so it stands where it was seen standing."""
     decomposition_resolution: int = bounded(50000, 10000, 2000000)
     """Voxels V-HACD decomposes each such object in; more is finer and slower (about 1 s each at 50000)."""
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import Fire3DError
-from backend.export.collision import convex_pieces, overlapping_concave
+from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
@@ -118,6 +118,11 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         decomposed = convex_pieces([(by_id[i].vertices, by_id[i].faces) for i in concave],
                                    physics.decomposition_resolution, job)
         pieces = dict(zip(concave, decomposed, strict=True))
+    if physics.stand_on_footprint:
+        for asset in assets:
+            if (asset.kind == "object" and asset.id not in pieces
+                    and tips_over(asset.vertices, asset.faces, asset.obb.extents)):
+                pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
 
     folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
