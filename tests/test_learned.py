@@ -120,6 +120,34 @@ def test_packed_batch_gives_the_same_objects_as_one_at_a_time():
     assert np.abs(one[0] - one[1]).max() > 1e-3  # and the objects do differ
 
 
+def test_cancelled_learned_job_stops_between_sampling_chunks_and_leaves_nothing(small_capture, tmp_path):
+    from backend.errors import Cancelled
+    from backend.job import Job
+    from backend.pipeline import run_reconstruction
+
+    _tiny_checkpoint(tmp_path / "ckpt")
+    out = tmp_path / "scene"
+    config = load_config({"engine": "learned", "checkpoint": str(tmp_path / "ckpt"),
+                          "perception": {"engine": "ground_truth"}, "learned": {"batch_objects": 1}})
+    job = Job()
+    messages = []
+
+    def cancel_after_the_first_chunk(stage, fraction, message):
+        messages.append(message)
+        if message.startswith("sampled 1 of"):
+            job.token.cancel()
+
+    job.progress = cancel_after_the_first_chunk
+    with pytest.raises(Cancelled) as raised:
+        run_reconstruction(small_capture, out, config, job)
+    sampled = [m for m in messages if m.startswith("sampled")]
+    assert sampled == ["sampled 0 of 4 objects", "sampled 1 of 4 objects"], messages
+    # It stopped inside the sampling loop, before the second chunk, not at the end of the stage.
+    assert any(entry.name == "sample_fields" for entry in raised.traceback)
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+
+
 def test_paper_preset_builds_and_runs_a_forward_pass():
     cfg = preset("paper")
     net = PerceptionNet(cfg.perception).eval()

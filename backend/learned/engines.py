@@ -114,14 +114,18 @@ def _box_sdf(points: np.ndarray, extents: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def sample_fields(vae, flow, conditions: list[np.ndarray], keys: list[int], config: LearnedConfig,
-                  device: torch.device) -> np.ndarray:
+                  device: torch.device, before_chunk=None) -> np.ndarray:
     """(n, 6, R, R, R) decoded fields of n objects from their condition points, ``batch_objects`` at a time.
 
     The objects of a chunk are one packed batch: their points concatenated with a batch-index
     column. ``keys`` seed each object's noise, so the result does not depend on the chunking.
+    ``before_chunk(done, total)`` is called before each chunk (a job reports progress there, and a
+    cancelled job raises ``Cancelled`` there, so it stops between chunks).
     """
     out = []
     for start in range(0, len(conditions), config.batch_objects):
+        if before_chunk is not None:
+            before_chunk(start, len(conditions))
         chunk = conditions[start:start + config.batch_objects]
         points = torch.from_numpy(np.concatenate(chunk) if chunk else np.zeros((0, 9), np.float32)).to(device)
         batch = torch.from_numpy(np.repeat(np.arange(len(chunk)), [len(c) for c in chunk])).to(device)
@@ -133,8 +137,10 @@ def sample_fields(vae, flow, conditions: list[np.ndarray], keys: list[int], conf
     return np.concatenate(out) if out else np.zeros((0, 6, R, R, R), np.float32)
 
 
-def generate_fields(vae, flow, instances: Instances, config: LearnedConfig, device: torch.device) -> ObjectFields:
-    """:class:`ObjectFields` of every object of ``instances``, generated from its observed points."""
+def generate_fields(vae, flow, instances: Instances, config: LearnedConfig, device: torch.device,
+                    job=None) -> ObjectFields:
+    """:class:`ObjectFields` of every object of ``instances``, generated from its observed points
+    (``job``: progress and cancellation between sampling chunks)."""
     R, trunc = vae.config.resolution, vae.config.truncation_voxels
     objects = instances.objects
     grids = [object_grid(inst.obb.extents, R) for inst in objects]
@@ -142,7 +148,12 @@ def generate_fields(vae, flow, instances: Instances, config: LearnedConfig, devi
                                    instances.normals[i.point_indices], i.obb.pose, g, flow.config.condition_points,
                                    np.random.default_rng([config.seed, k]))
                   for k, (i, g) in enumerate(zip(objects, grids))]
-    fields = sample_fields(vae, flow, conditions, list(range(len(objects))), config, device)
+    def before_chunk(done: int, total: int) -> None:
+        if job is not None:
+            job.report("reconstruction", done / total, f"sampled {done} of {total} objects")
+            job.check()  # a cancel that came with this report stops before the chunk, not after it
+
+    fields = sample_fields(vae, flow, conditions, list(range(len(objects))), config, device, before_chunk)
     sdf, attributes = [], []
     for inst, g, f in zip(objects, grids, fields):
         field = f[0].reshape(-1) * trunc * g.voxel
@@ -174,4 +185,4 @@ class LearnedReconstruction:
 
     def reconstruct(self, capture: Capture, instances: Instances, job) -> ObjectFields:
         job.report("reconstruction", 0.0, f"sampling {len(instances.objects)} objects in packed batches")
-        return generate_fields(self.vae, self.flow, instances, self.config.learned, self.device)
+        return generate_fields(self.vae, self.flow, instances, self.config.learned, self.device, job)
