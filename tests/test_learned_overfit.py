@@ -4,6 +4,10 @@ learned engine finds their objects and reconstructs them (the overfitting check 
 The rooms hold boxes and cabinets only: the tiny preset's 16³ grid cannot hold a 2 cm shelf board
 or a chair leg (the small preset's 32³ grid is for those; its figures come from
 ``python -m backend.learned.bench compare``). About a minute of CPU on two cores.
+
+Deterministic: training seeds the initial weights and every step's data from ``learned.seed``, and the
+tiny preset runs torch on one thread, so each run trains the same weights (on this machine: AP25 1.0,
+Chamfer 1.28 cm). Unseeded initial weights were what made one run in four miss the AP25 bound.
 """
 
 import pytest

@@ -227,6 +227,7 @@ def train(network: str, config, out: str | Path, tiers: list[str], log=print,
         if rank == 0 and (n + 1) % 8 == 0:
             log(f"rooms ready: {n + 1}/{len(mine)}")
     examples = [e for e in examples if len(e.centers)]
+    torch.manual_seed(config.seed)  # the initial weights: a run is repeatable (and every rank starts alike)
     task = {"perception": lambda: _Perception(examples, config, device), "vae": lambda: _VAE(examples, config, device),
             "flow": lambda: _Flow(examples, config, device, out)}[network]()
     model = task.model.to(device)
