@@ -45,8 +45,9 @@ def scene_figures(capture_dir: Path, perception, reconstruction) -> dict:
     from backend.capture.ground_truth import load_ground_truth
     from backend.config import load_config
     from backend.eval import perception as perception_eval
-    from backend.eval.mesh_metrics import surface_metrics
+    from backend.eval.mesh_metrics import split_chamfer, surface_metrics
     from backend.job import Job
+    from backend.meshing.observed import observed_vertices
     from backend.perception.ground_truth import GroundTruthPerception
 
     capture = read_capture(capture_dir)
@@ -62,11 +63,21 @@ def scene_figures(capture_dir: Path, perception, reconstruction) -> dict:
     fields = reconstruction.reconstruct(capture, gt_instances, job)
     seconds_reconstruction = time.perf_counter() - t
     by_id = {f"obj_{k:03d}": o for k, o in enumerate(gt.objects)}
-    meshes = object_meshes(fields)
-    surfaces = [surface_metrics(mesh, by_id[object_id].load_mesh())
-                for object_id, mesh in zip(fields.ids, meshes) if mesh is not None]
-    return {"perception": result, "surfaces": surfaces, "missing": sum(m is None for m in meshes),
+    pairs = [(mesh, by_id[object_id].load_mesh()) for object_id, mesh in zip(fields.ids, object_meshes(fields))
+             if mesh is not None]
+    surfaces = [surface_metrics(mesh, gt_mesh) for mesh, gt_mesh in pairs]
+    # Seen vs guessed as the exported GLB's _OBSERVED marks them (the meshes are already in world space).
+    seen = observed_vertices(capture, [np.asarray(m.vertices) for m, _ in pairs],
+                             [np.asarray(m.vertex_normals) for m, _ in pairs], [np.eye(4)] * len(pairs))
+    split = [split_chamfer(mesh, flags, gt_mesh) for (mesh, gt_mesh), flags in zip(pairs, seen)]
+    return {"perception": result, "surfaces": surfaces, "split": split, "missing": len(fields) - len(pairs),
             "s_perception": seconds_perception, "s_reconstruction": seconds_reconstruction}
+
+
+def _mean(values: np.ndarray) -> float:
+    """Mean over the objects that have the part (NaN: an object with no seen or no guessed surface)."""
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if len(values) else float("nan")
 
 
 def engine_figures(capture_dirs: list[Path], engine: str, checkpoint: str | None = None,
@@ -82,10 +93,12 @@ def engine_figures(capture_dirs: list[Path], engine: str, checkpoint: str | None
     rows = [scene_figures(Path(p), perception, reconstruction) for p in capture_dirs]
     summary = perception_eval.summarise([r["perception"] for r in rows])
     surfaces = [s for r in rows for s in r["surfaces"]]
+    observed, guessed = (np.array([pair[i] for r in rows for pair in r["split"]]).reshape(-1) for i in (0, 1))
     return {"AP25": summary["AP25"], "AP50": summary["AP50"], "mIoU": summary["mIoU"],
             "chamfer_cm": float(np.mean([s.chamfer_cm for s in surfaces])) if surfaces else float("nan"),
             "f1_2cm": float(np.mean([s.f1_2cm for s in surfaces])) if surfaces else float("nan"),
             "f1_5cm": float(np.mean([s.f1_5cm for s in surfaces])) if surfaces else float("nan"),
+            "chamfer_observed_cm": _mean(observed), "chamfer_guessed_cm": _mean(guessed),
             "objects_meshed": len(surfaces), "objects_empty": int(sum(r["missing"] for r in rows)),
             "s_perception": float(np.mean([r["s_perception"] for r in rows])),
             "s_reconstruction": float(np.mean([r["s_reconstruction"] for r in rows]))}
@@ -111,8 +124,8 @@ def compare(args) -> int:
         paths.append(path)
     rows = {"geometric": engine_figures(paths, "geometric"),
             "learned": engine_figures(paths, "learned", args.checkpoint, args.device)}
-    keys = ["AP25", "AP50", "mIoU", "chamfer_cm", "f1_2cm", "f1_5cm", "objects_meshed", "objects_empty",
-            "s_perception", "s_reconstruction"]
+    keys = ["AP25", "AP50", "mIoU", "chamfer_cm", "chamfer_observed_cm", "chamfer_guessed_cm", "f1_2cm", "f1_5cm",
+            "objects_meshed", "objects_empty", "s_perception", "s_reconstruction"]
     print(f"tier {args.tier}, seeds {args.seeds} ({args.width}x{args.height}, {args.frames} frames; test split)")
     print(f"{'engine':<10}" + "".join(f"{k:>17}" for k in keys))
     for name, row in rows.items():
