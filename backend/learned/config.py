@@ -1,6 +1,6 @@
 """Settings of the learned FIRE3D engine: network sizes (per network), training and sampling.
 
-Every size is a field here; the presets ``small`` (trains on 2 CPU cores) and ``paper`` (the
+Every size is a field here; the presets ``small`` (the default sizes) and ``paper`` (the
 paper's scale) are sets of overrides of these fields (:data:`PRESETS`). A checkpoint records the
 sizes it was trained with, so inference builds its networks from the checkpoint, not from here;
 the job's ``learned`` section still sets how sampling runs (steps, guidance, thresholds).
@@ -140,8 +140,15 @@ PRESETS: dict[str, dict] = {
         "image_size": [96, 72], "frames": 12, "augment": False,
         "cpu_threads": 1,
     },
+    "small-cpu": {
+        "perception": {"points": 1024},
+        "vae": {"resolution": 24, "width": 16},
+        "train_scenes": 48, "checkpoint_every": 100, "cpu_threads": 1,
+    },
 }
-"""Named sets of overrides: ``small`` (the defaults), ``paper`` and ``tiny`` (the overfitting test)."""
+"""Named sets of overrides: ``small`` (the defaults), ``paper``, ``tiny`` (the overfitting test) and
+``small-cpu``: ``small`` cut to what trains in about an hour on two shared CPU cores (half the points,
+a 24³ field and a narrower VAE: the 32³ VAE costs about 9 CPU seconds a step), the shipped checkpoint's."""
 
 
 def preset(name: str, overrides: dict | None = None) -> LearnedConfig:
