@@ -127,9 +127,10 @@ def compare(args) -> int:
     keys = ["AP25", "AP50", "mIoU", "chamfer_cm", "chamfer_observed_cm", "chamfer_guessed_cm", "f1_2cm", "f1_5cm",
             "objects_meshed", "objects_empty", "s_perception", "s_reconstruction"]
     print(f"tier {args.tier}, seeds {args.seeds} ({args.width}x{args.height}, {args.frames} frames; test split)")
-    print(f"{'engine':<10}" + "".join(f"{k:>17}" for k in keys))
+    widths = [max(10, len(k) + 2) for k in keys]
+    print(f"{'engine':<10}" + "".join(f"{k:>{w}}" for k, w in zip(keys, widths)))
     for name, row in rows.items():
-        print(f"{name:<10}" + "".join(f"{row[k]:>17.3f}" for k in keys))
+        print(f"{name:<10}" + "".join(f"{row[k]:>{w}.3f}" for k, w in zip(keys, widths)))
     result = beats(rows["learned"], rows["geometric"])
     print("learned beats geometric:", ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in result.items()))
     if args.record:
