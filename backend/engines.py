@@ -33,9 +33,9 @@ def choose_engines(config) -> EngineChoice:
     else:
         job_engine, reason = config.engine, f"engine {config.engine} was asked for"
     if job_engine == "learned" and not config.checkpoint:
-        raise Fire3DError("the learned engine needs a checkpoint folder (a JSON config and safetensors per "
-                          "network); none is configured. Set one with --checkpoint (or the Checkpoint Folder "
-                          "preference), or use --engine geometric.", code="no_checkpoint")
+        from backend.learned.record import missing_checkpoint_message
+
+        raise Fire3DError(missing_checkpoint_message(), code="no_checkpoint")
     perception = job_engine if config.perception.engine == "auto" else config.perception.engine
     reconstruction = job_engine if config.reconstruction.engine == "auto" else config.reconstruction.engine
     if config.perception.engine != "auto":

@@ -33,8 +33,26 @@ def _tiny_checkpoint(folder):
 
 
 def test_learned_engine_without_checkpoint_says_how_to_get_one():
-    with pytest.raises(Fire3DError, match="--checkpoint"):
+    from backend.learned.record import SHIPPED_CHECKPOINT
+
+    with pytest.raises(Fire3DError, match="--checkpoint") as raised:
         choose_engines(load_config({"engine": "learned"}))
+    # It is not used silently (it loses to geometric), but the message points at the shipped one.
+    assert str(SHIPPED_CHECKPOINT) in str(raised.value)
+    assert (SHIPPED_CHECKPOINT / "MODEL_CARD.md").is_file()
+
+
+def test_shipped_checkpoint_loads_strictly_and_auto_keeps_geometric_by_its_benchmark():
+    from backend.learned.record import SHIPPED_CHECKPOINT, read_benchmark
+
+    for name in ("perception", "vae", "flow"):
+        checkpoint.load_network(SHIPPED_CHECKPOINT, name, torch.device("cpu"))
+    size = sum(p.stat().st_size for p in SHIPPED_CHECKPOINT.iterdir())
+    assert size <= 30 * 2**20, size
+    record = read_benchmark(SHIPPED_CHECKPOINT)
+    choice = choose_engines(load_config({"checkpoint": str(SHIPPED_CHECKPOINT)}))
+    wins = record["beats_geometric"]["perception"] and record["beats_geometric"]["reconstruction"]
+    assert choice.reconstruction == ("learned" if wins else "geometric"), choice.reason
 
 
 def test_missing_network_file_is_named(tmp_path):

@@ -31,8 +31,9 @@ def autocast(device: torch.device):
 
 def _checkpoint(config) -> str:
     if not config.checkpoint:
-        raise Fire3DError("the learned engine needs a checkpoint folder; set one with --checkpoint (or the "
-                          "Checkpoint Folder preference), or use --engine geometric.", code="no_checkpoint")
+        from backend.learned.record import missing_checkpoint_message
+
+        raise Fire3DError(missing_checkpoint_message(), code="no_checkpoint")
     return config.checkpoint
 
 

@@ -12,6 +12,21 @@ from backend.errors import Fire3DError
 
 FILE = "benchmark.json"
 
+SHIPPED_CHECKPOINT = Path(__file__).parent / "checkpoints" / "small-cpu"
+"""The checkpoint that comes with the repository (see its MODEL_CARD.md). It is never used unless
+asked for: it loses to the geometric engine on the test split, so it is opt-in."""
+
+
+def missing_checkpoint_message() -> str:
+    """What to say when the learned engine is asked for without a checkpoint folder."""
+    message = ("the learned engine needs a checkpoint folder (a JSON config and safetensors per network); none is "
+               "configured. Set one with --checkpoint (or the Checkpoint Folder preference), or use --engine "
+               "geometric.")
+    if (SHIPPED_CHECKPOINT / "perception.json").is_file():
+        message += (f" The repository ships a small trained one, weaker than the geometric engine (see its "
+                    f"MODEL_CARD.md): --checkpoint {SHIPPED_CHECKPOINT}")
+    return message
+
 
 def read_benchmark(folder: str | Path) -> dict | None:
     """The recorded benchmark of checkpoint ``folder``, or None when it has none."""
