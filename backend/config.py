@@ -60,6 +60,7 @@ ALIASES: dict[str, str] = {
     "camera-height": "capture.estimate.camera_height",
     "scale": "capture.estimate.scale",
     "known-distance": "capture.estimate.known_distance",
+    "camera-track": "capture.estimate.camera_track",
     "voxel-size": "perception.voxel_size",
     "resolution": "reconstruction.resolution",
     "texture-size": "meshing.texture_size",

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 from backend.capture.types import Capture, CaptureConfig, Frame
+from backend.errors import Fire3DError
 
 __all__ = ["Capture", "CaptureConfig", "Frame", "read_capture"]
 
@@ -18,12 +19,21 @@ def read_capture(path: str | Path, options: CaptureConfig | None = None, job=Non
 
     options = options or CaptureConfig()
     parsed = readers.parse(path, options)
+    track = None
+    if options.estimate.enabled and options.estimate.camera_track:
+        from backend.capture.rgb import track as camera_track
+
+        track = camera_track.read_track(options.estimate.camera_track)
+        if any(fs.depth_path is not None or fs.T_world_cam is not None for fs in parsed.frames):
+            raise Fire3DError(f"{path} already has depth or camera poses: a camera track is only for RGB-only "
+                              "input (a video or photos); leave the camera_track option out.")
+        parsed = camera_track.restrict_to_track(parsed, track)  # keyframes are picked among the solved frames
     capture = source.load(parsed, options)
     rgb_only = not any(f.depth is not None or f.T_world_cam is not None for f in capture.frames)
     if options.estimate.enabled and rgb_only:
         from backend.capture.rgb import estimate_capture
 
-        capture = estimate_capture(capture, options.estimate, job)
+        capture = estimate_capture(capture, options.estimate, job, track)
     validate.validate_capture(capture, options)
     if options.level and capture.up is None and capture.has_depth and capture.has_poses:
         from backend.capture import leveling

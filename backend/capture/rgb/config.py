@@ -36,6 +36,9 @@ class EstimateConfig:
     known_distance: str | None = None
     """Metric scale from a known length instead of the camera height: "X1,Y1,Z1,X2,Y2,Z2,METRES", two points
     as they appear in the scene estimated with the default scale, and their true distance in metres."""
+    camera_track: str | None = None
+    """A camera solved elsewhere (camera_track.json, as Blender's add-on writes it for a Movie Clip with a solved
+    camera): its poses and intrinsics replace structure from motion, and its scale is kept when it is metric."""
     stereo_views: int = bounded(4, 1, 12)
     """Source frames compared with each keyframe in multi-view stereo (its best neighbours)."""
     stereo_depths: int = bounded(64, 8, 512)

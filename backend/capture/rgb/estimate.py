@@ -96,19 +96,12 @@ def _depth_range(result: sfm.SfmResult, i: int) -> tuple[float, float]:
     return float(np.percentile(z, 2)) * 0.6, float(np.percentile(z, 98)) * 1.6
 
 
-def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
-    """See :func:`backend.capture.rgb.estimate_capture`."""
-    timings: dict[str, float] = {}
-    is_video = capture.source_format == "video"
-    capture = _working_size(capture, config.max_width)
-    _check_input(capture, is_video)
+def _solve(capture: Capture, config: EstimateConfig, job, is_video: bool) -> tuple[sfm.SfmResult, list[str]]:
+    """Structure from motion on the keyframes, with its refusals; (result, the frames it could not register)."""
     n = len(capture.frames)
-
-    t = time.perf_counter()
     if job is not None:
         job.report("capture", 0.05, f"structure from motion on {n} keyframes")
     result = sfm.solve(capture.frames, [f.name for f in capture.frames], is_video, config, job)
-    timings["sfm"] = time.perf_counter() - t
     share = len(result.registered) / n
     if result.rotation_only_pairs >= MAX_ROTATION_ONLY:
         _check_baseline(capture, result)  # the clearer message when both apply
@@ -121,12 +114,61 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     if dropped:
         log.warning("%s: %d of %d keyframes could not be registered and were dropped: %s", capture.source,
                     len(dropped), n, ", ".join(dropped[:10]) + (" ..." if len(dropped) > 10 else ""))
-    _check_baseline(capture, result)
+    return result, dropped
 
-    # Rescale to a room-like working scale (median sparse depth 2 m), so later metric thresholds apply.
+
+def _from_track(capture: Capture, track, job) -> tuple[Capture, sfm.SfmResult]:
+    """The keyframes undistorted with the solved camera's lens, and an :class:`sfm.SfmResult` of its poses with
+    sparse points triangulated from them (for the stereo's neighbours and depth ranges)."""
+    from backend.capture.rgb import track as camera_track
+
+    if job is not None:
+        job.report("capture", 0.05, f"solved camera from {track.path.name}: triangulating sparse points")
+    frames, K, poses = [], {}, {}
+    for i, f in enumerate(capture.frames):
+        K[i] = camera_track.intrinsics_for(track, f.width, f.height)
+        poses[i] = camera_track.pose_of(f, track)
+        frames.append(replace(f, rgb=camera_track.undistort(f.rgb, K[i], track)))
+    t = time.perf_counter()
+    points, visible = camera_track.triangulate([f.rgb for f in frames], [K[i] for i in range(len(frames))],
+                                               [poses[i] for i in range(len(frames))])
+    n = len(frames)
+    result = sfm.SfmResult(registered=list(range(n)), K=K, T_world_cam=poses, distortion=dict.fromkeys(range(n), 0.0),
+                           points=points, visible=dict(enumerate(visible)),
+                           timings={"triangulation": time.perf_counter() - t})
+    if len(points) < 50:
+        raise Fire3DError(
+            f"{capture.source}: with the solved camera of {track.path}, only {len(points)} points could be "
+            "triangulated between neighbouring keyframes: the frames show too little texture, or the track does not "
+            "fit this clip (check its Start Frame and Frame Offset, and the solve error in the Movie Clip Editor).",
+            code="bad_input")
+    return replace(capture, frames=frames), result
+
+
+def run(capture: Capture, config: EstimateConfig, job=None, track=None) -> Capture:
+    """See :func:`backend.capture.rgb.estimate_capture`."""
+    timings: dict[str, float] = {}
+    is_video = capture.source_format == "video"
+    capture = _working_size(capture, config.max_width)
+    _check_input(capture, is_video)
+    n = len(capture.frames)
+
+    t = time.perf_counter()
+    if track is None:
+        result, dropped = _solve(capture, config, job, is_video)
+        timings["sfm"] = time.perf_counter() - t
+    else:
+        capture, result = _from_track(capture, track, job)
+        dropped = []
+        timings["track"] = time.perf_counter() - t
+    _check_baseline(capture, result)
+    metric_track = track is not None and track.scale_is_metric
+
+    # Rescale to a room-like working scale (median sparse depth 2 m), so later metric thresholds apply;
+    # a track solved in metres already is.
     depths = [_depth_range(result, i) for i in result.registered]
     median_depth = float(np.median([np.sqrt(lo / 0.6 * hi / 1.6) for lo, hi in depths]))
-    working = WORKING_DEPTH / max(median_depth, 1e-9)
+    working = 1.0 if metric_track else WORKING_DEPTH / max(median_depth, 1e-9)
     for i in result.registered:
         result.T_world_cam[i] = result.T_world_cam[i].copy()
         result.T_world_cam[i][:3, 3] *= working
@@ -164,6 +206,18 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     frames = [replace(f, depth=cv2.resize(d, (f.width, f.height), interpolation=cv2.INTER_NEAREST))
               for f, d in zip(frames, small)]
     timings["stereo"] = time.perf_counter() - t
+    # A keyframe whose neighbours confirmed none of its depth (too far from them, or blank) adds nothing.
+    empty = [f for f in frames if not np.any(f.depth > 0)]
+    if empty:
+        log.warning("%s: no depth could be confirmed for %d keyframes, dropped: %s", capture.source, len(empty),
+                    ", ".join(f.source or f.name for f in empty[:10]))
+        dropped = dropped + [f.source or f.name for f in empty]
+        frames = [f for f in frames if np.any(f.depth > 0)]
+        if len(frames) < MIN_FRAMES:
+            raise Fire3DError(
+                f"{capture.source}: multi-view stereo confirmed depth in only {len(frames)} keyframes (at least "
+                f"{MIN_FRAMES} needed): neighbouring views overlap too little or show too little texture. "
+                f"Record again with more overlap and {WALK_ADVICE}.", code="bad_input")
 
     estimated_capture = replace(capture, frames=frames, up=None)
     if config.plane_fill:
@@ -176,15 +230,18 @@ def run(capture: Capture, config: EstimateConfig, job=None) -> Capture:
     t = time.perf_counter()
     from backend.capture.rgb.scale import metric_scale
 
-    factor, scale_info = metric_scale(estimated_capture, config)
+    factor, scale_info = metric_scale(estimated_capture, config, from_tracking=metric_track)
     scaled = []
     for f in estimated_capture.frames:
         T = f.T_world_cam.copy()
         T[:3, 3] *= factor
         scaled.append(replace(f, T_world_cam=T, depth=(f.depth * factor).astype(np.float32)))
     timings["scale"] = time.perf_counter() - t
-    estimated = {"poses": "sfm", "depth": "mvs", "scale": scale_info,
+    estimated = {"poses": "sfm" if track is None else "blender_track", "depth": "mvs", "scale": scale_info,
                  "registered": len(result.registered), "keyframes": n, "dropped": dropped,
                  "rotation_only_pairs": result.rotation_only_pairs,
-                 "timings_s": {**{f"sfm_{k}": v for k, v in result.timings.items()}, **timings}}
+                 "timings_s": {**{f"{'sfm' if track is None else 'track'}_{k}": v for k, v in result.timings.items()},
+                               **timings}}
+    if track is not None:
+        estimated["camera_track"] = str(track.path)
     return replace(estimated_capture, frames=scaled, estimated=estimated)

@@ -47,11 +47,16 @@ def camera_height_scale(capture, camera_height: float) -> tuple[float, bool]:
     return camera_height / median, floor.from_floor_plane
 
 
-def metric_scale(capture, config: EstimateConfig) -> tuple[float, dict]:
-    """(factor to multiply every length of ``capture`` by, DESIGN.md ``estimated["scale"]`` block)."""
-    factor, floor_found = camera_height_scale(capture, config.camera_height)
-    info: dict = {"source": "camera_height", "camera_height_m": config.camera_height,
-                  "floor_plane_found": floor_found}
+def metric_scale(capture, config: EstimateConfig, from_tracking: bool = False) -> tuple[float, dict]:
+    """(factor to multiply every length of ``capture`` by, DESIGN.md ``estimated["scale"]`` block).
+
+    ``from_tracking``: the poses came from a camera track whose scale the user set in metres (Blender's Set
+    Scale), which is kept as it is."""
+    if from_tracking:
+        factor, info = 1.0, {"source": "tracking"}
+    else:
+        factor, floor_found = camera_height_scale(capture, config.camera_height)
+        info = {"source": "camera_height", "camera_height_m": config.camera_height, "floor_plane_found": floor_found}
     if config.known_distance:
         a, b, metres = parse_known_distance(config.known_distance)
         factor *= metres / float(np.linalg.norm(a - b))
