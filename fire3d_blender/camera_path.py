@@ -20,12 +20,14 @@ OPENCV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0])
 """``R_bl = R_cv @ diag(1, -1, -1)`` (DESIGN.md): Blender cameras look down −Z with +Y up."""
 
 
-def blender_frames(path: CameraPath, frame_start: int = 1) -> list[int]:
-    """The Blender frame of each capture frame: its video frame index when known, else its order."""
+def blender_frames(path: CameraPath, frame_start: int = 1, frame_offset: int = 0) -> list[int]:
+    """The Blender frame of each capture frame: its video frame index when known, else its order.
+
+    A Movie Clip shows video frame ``scene_frame - frame_start + frame_offset`` (Blender's clip remapping)."""
     frames = []
     for i, source in enumerate(path.sources):
         match = re.search(r"#(\d+)$", source)
-        frames.append(frame_start + (int(match.group(1)) if match else i))
+        frames.append(frame_start - frame_offset + (int(match.group(1)) if match else i))
     return frames
 
 
@@ -55,8 +57,8 @@ def build_camera(path: CameraPath, name: str, collection: bpy.types.Collection, 
     collection.objects.link(obj)
     obj.rotation_mode = "QUATERNION"
     obj["fire3d_aspect_y"] = float(fy / fx)  # non-square pixels: Blender keeps them in the render settings
-    frame_start = clip.frame_start if clip is not None else 1
-    for frame, T in zip(blender_frames(path, frame_start), path.T_world_cam):
+    frame_start, frame_offset = (clip.frame_start, clip.frame_offset) if clip is not None else (1, 0)
+    for frame, T in zip(blender_frames(path, frame_start, frame_offset), path.T_world_cam):
         obj.matrix_world = camera_matrix(T)
         obj.keyframe_insert("location", frame=frame)
         obj.keyframe_insert("rotation_quaternion", frame=frame)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import bpy
 
-from . import backend_client, importer, preferences
+from . import backend_client, camera_track, importer, preferences
+from .properties import movie_clip_input
 from .scene_format import SceneFormatError, parse_object, read_scene
 
 _backend: backend_client.BackendProcess | None = None
@@ -70,6 +71,8 @@ class SceneJob:
         self.error = ""
         self.error_code = ""
         self.started_at = 0.0
+        self.track_file: Path | None = None
+        """The Movie Clip's solved camera written for the backend (beside the job folder), when it has one."""
 
     def start(self) -> None:
         """Send the request; raises BackendError (nothing changed) when the backend cannot start."""
@@ -78,12 +81,25 @@ class SceneJob:
             raise backend_client.BackendError("a reconstruction is already running; cancel it first")
         if not self.clip:
             raise backend_client.BackendError("choose a clip first (a file, a folder or a Movie Clip)")
-        process = backend(self.settings.backend_python)
-        self.client = backend_client.ReconstructionJob(
-            process, self.clip, self.output, self.settings.backend_options(),
-            hang_timeout_s=self.settings.hang_timeout_s,
-        )
-        self.client.start()
+        options = self.settings.backend_options()
+        clip = self.movie_clip()
+        try:
+            if camera_track.has_solved_camera(clip):  # the artist's solve replaces the backend's own
+                self.track_file = camera_track.write_camera_track(
+                    clip, self.scene, self.output.with_name(self.output.name + ".camera_track.json"))
+                options = {**options, "camera_track": str(self.track_file)}
+            process = backend(self.settings.backend_python)
+            self.client = backend_client.ReconstructionJob(
+                process, self.clip, self.output, options, hang_timeout_s=self.settings.hang_timeout_s,
+            )
+            self.client.start()
+        except camera_track.TrackError as exc:
+            self._remove_track_file()
+            raise backend_client.BackendError(
+                f"the Movie Clip {clip.name!r}'s solved camera cannot be used: {exc}") from None
+        except Exception:
+            self._remove_track_file()
+            raise
         self.started_at = time.monotonic()
         _active = self
         props = self.scene.fire3d
@@ -97,9 +113,12 @@ class SceneJob:
             self.scene.fire3d.check_waiting = False
 
     def movie_clip(self) -> bpy.types.MovieClip | None:
-        """The loaded Movie Clip this job reconstructs, if the clip is one."""
-        for clip in bpy.data.movieclips:
-            if clip.filepath and Path(bpy.path.abspath(clip.filepath)).absolute() == Path(self.clip).absolute():
+        """The loaded Movie Clip this job reconstructs, if the clip is one (the panel's choice first)."""
+        props = self.scene.fire3d
+        chosen = props.movie_clip if props.source == "MOVIECLIP" else None
+        for clip in ([chosen] if chosen is not None else []) + list(bpy.data.movieclips):
+            path = movie_clip_input(clip)
+            if path and Path(path).absolute() == Path(self.clip).absolute():
                 return clip
         return None
 
@@ -178,7 +197,13 @@ class SceneJob:
         elif kind == "error":
             self._fail(event.get("code", "error"), event.get("message", "the backend failed"))
 
+    def _remove_track_file(self) -> None:
+        if self.track_file is not None:
+            self.track_file.unlink(missing_ok=True)
+            self.track_file = None
+
     def _fail(self, code: str, message: str) -> None:
+        self._remove_track_file()
         if self.scene_import is not None:
             self.scene_import.discard()
             self.scene_import = None

@@ -1,6 +1,16 @@
 """Per-scene state drawn by the panel: the clip to reconstruct, job progress, last result."""
 
+from pathlib import Path
+
 import bpy
+
+
+def movie_clip_input(clip: bpy.types.MovieClip | None) -> str:
+    """The file (a video) or folder (an image sequence, whose clip names its first image) the backend reads."""
+    if clip is None or not clip.filepath:
+        return ""
+    path = bpy.path.abspath(clip.filepath)
+    return str(Path(path).parent) if clip.source == "SEQUENCE" else path
 
 
 class FIRE3D_SceneProperties(bpy.types.PropertyGroup):
@@ -36,7 +46,7 @@ class FIRE3D_SceneProperties(bpy.types.PropertyGroup):
         elif self.source == "FOLDER":
             path = self.clip_folder
         else:
-            path = self.movie_clip.filepath if self.movie_clip else ""
+            return movie_clip_input(self.movie_clip)
         return bpy.path.abspath(path) if path else ""
 
 
