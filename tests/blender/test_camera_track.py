@@ -54,9 +54,23 @@ def _clip_editor(clip):
     return {"window": window, "area": area, "region": region, "space_data": space}
 
 
-@pytest.fixture
-def solved_clip(bpy_scene, tmp_path):
-    """(clip, true OpenCV poses, true points) with the camera solved by Blender from exact markers."""
+def _distort(x: np.ndarray, y: np.ndarray, k1: float, k2: float = 0.0, k3: float = 0.0):
+    """OpenCV's radial model on normalised image coordinates."""
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+    return x * radial, y * radial
+
+
+def _project(K: np.ndarray, c: np.ndarray, k1: float = 0.0, k2: float = 0.0, k3: float = 0.0):
+    x, y = _distort(c[0] / c[2], c[1] / c[2], k1, k2, k3)
+    return K[0, 0] * x + K[0, 2], K[1, 1] * y + K[1, 2]
+
+
+@pytest.fixture(params=[0.0, -0.15], ids=["pinhole", "barrel"])
+def solved_clip(bpy_scene, tmp_path, request):
+    """(clip, true OpenCV poses, true points) with the camera solved by Blender from exact markers
+    (projected through OpenCV's radial distortion k1 = the parameter, given to the tracking camera)."""
+    k1 = request.param
     frames = tmp_path / "plate"
     frames.mkdir()
     image = bpy.data.images.new("plate", W, H)
@@ -74,16 +88,18 @@ def solved_clip(bpy_scene, tmp_path):
     camera = clip.tracking.camera
     camera.focal_length_pixels = FOCAL
     camera.principal_point_pixels = (K_TRUE[0, 2] + 0.5, H - K_TRUE[1, 2] - 0.5)  # Blender: from bottom-left
-    camera.k1 = camera.k2 = camera.k3 = 0.0
+    camera.distortion_model = "POLYNOMIAL"
+    camera.k1, camera.k2, camera.k3 = k1, 0.0, 0.0
     for j, X in enumerate(points):
         track = clip.tracking.tracks.new(name=f"p{j}", frame=1)
         for i, T in enumerate(poses):
             c = np.linalg.inv(T)[:3] @ np.append(X, 1)
-            u, v = (K_TRUE @ c)[:2] / c[2]
+            u, v = _project(K_TRUE, c, k1)
             if c[2] > 0.1 and 5 < u < W - 5 and 5 < v < H - 5:
                 track.markers.insert_frame(i + 1, co=((u + 0.5) / W, (H - v - 0.5) / H))
     clip.tracking.settings.use_keyframe_selection = False
     clip.tracking.settings.refine_intrinsics_focal_length = False
+    clip.tracking.settings.refine_intrinsics_radial_distortion = False
     tracking_object = clip.tracking.objects.active
     tracking_object.keyframe_a, tracking_object.keyframe_b = 1, 15
     with bpy.context.temp_override(**_clip_editor(clip)):
@@ -105,6 +121,8 @@ def test_a_solved_clip_reprojects_its_markers_through_the_written_opencv_cameras
     K = np.array(track["K"])
     np.testing.assert_allclose(K, K_TRUE, atol=1e-4)
     assert (track["width"], track["height"]) == (W, H) and track["distortion"]["model"] == "polynomial"
+    k1 = clip.tracking.camera.k1
+    assert track["distortion"]["k1"] == pytest.approx(k1)
     assert [f["frame"] for f in track["frames"]] == list(range(FRAMES))  # clip frame 1 is input frame 0
     assert track["scale_is_metric"] is False  # nobody set a scale: the solve's units are arbitrary
     errors = []
@@ -117,7 +135,7 @@ def test_a_solved_clip_reprojects_its_markers_through_the_written_opencv_cameras
                 continue
             c = np.linalg.inv(np.array(entry["T_world_cam"]))[:3] @ np.append(np.array(t.bundle), 1)
             assert c[2] > 0  # in front of the camera, along OpenCV's +z
-            u, v = (K @ c)[:2] / c[2]
+            u, v = _project(K, c, track["distortion"]["k1"])  # Blender's polynomial lens is OpenCV's radial one
             errors.append(np.hypot(u - (marker.co[0] * W - 0.5), v - (H - marker.co[1] * H - 0.5)))
     assert len(errors) > 1000 and max(errors) < 0.01
     # The path is the true one up to the solve's own similarity.
