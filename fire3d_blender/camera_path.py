@@ -8,6 +8,7 @@ original plate at once.
 """
 
 import re
+from pathlib import Path
 
 import bpy
 import numpy as np
@@ -20,15 +21,33 @@ OPENCV_TO_BLENDER_CAMERA = np.diag([1.0, -1.0, -1.0])
 """``R_bl = R_cv @ diag(1, -1, -1)`` (DESIGN.md): Blender cameras look down −Z with +Y up."""
 
 
-def blender_frames(path: CameraPath, frame_start: int = 1, frame_offset: int = 0) -> list[int]:
+def blender_frames(path: CameraPath, frame_start: int = 1, frame_offset: int = 0,
+                   first_number: int | None = None) -> list[int]:
     """The Blender frame of each capture frame: its video frame index when known, else its order.
 
-    A Movie Clip shows video frame ``scene_frame - frame_start + frame_offset`` (Blender's clip remapping)."""
+    A Movie Clip shows video frame ``scene_frame - frame_start + frame_offset`` (Blender's clip remapping);
+    for an image-sequence clip whose first image is numbered ``first_number``, a frame's index is its
+    file's number minus that."""
     frames = []
     for i, source in enumerate(path.sources):
         match = re.search(r"#(\d+)$", source)
-        frames.append(frame_start - frame_offset + (int(match.group(1)) if match else i))
+        number = re.search(r"(\d+)\D*$", source) if first_number is not None else None
+        if match:
+            index = int(match.group(1))
+        elif number:
+            index = int(number.group(1)) - first_number
+        else:
+            index = i
+        frames.append(frame_start - frame_offset + index)
     return frames
+
+
+def sequence_start(clip: bpy.types.MovieClip | None) -> int | None:
+    """The number in the first image's name of an image-sequence clip, else None."""
+    if clip is None or clip.source != "SEQUENCE":
+        return None
+    match = re.search(r"(\d+)\D*$", Path(clip.filepath).name)
+    return int(match.group(1)) if match else None
 
 
 def camera_matrix(T_world_cam: np.ndarray) -> Matrix:
@@ -58,7 +77,7 @@ def build_camera(path: CameraPath, name: str, collection: bpy.types.Collection, 
     obj.rotation_mode = "QUATERNION"
     obj["fire3d_aspect_y"] = float(fy / fx)  # non-square pixels: Blender keeps them in the render settings
     frame_start, frame_offset = (clip.frame_start, clip.frame_offset) if clip is not None else (1, 0)
-    for frame, T in zip(blender_frames(path, frame_start, frame_offset), path.T_world_cam):
+    for frame, T in zip(blender_frames(path, frame_start, frame_offset, sequence_start(clip)), path.T_world_cam):
         obj.matrix_world = camera_matrix(T)
         obj.keyframe_insert("location", frame=frame)
         obj.keyframe_insert("rotation_quaternion", frame=frame)

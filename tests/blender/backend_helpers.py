@@ -10,6 +10,13 @@
     python tests/blender/backend_helpers.py world-vertices SCENE OUT.npz
         Every object's GLB read by trimesh, mapped to the object frame and placed by its pose:
         an independent reference for the Blender importer.
+    python tests/blender/backend_helpers.py tracked-room OUT
+        A textured synthetic room (backend.eval.synth) in OUT/room, its frames as an image
+        sequence OUT/plate/0001.png ..., and OUT/markers.json: points seen on the room's surfaces
+        and where each frame sees them unoccluded (pixels, OpenCV), for Blender's camera solver.
+    python tests/blender/backend_helpers.py score-cameras ROOM SCENE
+        ATE (cm, after Sim(3) alignment) and scale error (%) of scene.json's camera path
+        against the room's true poses, as JSON.
 """
 
 import argparse
@@ -187,6 +194,56 @@ def world_vertices(scene_dir: Path, out: Path) -> None:
     np.savez(out, **arrays)
 
 
+def tracked_room(out: Path) -> None:
+    import shutil
+
+    from backend.capture import read_capture
+    from backend.capture.types import CaptureConfig
+    from backend.eval.synth import generate_scene
+
+    room = generate_scene("cluttered", 3, out / "room", 192, 144, 40, textured=True)
+    truth = read_capture(room, CaptureConfig(max_frames=0))
+    (out / "plate").mkdir()
+    for i in range(len(truth.frames)):
+        shutil.copy(room / "rgb" / f"{i:06d}.png", out / "plate" / f"{i + 1:04d}.png")
+    rng = np.random.default_rng(0)
+    K = truth.frames[0].K
+    points = []
+    for i in range(0, len(truth.frames), 4):  # points on the surfaces seen by every 4th frame
+        f = truth.frames[i]
+        v, u = np.nonzero(f.depth > 0)
+        pick = rng.choice(len(u), 60, replace=False)
+        z = f.depth[v[pick], u[pick]]
+        cam = np.stack([(u[pick] - K[0, 2]) / K[0, 0] * z, (v[pick] - K[1, 2]) / K[1, 1] * z, z], 1)
+        points.append(cam @ f.T_world_cam[:3, :3].T + f.T_world_cam[:3, 3])
+    points = np.concatenate(points)
+    observations = []
+    for i, f in enumerate(truth.frames):
+        inv = np.linalg.inv(f.T_world_cam)
+        cam = points @ inv[:3, :3].T + inv[:3, 3]
+        uv = (cam @ K.T)[:, :2] / np.maximum(cam[:, 2:], 1e-9)
+        for j, ((uu, vv), z) in enumerate(zip(uv, cam[:, 2])):
+            if z > 0.1 and 4 < uu < 187 and 4 < vv < 139:
+                seen = f.depth[int(round(vv)), int(round(uu))]
+                if seen > 0 and abs(seen - z) < 0.02 * z:  # not hidden behind something nearer
+                    observations.append([j, i, float(uu), float(vv)])
+    (out / "markers.json").write_text(json.dumps({"K": K.tolist(), "width": 192, "height": 144,
+                                                  "points": points.tolist(), "observations": observations}))
+
+
+def score_cameras(room: Path, scene: Path) -> None:
+    from backend.capture import read_capture
+    from backend.capture.types import CaptureConfig
+    from backend.eval.rgb import pose_scores
+
+    truth = read_capture(room, CaptureConfig(max_frames=0))
+    meta = json.loads((scene / "scene.json").read_text())
+    frames = meta["cameras"]["frames"]
+    index = [int(f["source"].split(".")[0]) - 1 for f in frames]  # plate/0001.png is room frame 0
+    scores = pose_scores([np.array(f["T_world_cam"]) for f in frames], [truth.frames[i].T_world_cam for i in index])
+    print(json.dumps({**scores, "frames": len(frames), "estimated": meta["capture"].get("estimated")}))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command", required=True)
@@ -202,11 +259,20 @@ def main() -> int:
     p = sub.add_parser("world-vertices")
     p.add_argument("scene", type=Path)
     p.add_argument("out", type=Path)
+    p = sub.add_parser("tracked-room")
+    p.add_argument("out", type=Path)
+    p = sub.add_parser("score-cameras")
+    p.add_argument("room", type=Path)
+    p.add_argument("scene", type=Path)
     args = parser.parse_args()
     if args.command == "make-scene":
         make_scene(args.out, args.objects, args.texture, args.detailed)
     elif args.command == "make-exported-scene":
         return make_exported_scene(args.out, args.objects, args.texture)
+    elif args.command == "tracked-room":
+        tracked_room(args.out)
+    elif args.command == "score-cameras":
+        score_cameras(args.room, args.scene)
     else:
         world_vertices(args.scene, args.out)
     return 0

@@ -209,3 +209,72 @@ def test_reconstructing_a_solved_movie_clip_sends_its_track_and_leaves_nothing_o
     assert len(sent["track"]["frames"]) == FRAMES
     np.testing.assert_allclose(sent["track"]["K"], K_TRUE, atol=1e-4)
     assert not list((tmp_path / "jobs").iterdir())  # the failed job took its track file with it
+
+
+def _solve_tracked_room(folder):
+    """The tracked-room plate as a Movie Clip, solved by Blender from its markers and scaled with Set Scale."""
+    markers = json.loads((folder / "markers.json").read_text())
+    K = np.array(markers["K"])
+    clip = bpy.data.movieclips.load(str(folder / "plate" / "0001.png"))
+    camera = clip.tracking.camera
+    camera.focal_length_pixels = K[0, 0]
+    camera.principal_point_pixels = (K[0, 2] + 0.5, H - K[1, 2] - 0.5)
+    camera.k1 = camera.k2 = camera.k3 = 0.0
+    tracks = {}
+    for j, frame, u, v in markers["observations"]:
+        if j not in tracks:
+            tracks[j] = clip.tracking.tracks.new(name=f"p{j}", frame=frame + 1)
+        tracks[j].markers.insert_frame(frame + 1, co=((u + 0.5) / W, (H - v - 0.5) / H))
+    settings = clip.tracking.settings
+    settings.use_keyframe_selection = True
+    settings.refine_intrinsics_focal_length = False
+    editor = _clip_editor(clip)
+    with bpy.context.temp_override(**editor):
+        assert bpy.ops.clip.solve_camera() == {"FINISHED"}
+    scene = bpy.context.scene
+    solver_camera = bpy.data.objects.new("tracked camera", bpy.data.cameras.new("tracked camera"))
+    scene.collection.objects.link(solver_camera)
+    solver = solver_camera.constraints.new("CAMERA_SOLVER")
+    solver.use_active_clip, solver.clip = False, clip
+    scene.camera = solver_camera
+    bundled = [t for t in clip.tracking.tracks if t.has_bundle]
+    points = np.array(markers["points"])
+    a, b = max(((s, t) for s in bundled[:40] for t in bundled[-40:]),
+               key=lambda st: np.linalg.norm(points[int(st[0].name[1:])] - points[int(st[1].name[1:])]))
+    for t in clip.tracking.tracks:
+        t.select = t in (a, b)
+    with bpy.context.temp_override(**editor):
+        metres = float(np.linalg.norm(points[int(a.name[1:])] - points[int(b.name[1:])]))
+        assert bpy.ops.clip.set_scale(distance=metres) == {"FINISHED"}
+    return clip
+
+
+@pytest.mark.slow
+def test_a_room_solved_in_blender_reconstructs_with_its_camera_and_scale(extension, bpy_scene, tmp_path):
+    """The whole way: Blender solves the plate, the real backend reconstructs the room with that camera
+    (no structure from motion), and the scene comes back with the camera path on the true one, in metres."""
+    from conftest import run_backend_helper
+
+    result = run_backend_helper("tracked-room", str(tmp_path / "tracked"))
+    assert result.returncode == 0, result.stderr
+    clip = _solve_tracked_room(tmp_path / "tracked")
+    props = bpy_scene.fire3d
+    props.source, props.movie_clip = "MOVIECLIP", clip
+    try:
+        backend_python = extension.fire3d_blender.backend_client.default_backend_python()
+        job = make_job(extension, bpy_scene, props.clip_path(), backend_python, job_folder=str(tmp_path / "jobs"))
+        job.start()
+        job.run_blocking()
+    finally:
+        props.source, props.movie_clip = "FILE", None
+    assert job.error == "", job.error
+    assert props.last_objects >= 3
+    scores = run_backend_helper("score-cameras", str(tmp_path / "tracked" / "room"), props.last_scene)
+    assert scores.returncode == 0, scores.stderr
+    scores = json.loads(scores.stdout)
+    assert scores["estimated"]["poses"] == "blender_track" and scores["estimated"]["scale"]["source"] == "tracking"
+    print(f"Blender-solved room: ATE {scores['ate_cm']:.2f} cm, scale error {scores['scale_error_pct']:.2f} %, "
+          f"{scores['frames']} frames, {props.last_objects} objects, timings {props.last_timings}")
+    assert scores["ate_cm"] < 2.0 and scores["scale_error_pct"] < 2.0, scores
+    assert job.track_file is not None and job.track_file.is_file()
+    bpy.data.movieclips.remove(clip)
