@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..fire3d_blender import preferences
+from ..fire3d_blender import camera_track, preferences
 
 
 class FIRE3D_PT_reconstruct(bpy.types.Panel):
@@ -22,6 +22,14 @@ class FIRE3D_PT_reconstruct(bpy.types.Panel):
             layout.prop(props, "clip_folder", text="")
         else:
             layout.prop(props, "movie_clip", text="")
+            clip = props.movie_clip
+            if camera_track.has_solved_camera(clip):
+                reconstruction = clip.tracking.reconstruction
+                layout.label(text=f"Solved camera: {len(reconstruction.cameras)} frames, "
+                                  f"{reconstruction.average_error:.2f} px, used instead of estimating",
+                             icon="TRACKING")
+            elif clip is not None:
+                layout.label(text="No solved camera: the backend estimates it", icon="INFO")
 
         addon = context.preferences.addons.get(preferences.ADDON_ID)
         if addon is not None:

@@ -184,3 +184,30 @@ def test_a_track_is_refused_for_an_rgbd_capture(room_video, tmp_path, capsys):
     assert main(["capture", str(room), "--camera-track", str(path), "-o", str(refuse_out)]) == 2
     assert "only for RGB-only input" in capsys.readouterr().err and not refuse_out.exists()
 
+
+
+def test_scene_scores_see_the_estimate_in_the_true_world_with_its_own_labels(room_video, tmp_path):
+    """eval rgb --scene: an estimate off by a similarity is moved back onto the truth, and its keyframes get
+    their own instance images, so AP and Chamfer compare like with like."""
+    from dataclasses import replace
+
+    from backend.capture.ground_truth import load_ground_truth
+    from backend.eval.rgb import aligned_to_truth, with_ground_truth
+
+    room, truth, _ = room_video
+    index = [3, 7, 8, 20, 31]
+    S = _track_world()
+    est = replace(truth, frames=[replace(truth.frames[i], T_world_cam=S @ truth.frames[i].T_world_cam,
+                                         depth=truth.frames[i].depth * 0.5, source=f"{i:06d}.png") for i in index])
+    for f in est.frames:  # the estimate is half size, in the tilted world
+        f.T_world_cam[:3, 3] *= 0.5
+    aligned = aligned_to_truth(est, truth, index)
+    for f, i in zip(aligned.frames, index):
+        np.testing.assert_allclose(f.T_world_cam, truth.frames[i].T_world_cam, atol=1e-6)
+        np.testing.assert_allclose(f.depth, truth.frames[i].depth, rtol=1e-5)
+    gt = load_ground_truth(room)
+    folder = with_ground_truth(aligned, gt, index, tmp_path / "aligned")
+    copied = load_ground_truth(folder)
+    for k, i in enumerate(index):
+        assert np.array_equal(copied.instances(k), gt.instances(i))
+    assert [o.id for o in copied.objects] == [o.id for o in gt.objects]

@@ -10,7 +10,11 @@ intrinsics withheld) and read back through the capture layer, which estimates th
 - depth AbsRel and δ<1.25 over pixels with both an estimate and truth (after the same alignment's
   scale, i.e. of the metric estimate as the user gets it, not rescaled per frame);
 - completeness: share of the true-valid pixels that got an estimate, over all and over object pixels;
-- seconds (wall and CPU) per estimation step.
+- seconds (wall and CPU) per estimation step;
+- with ``--scene``: the estimate moved into the true world by the same Sim(3), then perception AP25
+  (our perception against the true boxes) and reconstruction Chamfer with ground-truth perception
+  (the room's own labels on the estimated depth), beside the same two scores from the true RGB-D of
+  the same keyframes: what estimating poses and depth costs the later stages.
 
 ``--icl`` runs the same on the ICL-NUIM living room colour frames (development data), its depth and
 trajectory withheld. ``--kitchen`` reports how many of the 25 kitchen photos register and runs
@@ -45,6 +49,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", default=None, help="write the figures as JSON too")
     p.add_argument("--config", metavar="FILE.json", dest="config_file", default=None,
                    help="capture settings (nested as scene.json's \"config\") for the estimation")
+    p.add_argument("--scene", action="store_true",
+                   help="also perception AP25 and GT-perception Chamfer, estimated against true RGB-D (minutes)")
+    p.add_argument("--poses", choices=("sfm", "track"), default="sfm",
+                   help="sfm: estimate the cameras; track: give the true cameras as a camera track (as from a "
+                        "Blender solve, in another world frame), so only depth is estimated")
+    p.add_argument("--texture-size", type=int, choices=(512, 1024, 2048), default=512,
+                   help="texture size of the --scene reconstructions")
 
 
 def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -111,11 +122,32 @@ def _cpu() -> float:
     return t.user + t.system
 
 
-def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir: Path) -> dict:
-    """Estimate ``truth``'s poses and depth from its colour alone and score them."""
+TRACK_WORLD = np.array([[1.0, 0, 0, 0.3], [0, 0.45, -0.89, -1.0], [0, 0.89, 0.45, 2.0], [0, 0, 0, 1]])
+"""A tilted world frame for ``--poses track`` (a Blender solve before Set Floor): levelling must undo it."""
+
+
+def write_true_track(truth, path: Path) -> Path:
+    """``truth``'s cameras as a camera_track.json (DESIGN.md), metric, in :data:`TRACK_WORLD`'s frame."""
+    R, _ = np.linalg.qr(TRACK_WORLD[:3, :3])
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = R * np.sign(np.diag(R)), TRACK_WORLD[:3, 3]  # an exact rotation
+    f0 = truth.frames[0]
+    track = {"width": f0.width, "height": f0.height, "K": np.asarray(f0.K).tolist(),
+             "distortion": {"model": "polynomial", "k1": 0.0, "k2": 0.0, "k3": 0.0}, "scale_is_metric": True,
+             "frames": [{"frame": i, "T_world_cam": (G @ f.T_world_cam).tolist()} for i, f in enumerate(truth.frames)]}
+    path.write_text(json.dumps(track))
+    return path
+
+
+def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir: Path, poses: str = "sfm",
+                     gt=None, texture_size: int = 512) -> dict:
+    """Estimate ``truth``'s poses and depth from its colour alone and score them (and, given ``gt``, the scene)."""
     from backend.capture import read_capture
 
     rgb_dir = rgb_only_copy(truth, workdir / "rgb_only")
+    if poses == "track":
+        track = write_true_track(truth, workdir / "camera_track.json")
+        options = replace(options, estimate=replace(options.estimate, camera_track=str(track)))
     wall, cpu = time.perf_counter(), _cpu()
     est = read_capture(rgb_dir, options)
     wall, cpu = time.perf_counter() - wall, _cpu() - cpu
@@ -126,10 +158,69 @@ def evaluate_capture(truth, instances: list[np.ndarray] | None, options, workdir
                          None if instances is None else [instances[i] for i in index])
     depth_aligned = depth_scores([f.depth for f in est.frames], [truth.frames[i].depth for i in index],
                                  scale=poses["alignment_scale"])
-    return {"frames": len(truth.frames), "keyframes": est.estimated["keyframes"],
-            "registered": est.estimated["registered"] / est.estimated["keyframes"], **poses, **depth,
-            "abs_rel_scale_aligned": depth_aligned["abs_rel"], "seconds_wall": wall, "seconds_cpu": cpu,
-            "steps_s": est.estimated["timings_s"], "scale_source": est.estimated["scale"]["source"]}
+    result = {"frames": len(truth.frames), "keyframes": est.estimated["keyframes"],
+              "registered": est.estimated["registered"] / est.estimated["keyframes"], **poses, **depth,
+              "abs_rel_scale_aligned": depth_aligned["abs_rel"], "seconds_wall": wall, "seconds_cpu": cpu,
+              "steps_s": est.estimated["timings_s"], "scale_source": est.estimated["scale"]["source"]}
+    if gt is not None:
+        aligned = aligned_to_truth(est, truth, index)
+        true_rgbd = replace(truth, frames=[truth.frames[i] for i in index])
+        for label, capture in (("estimated", aligned), ("rgbd", true_rgbd)):
+            folder = with_ground_truth(capture, gt, index, workdir / f"{label}_capture")
+            result.update({f"{k}_{label}": v for k, v in scene_scores(folder, workdir / f"{label}_scene",
+                                                                      texture_size).items()})
+    return result
+
+
+def aligned_to_truth(est, truth, index: list[int]):
+    """``est`` moved into the truth's world by the Sim(3) that best maps its camera path onto the true one."""
+    s, R, t = umeyama(np.stack([f.T_world_cam[:3, 3] for f in est.frames]),
+                      np.stack([truth.frames[i].T_world_cam[:3, 3] for i in index]))
+    frames = []
+    for f in est.frames:
+        T = np.eye(4)
+        T[:3, :3] = R @ f.T_world_cam[:3, :3]
+        T[:3, 3] = s * R @ f.T_world_cam[:3, 3] + t
+        frames.append(replace(f, T_world_cam=T, depth=(f.depth * s).astype(np.float32)))
+    return replace(est, frames=frames, up=np.array([0.0, 0.0, 1.0]), leveling_rotation=np.eye(3),
+                   leveling_translation=np.zeros(3), estimated=None, gt_dir=None)
+
+
+def with_ground_truth(capture, gt, index: list[int], folder: Path) -> Path:
+    """``capture`` (keyframes ``index`` of a benchmark room) written with the room's gt/, its instance images
+    renumbered to the written frames (gt/instances/000000.png is frame 0 of the copy)."""
+    import shutil
+
+    from backend.capture.ground_truth import write_instance_image
+    from backend.capture.writer import write_capture
+
+    out = write_capture(replace(capture, gt_dir=None, estimated=None), folder, copy_gt=False)
+    shutil.copytree(gt.gt_dir, out / "gt", ignore=shutil.ignore_patterns("instances"))
+    (out / "gt" / "instances").mkdir()
+    for k, i in enumerate(index):
+        write_instance_image(out / "gt" / "instances" / f"{k:06d}.png", gt.instances(i))
+    meta = json.loads((out / "gt" / "scene_gt.json").read_text())
+    if meta.get("cameras"):
+        meta["cameras"] = [meta["cameras"][i] for i in index]
+    (out / "gt" / "scene_gt.json").write_text(json.dumps(meta))
+    return out
+
+
+def scene_scores(capture_dir: Path, scene_dir: Path, texture_size: int) -> dict:
+    """Perception AP25 (our perception) and reconstruction Chamfer with ground-truth perception, in cm."""
+    from backend.capture import read_capture
+    from backend.capture.ground_truth import load_ground_truth
+    from backend.capture.types import CaptureConfig
+    from backend.eval import perception, reconstruction
+
+    capture = read_capture(capture_dir, CaptureConfig(max_frames=0))
+    gt = load_ground_truth(capture_dir)
+    ap = perception.summarise([perception.evaluate_scene(capture, gt, perception.run_ours(capture),
+                                                         capture_dir.name)])
+    reconstruction._reconstruct(capture_dir, scene_dir, True, texture_size)
+    recon = reconstruction.summarise([reconstruction.evaluate_scene(capture_dir, scene_dir)])
+    return {"AP25": ap["AP25"], "chamfer_gt_perception_cm": recon["chamfer_cm"],
+            "objects_matched": recon["objects matched"], "objects_gt": recon["objects in GT"]}
 
 
 def _scored(name: str, evaluate, *args) -> dict:
@@ -180,7 +271,8 @@ def run(args: argparse.Namespace) -> int:
                 truth = read_capture(folder, CaptureConfig(max_frames=0))  # every rendered frame, as input
                 gt = load_ground_truth(folder)
                 instances = [gt.instances(i) for i in range(len(truth.frames))]
-                results[name] = _scored(name, evaluate_capture, truth, instances, options, tmp / f"{name}-work")
+                results[name] = _scored(name, evaluate_capture, truth, instances, options, tmp / f"{name}-work",
+                                        args.poses, gt if args.scene else None, args.texture_size)
         if args.icl:
             data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
             icl = data / "icl_livingroom1"
@@ -191,6 +283,11 @@ def run(args: argparse.Namespace) -> int:
         if "error" in r:
             continue
         print(f"{name}: steps (s) " + ", ".join(f"{k} {v:.1f}" for k, v in r["steps_s"].items()))
+        if "AP25_rgbd" in r:
+            print(f"{name}: AP25 {r['AP25_estimated']:.3f} estimated / {r['AP25_rgbd']:.3f} true RGB-D; "
+                  f"Chamfer (GT perception) {r['chamfer_gt_perception_cm_estimated']:.2f} / "
+                  f"{r['chamfer_gt_perception_cm_rgbd']:.2f} cm; matched {r['objects_matched_estimated']:.0f} / "
+                  f"{r['objects_matched_rgbd']:.0f} of {r['objects_gt_rgbd']:.0f}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0
