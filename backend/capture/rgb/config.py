@@ -52,6 +52,9 @@ class EstimateConfig:
     photometric depth (blank walls)."""
     min_consistent_views: int = bounded(2, 0, 12)
     """A depth is kept when at least this many neighbouring depth maps agree with it."""
+    strong_match_cost: float = bounded(0.3, 0.0, 2.0)
+    """...or when one neighbour agrees and its matching cost (1 − ZNCC) is below this (0: never): a sure match
+    on a surface few views see."""
     plane_fill: bool = False
     """Fill textureless areas of large planes (walls, floor) from the plane fitted to their estimated depth."""
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -225,11 +225,12 @@ def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
 def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config: EstimateConfig,
                    progress=None) -> list[np.ndarray]:
     """Filtered depth maps (stereo size, float32 metres in the views' units, 0 = none) for all views."""
-    raw = []
+    raw, costs = [], []
     with torch.no_grad():
         for r, view in enumerate(views):
-            depth, _ = sweep(view, [views[s] for s in neighbours[r]], config)
+            depth, cost = sweep(view, [views[s] for s in neighbours[r]], config)
             raw.append(depth)
+            costs.append(cost)
             if progress is not None:
                 progress(r + 1, len(views))
         out = []
@@ -237,7 +238,9 @@ def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config:
             if config.min_consistent_views > 0:
                 agree = consistent_views(r, raw, views, neighbours[r])
                 need = min(config.min_consistent_views, len(neighbours[r]))
-                out.append(torch.where(agree >= need, raw[r], torch.zeros_like(raw[r])).cpu().numpy())
+                # A sure match (low cost) needs one confirming neighbour only: an object seen by few views.
+                keep = (agree >= need) | ((agree >= 1) & (costs[r] < config.strong_match_cost))
+                out.append(torch.where(keep, raw[r], torch.zeros_like(raw[r])).cpu().numpy())
             else:
                 out.append(raw[r].cpu().numpy())
     return out
