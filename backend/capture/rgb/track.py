@@ -88,13 +88,16 @@ def read_track(path: str | Path) -> CameraTrack:
     model = str(distortion.get("model", "none")).lower() if isinstance(distortion, dict) else ""
     if model not in RADIAL_MODELS:
         coefficients = [v for k, v in distortion.items() if k != "model"] if isinstance(distortion, dict) else [1]
-        if any(abs(float(v)) > 1e-9 for v in coefficients):
+        if any(not isinstance(v, (int, float)) or abs(v) > 1e-9 for v in coefficients):
             raise Fire3DError(
                 f"camera track {path}: lens distortion model {model!r} is not supported (polynomial and brown are). "
                 "In the Movie Clip Editor set Track › Camera › Lens Distortion to Polynomial, solve again (refining "
                 "K1, K2) and reconstruct again.", code="bad_input")
         model = "none"
-    k = [float(distortion.get(key, 0.0) or 0.0) for key in ("k1", "k2", "k3", "p1", "p2")]
+    try:
+        k = [float(distortion.get(key, 0.0) or 0.0) for key in ("k1", "k2", "k3", "p1", "p2")]
+    except (TypeError, ValueError):
+        raise _bad(path, "\"distortion\" coefficients must be numbers") from None
     if model == "none":
         k = [0.0] * 5
     if abs(k[3]) > 1e-9 or abs(k[4]) > 1e-9:
