@@ -36,6 +36,9 @@ class EstimateConfig:
     known_distance: str | None = None
     """Metric scale from a known length instead of the camera height: "X1,Y1,Z1,X2,Y2,Z2,METRES", two points
     as they appear in the scene estimated with the default scale, and their true distance in metres."""
+    camera_track: str | None = None
+    """A camera solved elsewhere (camera_track.json, as Blender's add-on writes it for a Movie Clip with a solved
+    camera): its poses and intrinsics replace structure from motion, and its scale is kept when it is metric."""
     stereo_views: int = bounded(4, 1, 12)
     """Source frames compared with each keyframe in multi-view stereo (its best neighbours)."""
     stereo_depths: int = bounded(64, 8, 512)
@@ -49,6 +52,9 @@ class EstimateConfig:
     photometric depth (blank walls)."""
     min_consistent_views: int = bounded(2, 0, 12)
     """A depth is kept when at least this many neighbouring depth maps agree with it."""
+    strong_match_cost: float = bounded(0.3, 0.0, 2.0)
+    """...or when one neighbour agrees and its matching cost (1 − ZNCC) is below this (0: never): a sure match
+    on a surface few views see."""
     plane_fill: bool = False
     """Fill textureless areas of large planes (walls, floor) from the plane fitted to their estimated depth."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
