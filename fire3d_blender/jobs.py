@@ -181,7 +181,9 @@ class SceneJob:
             folder = self.client.partial
             mesh = (event.get("files") or {}).get("mesh")
             if folder is not None and mesh and Path(mesh) == folder / entry.mesh and Path(mesh).is_file():
-                self._ensure_import().add_object(entry, [folder])
+                # the job may finish while this object is imported: its temporary folder is then renamed
+                # into place, and the object's other files (collision pieces) are found there
+                self._ensure_import().add_object(entry, [folder, self.output])
         elif kind == "done":
             manifest = read_scene(Path(event["scene"]).parent)
             scene_import = self._ensure_import()
