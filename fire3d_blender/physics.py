@@ -93,8 +93,7 @@ def rest_check(scene: bpy.types.Scene, objects: list[bpy.types.Object], frames: 
     cache has its old range: nothing the user set stays changed.
     """
     cache = scene.rigidbody_world.point_cache
-    saved = scene.frame_current, cache.frame_start, cache.frame_end
-    first = cache.frame_start
+    frame_before, end_before, first = scene.frame_current, cache.frame_end, cache.frame_start
     cache.frame_end = max(cache.frame_end, first + frames)
     try:
         scene.frame_set(first)
@@ -104,5 +103,5 @@ def rest_check(scene: bpy.types.Scene, objects: list[bpy.types.Object], frames: 
         return {obj.name: float(np.linalg.norm(_world_corners(obj) - start[obj.name], axis=1).max())
                 for obj in objects}
     finally:
-        cache.frame_start, cache.frame_end = saved[1], saved[2]
-        scene.frame_set(saved[0])
+        cache.frame_end = end_before
+        scene.frame_set(frame_before)

@@ -8,6 +8,7 @@ import pytest
 import trimesh
 
 from backend.export.collision import convex_pieces, overlapping_concave
+from backend.export.physics import welded_mesh
 from backend.export.plain_asset import asset_from_mesh
 from backend.geometry import transform_points
 from backend.job import Cancelled, CancelToken, Job
@@ -42,17 +43,21 @@ def zero_offsets(assets):
     return {a.id: np.zeros(3) for a in assets}
 
 
+def welded(assets):
+    return {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
+
+
 def test_only_the_desk_whose_hull_holds_the_stool_is_decomposed():
     tucked = scene(stool_x=0.05)
-    assert overlapping_concave(tucked, zero_offsets(tucked)) == ["obj_000"]  # the stool is its own hull
+    assert overlapping_concave(tucked, zero_offsets(tucked), welded(tucked)) == ["obj_000"]  # the stool is its own hull
     apart = scene(stool_x=1.5)
-    assert overlapping_concave(apart, zero_offsets(apart)) == []  # nothing to fight: every hull stays
+    assert overlapping_concave(apart, zero_offsets(apart), welded(apart)) == []  # nothing to fight: every hull stays
 
 
 def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free():
     assets = scene(stool_x=0.05)
     desk_asset, stool = assets[1], assets[2]
-    (pieces,) = convex_pieces([(desk_asset.vertices, desk_asset.faces)])
+    (pieces,) = convex_pieces([welded_mesh(desk_asset.vertices, desk_asset.faces)])
     assert 2 <= len(pieces) <= 32 and all(p.is_convex and p.is_watertight for p in pieces)
     # every part of the desk is inside some piece (within V-HACD's voxel size)
     samples = trimesh.sample.sample_surface(trimesh.Trimesh(desk_asset.vertices, desk_asset.faces), 2000, seed=0)[0]
@@ -82,7 +87,7 @@ def test_a_cancelled_decomposition_stops_and_leaves_no_child_process():
     token = CancelToken()
     threading.Timer(0.5, token.cancel).start()
     with pytest.raises(Cancelled):
-        convex_pieces([(assets[1].vertices, assets[1].faces)] * 4, resolution=400000, job=Job(token=token))
+        convex_pieces([welded_mesh(assets[1].vertices, assets[1].faces)] * 4, resolution=400000, job=Job(token=token))
     assert decomposing_processes() == []
 
 
@@ -119,13 +124,13 @@ def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
     from backend.export.scene_writer import read_scene, write_scene
 
     table = two_legged_table()
-    assert tips_over(table.vertices, table.faces, table.extents)
+    assert tips_over(table, table.extents)
     whole = trimesh.boolean.union([table, standing([0.05, 0.05, 0.72]).apply_translation([0.45, 0.26, 0.0]),
                                    standing([0.05, 0.05, 0.72]).apply_translation([-0.45, 0.26, 0.0])],
                                   engine="manifold")
     box = standing([0.3, 0.3, 0.3])
-    assert not tips_over(whole.vertices, whole.faces, whole.extents)
-    assert not tips_over(box.vertices, box.faces, box.extents)
+    assert not tips_over(whole, whole.extents)
+    assert not tips_over(box, box.extents)
 
     floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
     floor.pose[2, 3] = -0.1

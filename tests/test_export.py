@@ -13,7 +13,7 @@ import trimesh
 from backend.errors import Fire3DError
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import Z_UP_TO_GLTF, TexturedMesh, read_glb, write_mesh_glb
-from backend.export.physics import object_physics
+from backend.export.physics import object_physics, welded_mesh
 from backend.export.plain_asset import asset_from_mesh, box_projected_uvs
 from backend.export.scene_writer import load_object_glb, read_scene, write_scene
 from backend.job import Job
@@ -256,11 +256,11 @@ def test_streamed_objects_are_on_disk_with_their_absolute_paths(tmp_path):
 def test_mass_is_volume_times_density():
     vertices, faces, _ = box_projected_uvs(standing_box([1.0, 1.0, 1.0]))  # split at seams, as assets are
     config = from_dict(PhysicsConfig, {"density_large_kg_m3": 123.0})
-    cube = object_physics(vertices, faces, np.ones(3), config)
+    cube = object_physics(welded_mesh(vertices, faces), np.ones(3), config)
     assert cube.mass_kg == pytest.approx(123.0, rel=1e-6) and cube.density_kg_m3 == 123.0
 
     cylinder = trimesh.creation.cylinder(radius=0.1, height=0.2, sections=128)
-    small = object_physics(cylinder.vertices, cylinder.faces, np.array([0.2, 0.2, 0.2]), PhysicsConfig())
+    small = object_physics(welded_mesh(cylinder.vertices, cylinder.faces), np.array([0.2, 0.2, 0.2]), PhysicsConfig())
     assert small.density_kg_m3 == PhysicsConfig().density_small_kg_m3
     assert small.mass_kg == pytest.approx(np.pi * 0.1**2 * 0.2 * small.density_kg_m3, rel=0.01)
     with pytest.raises(Fire3DError, match="unknown option.*density"):

@@ -14,6 +14,7 @@ import numpy as np
 import pybullet
 import trimesh
 
+from backend.export.physics import welded_mesh
 from backend.export.scene_writer import load_object_glb, read_scene
 from backend.geometry import transform_points
 
@@ -34,9 +35,7 @@ class ObjectMotion:
 
 def _welded(path: Path) -> trimesh.Trimesh:
     mesh = load_object_glb(path)
-    welded = trimesh.Trimesh(mesh.vertices.astype(np.float64), mesh.faces, process=True)
-    welded.merge_vertices(merge_tex=True, merge_norm=True)
-    return welded
+    return welded_mesh(mesh.vertices, mesh.faces)
 
 
 def _compound(client: int, pieces: list[np.ndarray]) -> int:

@@ -48,8 +48,9 @@ def blender_command(blender: str, *args: str) -> list[str]:
     return [blender, "-b", "-P", str(BATCH_SCRIPT), "--", *args]
 
 
-def simulate(scenes: list[Path], frames: int, blender: str, work: Path) -> dict[str, dict[str, float]]:
-    """Each scene folder's objects' largest movement (metres) over ``frames`` frames in Blender."""
+def simulate(scenes: list[Path], frames: int, blender: str, work: Path) -> tuple[dict[str, dict[str, float]], float]:
+    """Each scene folder's objects' largest movement (metres) over ``frames`` frames in Blender, and
+    the movement batch.py counts as staying put."""
     report = work / "rest.json"
     command = blender_command(blender, "--scene", *map(str, scenes), "--output", str(work / "blends"),
                               "--rest-check", str(frames), "--rest-report", str(report))
@@ -57,7 +58,8 @@ def simulate(scenes: list[Path], frames: int, blender: str, work: Path) -> dict[
                             env=dict(os.environ, BLENDER_USER_RESOURCES=str(work / "blender-user")))
     if not report.is_file():
         raise Fire3DError(f"Blender ({blender}) did not run the rest check: {result.stderr.strip()[-2000:]}")
-    return json.loads(report.read_text())["moved_m"]
+    report = json.loads(report.read_text())
+    return report["moved_m"], report["limit_m"]
 
 
 def run(args) -> int:
@@ -77,13 +79,14 @@ def run(args) -> int:
                 scene = work / f"{capture.name}_scene"
                 reconstruct_benchmark(capture, scene, gt_perception=False, texture_size=512)
                 scenes.append(scene)
-            moved = simulate(scenes, args.frames, args.blender, work / f"{split}_{tier}")
+            moved, limit = simulate(scenes, args.frames, args.blender, work / f"{split}_{tier}")
             for scene in scenes:
-                distances = np.array(list(moved.get(str(scene), {}).values()))
-                still = int((distances < 0.02).sum())
-                worst = max(moved.get(str(scene), {}).items(), key=lambda item: item[1], default=("-", 0.0))
+                per_object = moved.get(str(scene), {})
+                distances = np.array(list(per_object.values()))
+                still = int((distances < limit).sum())
+                worst = max(per_object.items(), key=lambda item: item[1], default=("-", 0.0))
                 rows.append((split, tier, scene.name.removesuffix("_scene"), len(distances), still, worst))
-                print(f"{split} {scene.name}: {still}/{len(distances)} rigid bodies moved < 2 cm; most: "
+                print(f"{split} {scene.name}: {still}/{len(distances)} rigid bodies moved < {limit * 100:g} cm; most: "
                       f"{worst[0]} {worst[1] * 100:.1f} cm", flush=True)
     print(f"\n{'split':<5} {'tier':<10} {'rooms':>5} {'bodies':>6} {'still':>6} {'share':>6} {'worst room':>10} "
           f"{'rooms >= 90%':>12}")

@@ -29,16 +29,10 @@ CONCAVE_RATIO = 1.3
 hull to reach into a neighbour's space (a desk, a shelf); a box or a vase is not decomposed."""
 
 
-def _welded(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=True)
-    mesh.merge_vertices(merge_tex=True, merge_norm=True)
-    return mesh
-
-
-def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray],
+def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray], welded: dict[str, trimesh.Trimesh],
                         tolerance_m: float = 0.005) -> list[str]:
     """Ids of the concave objects whose convex hull, at its settled pose, reaches more than
-    ``tolerance_m`` into another object's hull."""
+    ``tolerance_m`` into another object's hull; ``welded``: each object's welded mesh, by id."""
     objects = [a for a in assets if a.kind == "object"]
     world = [transform_points(a.pose, np.asarray(a.vertices, np.float64)) + offsets[a.id] for a in objects]
     bounds = np.array([[w.min(axis=0), w.max(axis=0)] for w in world]).reshape(-1, 2, 3)
@@ -46,7 +40,7 @@ def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray
              if np.all(bounds[i, 0] < bounds[j, 1]) and np.all(bounds[j, 0] < bounds[i, 1])]
     concave = {}
     for k in sorted({k for pair in pairs for k in pair}):
-        mesh = _welded(objects[k].vertices, objects[k].faces)
+        mesh = welded[objects[k].id]
         volume = mesh.volume if mesh.is_watertight else 0.0
         concave[k] = volume <= 0 or mesh.convex_hull.volume > CONCAVE_RATIO * volume
     pairs = [(i, j) for i, j in pairs if concave[i] or concave[j]]
@@ -84,22 +78,20 @@ def _pybullet():
     return sys.modules["pybullet"]
 
 
-def tips_over(vertices: np.ndarray, faces: np.ndarray, extents: np.ndarray, contact_m: float = 0.01,
-              margin: float = 0.1) -> bool:
-    """Would the object, standing on its base as reconstructed, fall over? True when its centre of
+def tips_over(mesh: trimesh.Trimesh, extents: np.ndarray, contact_m: float = 0.01, margin: float = 0.1) -> bool:
+    """Would the object (its welded mesh), standing on its base as reconstructed, fall over? True when its centre of
     mass, or its object origin (the bottom centre of its box, which Blender takes as the centre of
     mass), lies outside the polygon of the vertices that touch the base, or closer than ``margin`` ×
     its smaller footprint side to that polygon's edge: a table whose far legs no camera saw stands on
     two legs and a top."""
     from scipy.spatial import ConvexHull, QhullError
 
-    vertices = np.asarray(vertices, np.float64)
+    vertices = np.asarray(mesh.vertices)
     contact = vertices[vertices[:, 2] < vertices[:, 2].min() + contact_m, :2]
     try:
         polygon = ConvexHull(contact)
     except (QhullError, ValueError):  # fewer than three points, or all on a line: a knife edge
         return True
-    mesh = _welded(vertices, faces)
     centre = (mesh.center_mass if mesh.is_watertight and mesh.volume > 0 else mesh.convex_hull.center_mass)[:2]
     inset = margin * float(min(extents[0], extents[1]))
     distances = np.array([[0.0, 0.0], centre]) @ polygon.equations[:, :2].T + polygon.equations[:, 2]
@@ -126,10 +118,9 @@ def _read_pieces(path: Path) -> list[np.ndarray]:
     return [np.asarray(p, np.float64) for p in pieces if len(p) >= 4]
 
 
-def convex_pieces(meshes: list[tuple[np.ndarray, np.ndarray]], resolution: int = 50000,
-                  job=None) -> list[list[trimesh.Trimesh]]:
-    """A convex decomposition of each ``(vertices, faces)`` mesh: its pieces as closed convex meshes,
-    in the mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
+def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None) -> list[list[trimesh.Trimesh]]:
+    """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
+    mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
     results: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
     with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp:
         waiting = list(range(len(meshes)))
@@ -138,7 +129,7 @@ def convex_pieces(meshes: list[tuple[np.ndarray, np.ndarray]], resolution: int =
             while waiting or running:
                 while waiting and len(running) < max(os.cpu_count() or 1, 1):
                     k = waiting.pop(0)
-                    _welded(*meshes[k]).export(Path(tmp, f"{k}.obj"))
+                    meshes[k].export(Path(tmp, f"{k}.obj"))
                     running[k] = subprocess.Popen(
                         [sys.executable, "-m", "backend.export.collision", str(Path(tmp, f"{k}.obj")),
                          str(Path(tmp, f"{k}_pieces.obj")), str(resolution)],
@@ -151,9 +142,9 @@ def convex_pieces(meshes: list[tuple[np.ndarray, np.ndarray]], resolution: int =
                     pieces = _read_pieces(out) if process.returncode == 0 and out.is_file() else []
                     # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
                     # or a desk would stand on pieces poking through the floor
-                    low, high = np.min(meshes[k][0], axis=0), np.max(meshes[k][0], axis=0)
+                    low, high = meshes[k].bounds
                     results[k] = ([trimesh.convex.convex_hull(np.clip(p, low, high)) for p in pieces]
-                                  or [_welded(*meshes[k]).convex_hull])
+                                  or [meshes[k].convex_hull])
                 if job is not None:
                     job.check()
                 time.sleep(0.01)

@@ -18,20 +18,26 @@ from backend.export.config import PhysicsConfig
 from backend.export.manifest import Physics
 
 
-def solid_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Enclosed volume in m³. Vertices split at UV seams are welded first; a mesh that is still
-    not watertight falls back to its convex hull's volume."""
+def welded_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
+    """The closed surface of an exported mesh: its vertices split at UV seams welded back together."""
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=True)
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    return mesh
+
+
+def solid_volume(mesh: trimesh.Trimesh) -> float:
+    """Enclosed volume in m³ of a welded mesh; one that is not watertight falls back to its convex
+    hull's volume."""
     if mesh.is_watertight and mesh.volume > 0:
         return float(mesh.volume)
     return float(mesh.convex_hull.volume)
 
 
-def object_physics(vertices: np.ndarray, faces: np.ndarray, box_extents: np.ndarray, config: PhysicsConfig) -> Physics:
-    """Dynamic rigid body with a convex-hull collision shape and mass = volume × class density."""
+def object_physics(mesh: trimesh.Trimesh, box_extents: np.ndarray, config: PhysicsConfig) -> Physics:
+    """Dynamic rigid body of a welded mesh, with a convex-hull collision shape and mass = volume ×
+    class density."""
     density = config.density_for(float(np.prod(box_extents)))
-    mass = max(solid_volume(vertices, faces) * density, config.min_mass_kg)
+    mass = max(solid_volume(mesh) * density, config.min_mass_kg)
     return Physics(dynamic=True, mass_kg=float(mass), density_kg_m3=float(density), friction=config.friction,
                    restitution=config.restitution, collision="convex_hull")
 

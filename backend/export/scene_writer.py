@@ -25,7 +25,7 @@ from backend.export.collision import convex_pieces, overlapping_concave, standin
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
-from backend.export.physics import background_physics, object_physics
+from backend.export.physics import background_physics, object_physics, welded_mesh
 from backend.export.settle import settle_offsets
 from backend.geometry import OBB, is_rigid
 from backend.meshing.observed import observed_share
@@ -109,19 +109,17 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
     offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+    welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
     pieces = {}
     if physics.decompose_overlapping:
-        by_id = {a.id: a for a in assets}
-        concave = overlapping_concave(assets, offsets)
+        concave = overlapping_concave(assets, offsets, welded)
         if concave and job is not None:
             job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
-        decomposed = convex_pieces([(by_id[i].vertices, by_id[i].faces) for i in concave],
-                                   physics.decomposition_resolution, job)
-        pieces = dict(zip(concave, decomposed, strict=True))
+        pieces = dict(zip(concave, convex_pieces([welded[i] for i in concave], physics.decomposition_resolution, job),
+                          strict=True))
     if physics.stand_on_footprint:
         for asset in assets:
-            if (asset.kind == "object" and asset.id not in pieces
-                    and tips_over(asset.vertices, asset.faces, asset.obb.extents)):
+            if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
                 pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
 
     folder = _existing_folder(out_dir)
@@ -141,7 +139,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                             asset.metallic_roughness, asset.normals, observed=asset.observed)
         write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
-                else object_physics(asset.vertices, asset.faces, asset.obb.extents, physics))
+                else object_physics(welded[asset.id], asset.obb.extents, physics))
         if asset.id in pieces:
             body.collision, body.collision_parts = "convex_decomposition", []
             for k, piece in enumerate(pieces[asset.id]):
