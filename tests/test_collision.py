@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from backend.export.collision import convex_pieces, overlapping_concave
+from backend.export.collision import convex_pieces, overlapping_concave, voxel_pieces
 from backend.export.physics import welded_mesh
 from backend.export.plain_asset import asset_from_mesh
 from backend.geometry import transform_points
@@ -54,12 +54,13 @@ def test_only_the_desk_whose_hull_holds_the_stool_is_decomposed():
     assert overlapping_concave(apart, zero_offsets(apart), welded(apart)) == []  # nothing to fight: every hull stays
 
 
-def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free():
+@pytest.mark.parametrize("decompose", [voxel_pieces, convex_pieces], ids=["voxel", "vhacd"])
+def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free(decompose):
     assets = scene(stool_x=0.05)
     desk_asset, stool = assets[1], assets[2]
-    (pieces,) = convex_pieces([welded_mesh(desk_asset.vertices, desk_asset.faces)])
+    (pieces,) = decompose([welded_mesh(desk_asset.vertices, desk_asset.faces)])
     assert 2 <= len(pieces) <= 32 and all(p.is_convex and p.is_watertight for p in pieces)
-    # every part of the desk is inside some piece (within V-HACD's voxel size)
+    # every part of the desk is inside some piece (within a voxel)
     samples = trimesh.sample.sample_surface(trimesh.Trimesh(desk_asset.vertices, desk_asset.faces), 2000, seed=0)[0]
     inside = np.max([trimesh.proximity.signed_distance(p, samples) for p in pieces], axis=0)
     assert inside.min() > -0.02
@@ -75,7 +76,7 @@ def decomposing_processes() -> list[int]:
     found = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
-            if b"backend.export.collision" in cmdline.read_bytes():
+            if b"backend.export.vhacd_child" in cmdline.read_bytes():
                 found.append(int(cmdline.parent.name))
         except OSError:  # ended while we looked
             pass

@@ -39,6 +39,8 @@ def add_arguments(p) -> None:
                         f"(default: {DEFAULT_BLENDER.relative_to(REPO)})")
     p.add_argument("--cache", default="build/perception_bench", help="folder generated captures are kept in")
     p.add_argument("--work-dir", help="where scene folders and .blend files go (default: a temporary folder)")
+    p.add_argument("--decomposition", choices=("voxel", "vhacd"), default="voxel",
+                   help="how concave objects that overlap a neighbour get their convex pieces (physics.decomposition)")
 
 
 def blender_command(blender: str, *args: str) -> list[str]:
@@ -77,7 +79,8 @@ def run(args) -> int:
             scenes = []
             for capture in paths:
                 scene = work / f"{capture.name}_scene"
-                reconstruct_benchmark(capture, scene, gt_perception=False, texture_size=512)
+                reconstruct_benchmark(capture, scene, gt_perception=False, texture_size=512,
+                                      physics={"decomposition": args.decomposition})
                 scenes.append(scene)
             moved, limit = simulate(scenes, args.frames, args.blender, work / f"{split}_{tier}")
             for scene in scenes:

@@ -3,12 +3,17 @@
 A rigid-body solver (Blender's Bullet, UsdPhysics, pybullet) collides a dynamic object through
 its convex hull. For a desk with a chair tucked under it, a shelf holding items or a table over a
 stool, that hull fills the space the neighbour stands in, and the solver throws the two apart at
-the first frame. Those objects, and only those (a decomposition costs about a second each), get a
-convex decomposition instead: V-HACD (through pybullet), each piece written as its own GLB.
+the first frame. Those objects, and only those, get a convex decomposition instead, each piece
+written as its own GLB.
 
-V-HACD runs in child processes (``python -m backend.export.collision IN.obj OUT.obj RES``), one
-per core: it holds the interpreter while it works and prints its progress, and a child can be
-killed at once when the job is cancelled.
+``voxel_pieces`` is our own decomposition (the default): the solid is voxelised, cut along its
+box axes where its cross-section changes most, and each piece is the hull of the object's own
+surface vertices in it, so no piece reaches beyond the surface. It takes about a fifth of a
+second per object, where V-HACD (``convex_pieces``, through pybullet) took about a second and
+left pieces with 1.3-2.2 times the object's volume against 1.0-1.25 here (four desks, shelves and
+sofas of the demo room). V-HACD runs in child processes (``backend.export.vhacd_child``), one per
+core: it holds the interpreter while it works, and a child can be killed at once when the job is
+cancelled.
 """
 
 import os
@@ -107,6 +112,129 @@ def standing_hull(vertices: np.ndarray, extents: np.ndarray) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(np.vstack([vertices, corners]))
 
 
+SCORING_POINTS = 800
+"""Surface points, at most, a candidate cut's hulls are measured on."""
+
+
+def voxel_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, concave_ratio: float = 1.25,
+                 max_pieces: int = 16, job=None) -> list[list[trimesh.Trimesh]]:
+    """A convex decomposition of each (welded, closed) mesh, in its own frame: recursive cuts of its
+    voxelised solid (``resolution`` voxels in its bounding box) until each piece's hull holds at
+    most ``concave_ratio`` times the piece's volume, or ``max_pieces`` are made."""
+    out = []
+    for mesh in meshes:
+        out.append(_voxel_pieces(mesh, resolution, concave_ratio, max_pieces) or [mesh.convex_hull])
+        if job is not None:
+            job.check()
+    return out
+
+
+def _solid_voxels(mesh: trimesh.Trimesh, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Occupancy of the mesh's bounding box on a grid of about ``resolution`` cells (bool (X, Y, Z)),
+    the grid's low corner and its cell size per axis."""
+    import open3d as o3d
+
+    low, high = mesh.bounds
+    extent = np.maximum(high - low, 1e-6)
+    cell = float(np.cbrt(np.prod(extent) / resolution))
+    dims = np.maximum(np.round(extent / cell).astype(np.int64), 1)
+    step = extent / dims
+    axes = [low[a] + (np.arange(dims[a]) + 0.5) * step[a] for a in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    occupied = scene.compute_occupancy(o3d.core.Tensor(centres)).numpy().reshape(tuple(dims)).astype(bool)
+    return occupied, low, step
+
+
+def _hull_volume(points: np.ndarray, at_most: int | None = None) -> float:
+    """Volume of the points' convex hull (of every k-th point, when there are more than ``at_most``:
+    enough to compare cuts, at a fraction of the cost)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if at_most is not None and len(points) > at_most:
+        points = points[::-(-len(points) // at_most)]
+    try:
+        return float(ConvexHull(points).volume) if len(points) >= 4 else 0.0
+    except (QhullError, ValueError):  # flat or degenerate
+        return 0.0
+
+
+def _voxel_pieces(mesh: trimesh.Trimesh, resolution: int, concave_ratio: float, max_pieces: int
+                  ) -> list[trimesh.Trimesh]:
+    from scipy import ndimage
+
+    occupied, low, step = _solid_voxels(mesh, resolution)
+    if not occupied.any():
+        return []
+    cell_volume = float(np.prod(step))
+    shape = np.array(occupied.shape)
+    # The surface as points no further apart than about a voxel (a decimated flat face can span the
+    # whole object, so its corners alone would not do): the mesh's vertices and even samples.
+    samples = int(min(20 * resolution, max(1000, 2 * mesh.area / float(np.mean(step)) ** 2)))
+    vertices = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, samples, seed=0)[0]])
+    # Each point belongs to its nearest solid voxel (the surface lies within a voxel of them).
+    cell = np.clip(np.floor((vertices - low) / step).astype(np.int64), 0, shape - 1)
+    _, nearest = ndimage.distance_transform_edt(~occupied, return_indices=True)
+    vertex_voxel = np.ravel_multi_index(tuple(nearest[:, cell[:, 0], cell[:, 1], cell[:, 2]]), tuple(shape))
+    region = np.full(occupied.size, -1, np.int64)  # region id of each voxel
+    connect = np.ones((3, 3, 3), bool)
+
+    def components(voxels: np.ndarray) -> list[np.ndarray]:  # (N, 3) voxel indices → connected parts
+        mask = np.zeros(occupied.shape, bool)
+        mask[tuple(voxels.T)] = True
+        labels, count = ndimage.label(mask, structure=connect)
+        flat = labels[tuple(voxels.T)]
+        return [voxels[flat == k] for k in range(1, count + 1)]
+
+    def points_of(voxels: np.ndarray, tag: int, every: int = 1) -> np.ndarray:
+        region[np.ravel_multi_index(tuple(voxels.T), tuple(shape))] = tag
+        return vertices[::every][region[vertex_voxel[::every]] == tag]
+
+    every = -(-len(vertices) // (4 * SCORING_POINTS))  # cuts are compared on a subset of the points
+
+    def score(voxels: np.ndarray) -> float:
+        nonlocal tag
+        tag += 1
+        return _hull_volume(points_of(voxels, tag, every), SCORING_POINTS)
+
+    queue = components(np.argwhere(occupied))
+    done: list[np.ndarray] = []
+    tag = 0
+    while queue:
+        queue.sort(key=len)
+        voxels = queue.pop()  # the largest first, so the cap on pieces falls on small ones
+        hull = score(voxels)
+        if hull <= concave_ratio * len(voxels) * cell_volume or len(done) + len(queue) + 2 > max_pieces:
+            done.append(voxels)
+            continue
+        best = None
+        for axis in range(3):
+            coords = voxels[:, axis]
+            first, last = int(coords.min()), int(coords.max())
+            if last - first < 2:
+                continue
+            # Cut where the cross-section changes most (a table top over its legs, a shelf board
+            # between its sides), or through the middle.
+            jumps = np.abs(np.diff(np.log1p(np.bincount(coords - first))))
+            for cut in {*(np.argsort(-jumps, kind="stable")[:2] + first + 1).tolist(), (first + last + 1) // 2}:
+                below = coords < cut
+                volume = score(voxels[below]) + score(voxels[~below])
+                if best is None or volume < best[0]:
+                    best = (volume, below)
+        if best is None or best[0] >= 0.95 * hull:
+            done.append(voxels)  # no cut helps
+            continue
+        queue += components(voxels[best[1]]) + components(voxels[~best[1]])
+    pieces = []
+    for k, voxels in enumerate(done):
+        points = points_of(voxels, -2 - k)
+        if _hull_volume(points) > 0:
+            pieces.append(trimesh.convex.convex_hull(points))
+    return pieces
+
+
 def _read_pieces(path: Path) -> list[np.ndarray]:
     pieces, current = [], None
     for line in path.read_text().splitlines():
@@ -131,7 +259,7 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                     k = waiting.pop(0)
                     meshes[k].export(Path(tmp, f"{k}.obj"))
                     running[k] = subprocess.Popen(
-                        [sys.executable, "-m", "backend.export.collision", str(Path(tmp, f"{k}.obj")),
+                        [sys.executable, "-m", "backend.export.vhacd_child", str(Path(tmp, f"{k}.obj")),
                          str(Path(tmp, f"{k}_pieces.obj")), str(resolution)],
                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=Path(__file__).resolve().parents[2])
                 for k, process in list(running.items()):
@@ -154,10 +282,3 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                 process.wait()
     return results
 
-
-def _decompose_file(source: str, target: str, resolution: int) -> None:
-    _pybullet().vhacd(source, target, target + ".log", resolution=resolution, concavity=0.001, maxNumVerticesPerCH=64)
-
-
-if __name__ == "__main__":
-    _decompose_file(sys.argv[1], sys.argv[2], int(sys.argv[3]))

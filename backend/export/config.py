@@ -41,14 +41,17 @@ class PhysicsConfig:
     """Bounciness; furniture barely bounces."""
     decompose_overlapping: bool = True
     """A concave object whose convex hull would reach into a neighbour (a desk with a chair tucked
-    under it, a shelf holding items) collides through convex pieces (V-HACD) instead of its hull,
-    which a solver would push the neighbour out of at the first frame."""
+    under it, a shelf holding items) collides through convex pieces instead of its hull, which a
+    solver would push the neighbour out of at the first frame."""
+    decomposition: Literal["voxel", "vhacd"] = "voxel"
+    """How those pieces are made: ``voxel``, our cuts of the voxelised solid (about 0.1-0.3 s an
+    object, pieces hug the surface), or ``vhacd``, V-HACD through pybullet (about 1 s an object)."""
     stand_on_footprint: bool = True
     """An object that would tip over as reconstructed (its centre of mass outside what touches the
     floor: a table whose far legs no camera saw) collides through the hull of itself and its box's
     bottom face, so it stands where it was seen standing."""
     decomposition_resolution: int = bounded(50000, 10000, 2000000)
-    """Voxels V-HACD decomposes each such object in; more is finer and slower (about 1 s each at 50000)."""
+    """Voxels in each such object's bounding box that the decomposition works on; more is finer and slower."""
 
     def density_for(self, box_volume_m3: float) -> float:
         if box_volume_m3 < self.small_max_m3:

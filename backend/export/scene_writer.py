@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import Fire3DError
-from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over
+from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over, voxel_pieces
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
@@ -115,7 +115,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         concave = overlapping_concave(assets, offsets, welded)
         if concave and job is not None:
             job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
-        pieces = dict(zip(concave, convex_pieces([welded[i] for i in concave], physics.decomposition_resolution, job),
+        decompose = voxel_pieces if physics.decomposition == "voxel" else convex_pieces
+        pieces = dict(zip(concave, decompose([welded[i] for i in concave], physics.decomposition_resolution, job=job),
                           strict=True))
     if physics.stand_on_footprint:
         for asset in assets:
