@@ -196,16 +196,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=240)
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--texture-size", type=int, choices=(512, 1024, 2048), default=1024)
+    p.add_argument("--texture-fit", choices=("capture", "fixed"), default="capture",
+                   help="atlas sizes fitted to the capture's pixel footprint (the default) or all at --texture-size")
     p.add_argument("--work-dir", help="where generated captures and scenes go (default: a temporary folder)")
 
 
-def reconstruct_benchmark(capture: Path, out: Path, gt_perception: bool, texture_size: int) -> float:
-    """Reconstruct a benchmark capture (every frame) into ``out``, replacing an earlier run's scene there."""
+def reconstruct_benchmark(capture: Path, out: Path, gt_perception: bool, texture_size: int,
+                          texture_fit: str = "capture", physics: dict | None = None) -> float:
+    """Reconstruct a benchmark capture (every frame) into ``out``, replacing an earlier run's scene there;
+    ``physics``: settings of the physics section to change."""
     from backend.config import load_config
     from backend.pipeline import run_reconstruction
 
-    config = load_config({"capture": {"max_frames": 0}, "meshing": {"texture_size": texture_size},
-                          "perception": {"engine": "ground_truth" if gt_perception else "auto"}})
+    config = load_config({"capture": {"max_frames": 0},
+                          "meshing": {"texture_size": texture_size, "texture_fit": texture_fit},
+                          "perception": {"engine": "ground_truth" if gt_perception else "auto"},
+                          "physics": physics or {}})
     t = time.perf_counter()
     run_reconstruction(capture, out, config, overwrite=True)
     return time.perf_counter() - t
@@ -233,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
             if not (cap / "capture.json").is_file():
                 generate_scene(args.tier, 0, cap, args.width, args.height, args.frames, n_objects=n)
             out = work / f"scaling_{args.tier}_n{n}_scene"
-            wall = reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size)
+            wall = reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size, args.texture_fit)
             from backend.export.scene_writer import read_scene
 
             manifest = read_scene(out)
@@ -251,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
     captures = benchmark_captures([args.tier], args.seeds, args.width, args.height, args.frames, work)[args.tier]
     for cap in captures:
         out = work / f"{cap.name}_scene{'_gt' if args.gt_perception else ''}"
-        reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size)
+        reconstruct_benchmark(cap, out, args.gt_perception, args.texture_size, args.texture_fit)
         r = evaluate_scene(cap, out)
         results.append(r)
         rows.append((r.name, r.n_pred, r.timings_s))

@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
@@ -55,6 +56,40 @@ def _run_reporting(call, counter, job, stage: str, what: str):
     if stop is not None:
         raise stop
     return result
+
+
+def finest_footprints(capture: Capture, meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                      share: float = 0.2, samples: int = 512) -> np.ndarray:
+    """Per mesh (vertices and faces in its own frame, object-to-world pose): the finest pixel
+    footprint, in metres on the surface, that at least ``share`` of its seen surface gets from some
+    frame (z / f at the frame that sees a point closest, within the image), from ``samples``
+    area-weighted surface points. A texel finer than that holds no detail the capture has, so it
+    sizes the texture atlas. Occlusion is ignored: it can only make the footprint look finer, never
+    coarser. inf where no frame sees the mesh."""
+    frames = [f for f in capture.frames if f.K is not None and f.T_world_cam is not None]
+    out = np.full(len(meshes), np.inf)
+    if not frames:
+        return out
+    T = np.stack([f.T_world_cam for f in frames])
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    K = np.stack([f.K for f in frames])
+    size = np.array([[f.width, f.height] for f in frames], np.float64)
+    for b, (vertices, faces, pose) in enumerate(meshes):
+        if len(faces) == 0:
+            continue
+        points = trimesh.sample.sample_surface(trimesh.Trimesh(vertices, faces, process=False), samples, seed=0)[0]
+        world = points @ pose[:3, :3].T + pose[:3, 3]
+        cam = np.einsum("nji,nvj->nvi", R, world[None] - t[:, None])  # (frames, points, 3)
+        z = cam[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = K[:, None, 0, 0] * cam[..., 0] / z + K[:, None, 0, 2]
+            v = K[:, None, 1, 1] * cam[..., 1] / z + K[:, None, 1, 2]
+        inside = (z > 0.05) & (u >= 0) & (v >= 0) & (u < size[:, None, 0]) & (v < size[:, None, 1])
+        footprint = np.where(inside, z / K[:, None, 0, 0], np.inf).min(axis=0)
+        seen = footprint[np.isfinite(footprint)]
+        if len(seen):
+            out[b] = float(np.quantile(seen, share))
+    return out
 
 
 def _sample_attributes(fields: ObjectFields, b: int, points: np.ndarray) -> np.ndarray:
@@ -114,10 +149,13 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
 
     t = time.perf_counter()
     unwrap = box_charts if cfg.uv_method == "box" else xatlas_charts
-    for m in items:
+    texels = (finest_footprints(capture, [(m.vertices, m.faces, m.pose) for m in items]) if cfg.texture_fit == "capture"
+              else np.full(len(items), np.nan))
+    for m, texel in zip(items, texels):
         # Normals of the closed mesh, before chart seams split its vertices, so shading stays smooth.
         normals = vertex_normals(m.vertices, m.faces)
-        vmap, faces, uvs = unwrap(m.vertices, m.faces, m.texture_size, cfg.uv_padding)
+        vmap, faces, uvs, m.texture_size = unwrap(m.vertices, m.faces, m.texture_size, cfg.uv_padding,
+                                                  texel_m=float(texel) if np.isfinite(texel) else None)
         m.vertices, m.faces, m.attributes, m.normals = m.vertices[vmap], faces, m.attributes[vmap], normals[vmap]
         m.uvs = uvs
     timings["uv"] = time.perf_counter() - t

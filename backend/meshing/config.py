@@ -15,9 +15,14 @@ class MeshingConfig:
     background_max_faces: int = bounded(20000, 100, 1_000_000)
     """Face budget of the room shell."""
     texture_size: Literal[512, 1024, 2048] = 1024
-    """Atlas edge in texels of every object's textures."""
+    """Atlas edge in texels of every object's textures (the largest, with ``texture_fit`` ``capture``)."""
     background_texture_size: Literal[512, 1024, 2048, 4096] = 2048
-    """Atlas edge of the room shell, which covers far more surface than any object."""
+    """Atlas edge of the room shell, which covers far more surface than any object (the largest,
+    with ``texture_fit`` ``capture``)."""
+    texture_fit: Literal["capture", "fixed"] = "capture"
+    """``capture``: each atlas is the smallest power of two (128 texels or more, up to its
+    ``texture_size``) whose texels are no larger than the finest pixel footprint the frames give the
+    object, since finer texels hold no more detail; ``fixed``: every atlas at its ``texture_size``."""
     uv_method: Literal["box", "xatlas"] = "box"
     """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
     uv_padding: int = bounded(3, 0, 64)

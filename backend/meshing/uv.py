@@ -55,13 +55,16 @@ def _shelf_pack(sizes: np.ndarray, atlas: int, padding: int) -> np.ndarray | Non
     return pos
 
 
-def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
+               texel_m: float | None = None, min_atlas: int = 128
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Unwrap a mesh into axis-projected charts.
 
-    Returns ``(vertex_map (V',), faces (F, 3), uvs (V', 2))``: new vertex ``i`` is a copy of
-    input vertex ``vertex_map[i]`` (vertices on chart borders are split), UVs follow glTF (0, 0
-    top-left, v down).
+    Returns ``(vertex_map (V',), faces (F, 3), uvs (V', 2), atlas edge)``: new vertex ``i`` is a
+    copy of input vertex ``vertex_map[i]`` (vertices on chart borders are split), UVs follow glTF
+    (0, 0 top-left, v down). With ``texel_m`` the atlas is the smallest power of two from
+    ``min_atlas`` up to ``atlas_size`` whose texels are at most ``texel_m`` metres on the surface;
+    without it, ``atlas_size``.
     """
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
@@ -86,7 +89,25 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
     np.maximum.at(hi, vertex_chart, coords)
     extent = hi - lo
 
-    # Largest texel density at which all charts fit.
+    edge = atlas_size
+    if texel_m is not None:
+        edge = _edge_for(np.sqrt(np.sum((extent + 1e-9).prod(axis=1)) / 0.8) / texel_m, min_atlas, atlas_size)
+    while True:
+        density, pos = _pack_charts(extent, edge, padding)
+        if edge >= atlas_size or texel_m is None or density * texel_m >= 1.0:
+            break
+        edge *= 2  # the charts' padding left too little room at the first guess
+    uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * density + 0.5) / edge
+    return vertex_map.astype(np.int64), new_faces.astype(np.int32), uv.astype(np.float32), int(edge)
+
+
+def _edge_for(texels: float, low: int, high: int) -> int:
+    """The smallest power of two of at least ``texels``, within [low, high]."""
+    return int(min(high, max(low, 2 ** int(np.ceil(np.log2(max(texels, 1.0)))))))
+
+
+def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[float, np.ndarray]:
+    """The largest texel density (texels per metre) at which charts of ``extent`` fit, and their top-left texels."""
     usable = atlas_size - 2 * padding
     density = np.sqrt(0.8 * atlas_size**2 / max(np.sum((extent + 1e-9).prod(axis=1)), 1e-12))
     density = min(density, usable / max(extent.max(), 1e-9))
@@ -94,16 +115,21 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
         sizes = np.ceil(extent * density).astype(np.int64) + 1
         pos = _shelf_pack(sizes, atlas_size, padding)
         if pos is not None:
-            break
+            return float(density), pos
         density *= 0.93
-    uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * density + 0.5) / atlas_size
-    return vertex_map.astype(np.int64), new_faces.astype(np.int32), uv.astype(np.float32)
 
 
-def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams)."""
+def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
+                  texel_m: float | None = None, min_atlas: int = 128
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams); with
+    ``texel_m`` the atlas edge is estimated from the surface area."""
     import xatlas
+
+    if texel_m is not None:
+        tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
+        atlas_size = _edge_for(np.sqrt(area / 0.6) / texel_m, min_atlas, atlas_size)
 
     atlas = xatlas.Atlas()
     atlas.add_mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
@@ -112,4 +138,4 @@ def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padd
     pack.padding = padding
     atlas.generate(xatlas.ChartOptions(), pack)
     vmapping, indices, uvs = atlas[0]
-    return vmapping.astype(np.int64), indices.astype(np.int32), uvs.astype(np.float32)
+    return vmapping.astype(np.int64), indices.astype(np.int32), uvs.astype(np.float32), int(atlas_size)

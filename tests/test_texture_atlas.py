@@ -1,0 +1,51 @@
+"""Texture atlases sized to what the capture saw (MeshingConfig.texture_fit = "capture")."""
+
+import numpy as np
+import trimesh
+
+from backend.capture.types import Capture, Frame
+from backend.meshing.assets import finest_footprints
+from backend.meshing.uv import box_charts
+
+
+def looking_down_from(height: float, width: int = 320, focal: float = 260.0) -> Frame:
+    """A camera ``height`` metres above the origin, looking straight down."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # camera z (forward) = world -z
+    T[2, 3] = height
+    K = np.array([[focal, 0, width / 2], [0, focal, width * 3 / 8], [0, 0, 1]])
+    return Frame(rgb=np.zeros((width * 3 // 4, width, 3), np.uint8), depth=None, K=K, T_world_cam=T)
+
+
+def test_the_footprint_is_what_the_nearest_camera_gives_a_pixel():
+    plate = trimesh.creation.box([0.4, 0.4, 0.01])
+    far, near = looking_down_from(3.0), looking_down_from(1.0)
+    (only_far,) = finest_footprints(Capture(frames=[far]), [(plate.vertices, plate.faces, np.eye(4))])
+    (both,) = finest_footprints(Capture(frames=[far, near]), [(plate.vertices, plate.faces, np.eye(4))])
+    assert abs(only_far - 3.0 / 260) < 0.0005 and abs(both - 1.0 / 260) < 0.0005
+    unseen = np.eye(4)
+    unseen[:3, 3] = [30.0, 0.0, 0.0]
+    assert finest_footprints(Capture(frames=[near]), [(plate.vertices, plate.faces, unseen)])[0] == np.inf
+
+
+def texel_m(uvs: np.ndarray, vertices: np.ndarray, faces: np.ndarray, atlas: int) -> float:
+    """Median surface length of one texel."""
+    edge_uv = np.linalg.norm(uvs[faces[:, 1]] - uvs[faces[:, 0]], axis=1) * atlas
+    edge_m = np.linalg.norm(vertices[faces[:, 1]] - vertices[faces[:, 0]], axis=1)
+    return float(np.median(edge_m[edge_uv > 0] / edge_uv[edge_uv > 0]))
+
+
+def test_an_atlas_is_the_smallest_that_keeps_texels_within_the_footprint():
+    box = trimesh.creation.box([0.3, 0.2, 0.25]).subdivide()
+    sizes = {}
+    for footprint in (0.002, 0.004, 0.008, 0.05):
+        vmap, faces, uvs, size = box_charts(box.vertices, box.faces, 2048, texel_m=footprint)
+        assert texel_m(uvs, box.vertices[vmap], faces, size) <= footprint * 1.01
+        if size > 128:  # the next smaller atlas would have been too coarse
+            vmap2, faces2, uvs2, half = box_charts(box.vertices, box.faces, size // 2)
+            assert texel_m(uvs2, box.vertices[vmap2], faces2, half) > footprint
+        sizes[footprint] = size
+    assert sizes[0.002] > sizes[0.004] > sizes[0.008] >= sizes[0.05] == 128
+    # without a footprint, or when the largest allowed is too coarse, the atlas is the given size
+    assert box_charts(box.vertices, box.faces, 512)[3] == 512
+    assert box_charts(box.vertices, box.faces, 512, texel_m=0.0001)[3] == 512
