@@ -10,8 +10,11 @@ findings and writes ``capture_check.json`` and ``capture_check.png`` (a top-down
 cameras coloured by frame quality).
 """
 
+import concurrent.futures
 import json
+import os
 import textwrap
+import threading
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -261,8 +264,15 @@ def _unseen_side(capture: Capture, topdown: TopDownMap) -> str:
 
 def check_capture(capture: Capture) -> CaptureCheck:
     """Measure every frame and the capture as a whole, and say what is wrong in plain words."""
-    orb = cv2.ORB_create(nfeatures=1000)
-    frames = [measure_frame(f, i, orb) for i, f in enumerate(capture.frames)]
+    local = threading.local()  # an ORB detector is not thread-safe: one per thread
+
+    def measure(i: int) -> FrameQuality:
+        if not hasattr(local, "orb"):
+            local.orb = cv2.ORB_create(nfeatures=1000)
+        return measure_frame(capture.frames[i], i, local.orb)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # OpenCV releases the GIL
+        frames = list(pool.map(measure, range(len(capture.frames))))
     rgb_only = not (capture.has_depth and capture.has_poses)
     check = CaptureCheck(source=capture.source, format=capture.source_format, frames=frames,
                          findings=_per_frame_findings(frames, rgb_only), rgb_only=rgb_only)

@@ -6,7 +6,9 @@ poses). Frame selection happens on that list, so a 2,000-frame recording read wi
 same for every format.
 """
 
+import concurrent.futures
 import logging
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -241,8 +243,8 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
         videos[path] = image_io.read_video_frames(path, indices)
 
     depth_scale = options.depth_scale or source.depth_scale
-    frames, resized = [], 0
-    for fs in chosen:
+
+    def decode(fs: FrameSource) -> tuple[Frame, bool]:
         rgb = videos[fs.rgb_path][fs.rgb_index] if fs.rgb_index is not None else image_io.read_rgb(fs.rgb_path)
         K = None if fs.K is None else np.asarray(fs.K, dtype=np.float64)
         depth = confidence = None
@@ -259,12 +261,18 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
                       T_world_cam=None if fs.T_world_cam is None else np.asarray(fs.T_world_cam, np.float64),
                       name=fs.name, timestamp=fs.timestamp, confidence=confidence,
                       source=fs.origin if (source.keyframes or fs.source is not None) else None)
-        if options.resize is not None:
-            size = (frame.width, frame.height)
-            frame = _resize(frame, options.resize)
-            if (frame.width, frame.height) != size:
-                resized += 1
-        frames.append(frame)
+        if options.resize is None:
+            return frame, False
+        size = (frame.width, frame.height)
+        frame = _resize(frame, options.resize)
+        return frame, (frame.width, frame.height) != size
+
+    # Image decoding releases the GIL: frames decode on every core, in order (the first bad
+    # frame's error is the one raised).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        decoded = list(pool.map(decode, chosen))
+    frames = [frame for frame, _ in decoded]
+    resized = sum(r for _, r in decoded)
     if resized:
         log.info("--resize: %d of %d frames resampled to %dx%d", resized, len(frames), frames[0].width,
                  frames[0].height)
