@@ -12,7 +12,8 @@ written as GLB), in the same process, and the ratio is printed.
     python -m backend eval speed --device cuda           # native kernels on the GPU (falls back without one)
 
 Wall-clock figures depend on what else the machine runs; CPU seconds (user + system of the whole
-process, native threads included) are the steadier figure on a shared machine.
+process, native threads included, and of the child processes it waited for: the V-HACD
+decompositions) are the steadier figure on a shared machine.
 """
 
 import argparse
@@ -74,6 +75,12 @@ class _PeakRss:
         self._sample()
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children that have ended (``os.times``)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 class _StageClock:
     """Progress callback that records wall and CPU time at each stage change."""
 
@@ -82,7 +89,7 @@ class _StageClock:
 
     def __call__(self, stage: str, fraction: float, message: str) -> None:
         if not self.marks or self.marks[-1][0] != stage:
-            self.marks.append((stage, time.perf_counter(), time.process_time()))
+            self.marks.append((stage, time.perf_counter(), _cpu_s()))
 
     def cpu_by_stage(self, end_cpu: float) -> dict[str, float]:
         out = {s: 0.0 for s in STAGES}
@@ -98,10 +105,10 @@ def reconstruct_measured(name: str, capture: Path, config, out_dir: Path) -> Run
     from backend.pipeline import run_reconstruction
 
     clock = _StageClock()
-    start_cpu = time.process_time()
+    start_cpu = _cpu_s()
     with _PeakRss() as rss:
         run_reconstruction(capture, out_dir, config, Job(progress=clock), overwrite=True)
-        end_cpu = time.process_time()
+        end_cpu = _cpu_s()
     manifest = read_scene(out_dir)
     run = Run(name, objects=sum(1 for e in manifest.objects if e.kind == "object"),
               peak_rss_mb=rss.peak_bytes / 2**20)
@@ -213,9 +220,9 @@ def run(args: argparse.Namespace) -> int:
         r = reconstruct_measured(name, capture, config, work / "scenes" / capture.name)
         if not args.no_baseline:
             with tempfile.TemporaryDirectory(prefix="fire3d-open3d-") as tmp:
-                t, c = time.perf_counter(), time.process_time()
+                t, c = time.perf_counter(), _cpu_s()
                 r.baseline_objects = open3d_pipeline(capture, config.capture, Path(tmp))
-                r.baseline_s, r.baseline_cpu_s = time.perf_counter() - t, time.process_time() - c
+                r.baseline_s, r.baseline_cpu_s = time.perf_counter() - t, _cpu_s() - c
         runs.append(r)
         print(f"{name}: {r.objects} objects, {r.wall_s['total']:.2f} s wall, {r.cpu_s['total']:.2f} s CPU, "
               f"peak {r.peak_rss_mb:.0f} MB; plain Open3D {r.baseline_s:.2f} s wall, {r.baseline_cpu_s:.2f} s CPU "
