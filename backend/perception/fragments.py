@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 from backend.perception.segmentation import neighbour_edges
+from backend.perception.support import covered, solid_item
 
 
 def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
@@ -62,9 +63,21 @@ def _resting(points: np.ndarray, labels: np.ndarray, index: np.ndarray, box, up:
     return holder if len(sectors) >= (3 if compact else 5) or np.count_nonzero(under) >= 5 else None
 
 
+def _beside(big, small, margin: float) -> bool:
+    """True when box ``small``'s centre lies within box ``big``'s footprint and ``big`` rises past
+    the middle of ``small``'s height: ``small`` is within ``big``'s outline, not above it."""
+    centre = np.r_[small.center[:2], big.center[2]][None]
+    return bool(big.contains(centre, margin=margin)[0] and big.center[2] + big.extents[2] / 2 > small.center[2])
+
+
 def _holds_up(lower, upper, gap: float) -> bool:
-    """True when box ``lower`` ends at most ``gap`` under box ``upper`` and their footprints share
-    a centre (either's centre lies inside the other's footprint)."""
+    """True when box ``lower`` ends at most ``gap`` under box ``upper``, their footprints share
+    a centre (either's centre lies inside the other's footprint), unless ``upper`` is a thin
+    upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
+    back over its seat is about as wide as the seat)."""
+    panel = upper.extents[:2].min() < 0.1 and upper.extents[2] > 2 * upper.extents[:2].min()
+    if panel and upper.extents[:2].max() > 1.5 * lower.extents[:2].max():
+        return False
     lower_top = lower.center[2] + lower.extents[2] / 2
     upper_bottom = upper.center[2] - upper.extents[2] / 2
     if not (upper_bottom - gap <= lower_top <= upper_bottom + 0.05):
@@ -95,16 +108,23 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
                 below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
-                if below:
-                    target[a] = max(below, key=lambda b: sizes[b])
+                around = [b for b in range(n) if sizes[b] > sizes[a] and _beside(boxes[b], box, config.voxel_size)]
+                if below or around:  # or it floats within a bigger piece's outline (a sofa's back cushion)
+                    target[a] = max(below or around, key=lambda b: sizes[b])
             continue
         holder = None if grounded else _resting(points, labels, members[a], box, up, up_tree, radius, cap, drop)
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
         if holder is not None:
-            inside_holder[a] = holder in inside
+            inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
             continue  # rests on something: an object of its own (an item, a stacked box)
+        # An item on a shelf's bottom board (the floor plane takes the board) stands inside the
+        # shelf's box, but on its own: solid, with nothing right over it.
+        free_standing = grounded and solid_item(box, sizes[a], config.voxel_size) and not covered(
+            points, labels, members[a], box, radius)
+        if inside and free_standing:
+            continue
         if inside:
             target[a] = max(inside, key=lambda b: contact[a, b])  # a piece inside a bigger neighbour's box
         elif not grounded:

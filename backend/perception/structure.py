@@ -11,6 +11,11 @@ import numpy as np
 
 from backend.perception.config import PerceptionConfig
 
+MIN_CEILING_HEIGHT = 2.0
+"""A downward-facing bounding plane lower than this above the lowest points is no ceiling: rooms
+are higher, and a sideways sweep that never looks up sees the top of a cabinet as the highest
+surface with (almost) nothing above it."""
+
 
 @dataclass
 class Structure:
@@ -92,8 +97,8 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
             nz = plane[2]
             if nz > 0.95:
                 kind = "floor"
-            elif nz < -0.95:
-                kind = "ceiling"
+            elif nz < -0.95 and plane[3] - z_lo > MIN_CEILING_HEIGHT:
+                kind = "ceiling"  # lower, it is a cabinet's top seen by cameras that never looked up
             elif abs(nz) < 0.2:
                 kind = "wall"
         elif abs(plane[2]) < 0.2 and area >= config.wall_min_area:

@@ -104,6 +104,40 @@ def _reaches_under(points: np.ndarray, holder: Part, part: Part, tol: float) -> 
     return bool(len(below)) and int(np.count_nonzero(_inside_depth(below[:, :2], part) > 0)) >= 5
 
 
+def solid_item(box, n_points: int, voxel: float) -> bool:
+    """True for a box-like or round item that stands on its own (a mug, a box): a squarish footprint
+    wider than a leg, neither a flat plate nor a post (a pair of stool legs), and at least as much
+    surface as footprint (its top and sides; a splayed leg cluster or a star base covers its
+    footprint sparsely, a star-base arm is long and narrow)."""
+    footprint = np.sort(box.extents[:2])
+    return bool(footprint[0] > 0.06 and footprint[0] >= 0.5 * footprint[1]
+                and 0.3 * footprint[1] <= box.extents[2] <= 2 * footprint[1]
+                and n_points * voxel * voxel >= footprint[0] * footprint[1])
+
+
+def covered(points: np.ndarray, labels: np.ndarray, index: np.ndarray, box, gap: float) -> bool:
+    """True when another segment lies right over the top of segment ``index`` (a desk top over
+    its drawer pedestal, a seat over its legs): it is a part under something, not a free item."""
+    top = box.center[2] + box.extents[2] / 2
+    band = (points[:, 2] > top - gap / 2) & (points[:, 2] < top + gap)
+    near = np.nonzero(band & (labels != labels[index[0]]) & (labels >= 0))[0]
+    if len(near) == 0:
+        return False
+    over = box.contains(np.c_[points[near, :2], np.full(len(near), box.center[2])], margin=-0.02)
+    return int(np.count_nonzero(over)) >= 5
+
+
+def _free_standing(points: np.ndarray, labels: np.ndarray, part: Part, floor_z: float,
+                   config: PerceptionConfig) -> bool:
+    """True for a solid item standing on the floor with nothing right over it: an item on a
+    shelf's bottom board (which the floor plane takes), not a piece of the shelf around it."""
+    if part.bottom - floor_z > 2 * config.support_tolerance:
+        return False
+    box = fit_yaw_box(points[part.index], trim=config.box_trim_quantile)
+    return solid_item(box, len(part.index), config.voxel_size) and not covered(
+        points, labels, part.index, box, config.neighbour_radius_voxels * config.voxel_size)
+
+
 def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
                 config: PerceptionConfig) -> np.ndarray:
     """Relabel so that parts of one object cut apart at concave joints come back together.
@@ -147,7 +181,7 @@ def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, flo
                       and (pb.width <= config.thin_part or _reaches_under(points, pb, pa, tol))):
                     target[a] = b  # hangs off the side of what holds it up: a seat on its back and legs
                 elif (pa.bottom > pb.bottom - tol and pa.top < pb.top + tol and depth > -tol and not resting
-                      and len(pa.index) < len(pb.index)):
+                      and len(pa.index) < len(pb.index) and not _free_standing(points, labels, pa, floor_z, config)):
                     target[a] = b  # a fragment inside another part's box
         if all(k == v for k, v in target.items()):
             break
@@ -163,6 +197,14 @@ def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, flo
         labels = np.where(labels >= 0, lookup[np.maximum(labels, 0)], -1)
     _, labels[labels >= 0] = np.unique(labels[labels >= 0], return_inverse=True)
     return labels
+
+
+def _unseen_legs(part: Part, floor_z: float) -> bool:
+    """True for a horizontal board floating at table height with nothing under it: a table top
+    whose legs no camera saw (or the floor plane took), so it stands on the floor. A board on a
+    wall is wall structure, and a shelf board is a piece of its shelf, before this is asked."""
+    width = part.width
+    return bool(part.top - part.bottom < 0.2 * width and width > 0.3 and part.bottom - floor_z < 1.0)
 
 
 def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
@@ -190,7 +232,7 @@ def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
         if best is not None:
             supports.append(best)
             bottoms.append(pa.bottom)
-        elif pa.bottom - floor_z < HIDDEN_UNDERSIDE:
+        elif pa.bottom - floor_z < HIDDEN_UNDERSIDE or _unseen_legs(pa, floor_z):
             supports.append(None)  # its underside is hidden; it stands on the floor
             bottoms.append(floor_z)
         else:
