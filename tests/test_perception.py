@@ -182,3 +182,15 @@ def test_icl_living_room(shared_data):
     # the floor is background: almost nothing of the objects lies at floor height away from them
     floor = np.quantile(bg[:, 2], 0.02)
     assert np.mean(np.abs(bg[:, 2] - floor) < 0.05) > 0.2
+
+
+def test_box_quantiles_are_numpys_bit_for_bit():
+    from backend.perception.boxes import quantiles
+
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 30), 1000]:
+        values = rng.normal(size=(n, 2))
+        values[: n // 3] = np.round(values[: n // 3], 1)  # ties
+        for qs in ([0.01, 0.99], [0.995], [0.0, 0.5, 1.0]):
+            assert np.array_equal(quantiles(values, qs), np.quantile(values, qs, axis=0))
+            assert np.array_equal(quantiles(values[:, 0], qs), np.quantile(values[:, 0], qs))

@@ -16,6 +16,26 @@ def footprint_frame(xy: np.ndarray) -> tuple[float, np.ndarray]:
     return float(yaw), xy @ np.array([[c, -s], [s, c]])
 
 
+def quantiles(values: np.ndarray, qs: list[float]) -> np.ndarray:
+    """``np.quantile(values, qs, axis=0)`` (linear method), bit for bit, by partial sorting: perception
+    fits hundreds of candidate boxes, and np.quantile's per-call overhead was a third of its time."""
+    values = np.asarray(values)
+    if values.dtype != np.float64:
+        return np.quantile(values, qs, axis=0)
+    n = len(values)
+    pos = [(n - 1) * q for q in qs]
+    below = [int(np.floor(p)) for p in pos]
+    above = [min(b + 1, n - 1) for b in below]
+    part = np.partition(values, sorted(set(below + above)), axis=0)
+    out = []
+    for p, b, a in zip(pos, below, above):
+        t = p - b
+        lo, hi = part[b], part[a]
+        diff = hi - lo
+        out.append(hi - diff * (1 - t) if t >= 0.5 else lo + diff * t)  # numpy's _lerp
+    return np.array(out)
+
+
 def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float = 0.01) -> OBB:
     """Gravity-aligned box around ``points``: minimum-area footprint rectangle, extents from
     trimmed quantiles (robust to stray points), from ``bottom_z`` (the support) to the top."""
@@ -23,15 +43,15 @@ def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float =
     # The rectangle's orientation comes from the core of the footprint, not from outliers.
     centre = np.median(xy, axis=0)
     r = np.linalg.norm(xy - centre, axis=1)
-    core = xy[r <= np.quantile(r, 1 - trim)] if len(xy) > 20 else xy
+    core = xy[r <= quantiles(r, [1 - trim])[0]] if len(xy) > 20 else xy
     yaw, _ = footprint_frame(core)
     c, s = np.cos(yaw), np.sin(yaw)
     axes = np.array([[c, -s], [s, c]])
     local = xy @ axes
-    lo, hi = np.quantile(local, [trim, 1 - trim], axis=0)
+    lo, hi = quantiles(local, [trim, 1 - trim])
     z = points[:, 2]
-    top = float(np.quantile(z, 1 - trim / 2))
-    bottom = float(np.quantile(z, trim)) if bottom_z is None else min(float(bottom_z), top - 1e-3)
+    low_z, top = (float(v) for v in quantiles(z, [trim, 1 - trim / 2]))
+    bottom = low_z if bottom_z is None else min(float(bottom_z), top - 1e-3)
     mid = axes @ ((lo + hi) / 2)
     extents = np.maximum([hi[0] - lo[0], hi[1] - lo[1], top - bottom], 1e-3)
     return OBB.from_yaw([mid[0], mid[1], (top + bottom) / 2], yaw, extents)
