@@ -93,10 +93,13 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
     if texel_m is not None:
         edge = _edge_for(np.sqrt(np.sum((extent + 1e-9).prod(axis=1)) / 0.8) / texel_m, min_atlas, atlas_size)
     while True:
-        density, pos = _pack_charts(extent, edge, padding)
-        if edge >= atlas_size or texel_m is None or density * texel_m >= 1.0:
+        packed = _pack_charts(extent, edge, padding)
+        if packed is not None and (edge >= atlas_size or texel_m is None or packed[0] * texel_m >= 1.0):
             break
-        edge *= 2  # the charts' padding left too little room at the first guess
+        # Too coarse at the first guess, or too many charts for their padding: a larger atlas (past
+        # atlas_size only when the charts cannot fit in it at all).
+        edge *= 2
+    density, pos = packed
     uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * density + 0.5) / edge
     return vertex_map.astype(np.int64), new_faces.astype(np.int32), uv.astype(np.float32), int(edge)
 
@@ -106,8 +109,11 @@ def _edge_for(texels: float, low: int, high: int) -> int:
     return int(min(high, max(low, 2 ** int(np.ceil(np.log2(max(texels, 1.0)))))))
 
 
-def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[float, np.ndarray]:
-    """The largest texel density (texels per metre) at which charts of ``extent`` fit, and their top-left texels."""
+def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[float, np.ndarray] | None:
+    """The largest texel density (texels per metre) at which charts of ``extent`` fit, and their top-left
+    texels; None when they cannot fit at any density (each chart takes a texel and its padding)."""
+    if len(extent) * (1 + 2 * padding) ** 2 > atlas_size**2:
+        return None
     usable = atlas_size - 2 * padding
     density = np.sqrt(0.8 * atlas_size**2 / max(np.sum((extent + 1e-9).prod(axis=1)), 1e-12))
     density = min(density, usable / max(extent.max(), 1e-9))
@@ -116,6 +122,8 @@ def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[flo
         pos = _shelf_pack(sizes, atlas_size, padding)
         if pos is not None:
             return float(density), pos
+        if np.all(sizes <= 2):
+            return None  # the charts are as small as they get and still do not fit
         density *= 0.93
 
 
