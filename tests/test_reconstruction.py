@@ -54,7 +54,9 @@ def test_meshes_are_closed_solids_inside_their_boxes(scene_dir):
 
 def test_textures_have_no_unfilled_texels(scene_dir):
     for entry, tm in _objects(scene_dir):
-        assert tm.base_color.shape[0] == (512 if entry.kind == "object" else 2048)
+        size = tm.base_color.shape[0]  # fitted to the capture, at most the configured size
+        assert tm.base_color.shape[:2] == (size, size) and size & (size - 1) == 0
+        assert 128 <= size <= (512 if entry.kind == "object" else 2048)
         # Unfilled texels would be pure black; no capture colour in the synthetic rooms is.
         assert not np.any(np.all(tm.base_color == 0, axis=-1)), entry.id
         assert np.all(tm.metallic_roughness[..., 1] > 0), entry.id
