@@ -106,8 +106,9 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
 
     # COLMAP's progress and solver warnings would bury the job's own messages; its errors still show.
     pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), int(pycolmap.logging.Level.ERROR.value))
-    # One seed and one thread per step: the same clip always gives the same cameras (threads reorder RANSAC
-    # draws and bundle-adjustment sums, and on a small clip that changes which frames register).
+    # The same clip always gives the same cameras: one seed, every two-view RANSAC seeded on its own (so the
+    # threads of extraction and matching cannot reorder its draws), and one thread for the mapper (threads reorder
+    # bundle-adjustment sums, and on a small clip that changes which frames register).
     pycolmap.set_random_seed(0)
     timings: dict[str, float] = {}
     n = len(frames)
@@ -136,7 +137,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         extraction.sift.max_num_features = config.max_features
         extraction.sift.first_octave = -1 if max(frames[0].rgb.shape[:2]) <= 800 else 0  # small frames: upsample
         extraction.use_gpu = False
-        extraction.num_threads = 1
+        extraction.num_threads = -1
         pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=getattr(pycolmap.CameraMode, mode),
                                   reader_options=reader, extraction_options=extraction,
                                   device=pycolmap.Device.cpu)
@@ -147,15 +148,18 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         t = time.perf_counter()
         matcher = pycolmap.FeatureMatchingOptions()
         matcher.use_gpu = False
-        matcher.num_threads = 1
+        matcher.num_threads = -1
+        verification = pycolmap.TwoViewGeometryOptions()
+        verification.ransac.random_seed = 0
         if matching == "exhaustive":
-            pycolmap.match_exhaustive(db, matching_options=matcher, device=pycolmap.Device.cpu)
+            pycolmap.match_exhaustive(db, matching_options=matcher, verification_options=verification,
+                                      device=pycolmap.Device.cpu)
         else:
             pairing = pycolmap.SequentialPairingOptions()
             pairing.overlap = config.sequential_overlap
             pairing.quadratic_overlap = True
             pycolmap.match_sequential(db, matching_options=matcher, pairing_options=pairing,
-                                      device=pycolmap.Device.cpu)
+                                      verification_options=verification, device=pycolmap.Device.cpu)
             loops = loop_pairs([f.rgb for f in frames], config.sequential_overlap, config.loop_candidates)
             if loops:
                 pairs_file = tmp / "loop_pairs.txt"
@@ -163,7 +167,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
                 imported = pycolmap.ImportedPairingOptions()
                 imported.match_list_path = pairs_file
                 pycolmap.match_image_pairs(db, matching_options=matcher, pairing_options=imported,
-                                           device=pycolmap.Device.cpu)
+                                           verification_options=verification, device=pycolmap.Device.cpu)
         timings["matching"] = time.perf_counter() - t
         if job is not None:
             job.report("capture", 0.35, f"{matching} matching done")
@@ -182,6 +186,13 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         options.mapper.init_min_tri_angle = 8.0
         options.mapper.abs_pose_min_num_inliers = 15
         options.mapper.abs_pose_min_inlier_ratio = 0.2
+        # A video's keyframes are few and overlap well: global bundle adjustment less often and with fewer
+        # iterations (the local adjustments after each frame keep the path right), and no point colours (unused).
+        options.ba_global_frames_ratio = 1.4
+        options.ba_global_points_ratio = 1.4
+        options.ba_global_max_num_iterations = 20
+        options.ba_local_max_num_iterations = 10
+        options.extract_colors = False
         (tmp / "sparse").mkdir()
         models = pycolmap.incremental_mapping(db, image_dir, tmp / "sparse", options)
         timings["mapping"] = time.perf_counter() - t
