@@ -50,11 +50,14 @@ def pick_device(name: str) -> torch.device:
 
 
 def choose_neighbours(centres: np.ndarray, points: np.ndarray, visible: list[np.ndarray], count: int,
-                      best_angle_deg: float = 10.0) -> list[list[int]]:
-    """Per frame, the ``count`` frames that see most of its sparse points under a good angle.
+                      best_angle_deg: float = 10.0, min_overlap: float = 0.25) -> list[list[int]]:
+    """Per frame, the ``count`` nearest frames (camera centres) among those that see enough of its sparse
+    points under a good angle.
 
-    Each shared point scores ``min(angle / best_angle, 1)`` (tiny baselines triangulate badly);
-    ties and frames without shared points fall back to the nearest camera centres.
+    Each shared point scores ``min(angle / best_angle, 1)`` (tiny baselines triangulate badly); a frame
+    qualifies with at least ``min_overlap`` of the best frame's score. Nearest first because the sparse points
+    are mostly on far walls, which a frame across the room shares too, while near objects have few points
+    and look alike only from close viewpoints. Frames without shared points fall back to the nearest centres.
     """
     n = len(centres)
     sets = [set(v.tolist()) for v in visible]
@@ -74,7 +77,8 @@ def choose_neighbours(centres: np.ndarray, points: np.ndarray, visible: list[np.
             angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
             scores[s] = np.minimum(angle / best_angle_deg, 1.0).sum()
         distance = np.linalg.norm(centres - centres[r], axis=1)
-        order = np.lexsort((distance, -scores))
+        good = scores >= min_overlap * scores.max() if scores.max() > 0 else np.zeros(n, bool)
+        order = np.lexsort((distance, ~good))
         out.append([int(s) for s in order if s != r and np.isfinite(scores[s])][:count])
     return out
 
@@ -161,6 +165,21 @@ def cost_volume(ref: StereoView, sources: list[StereoView], depths: torch.Tensor
     return _cost_volume_torch(ref, sources, depths, window, keep)
 
 
+def _aggregate(volume: torch.Tensor) -> torch.Tensor:
+    """(D, H, W) costs averaged over each pixel's 3 × 3 neighbourhood (within the image), per plane."""
+    if volume.device.type != "cpu":
+        return _box(volume[:, None], 3)[:, 0]
+    import cv2
+
+    # OpenCV filters all planes at once as the channels of one image, several times faster than avg_pool2d.
+    planes = np.ascontiguousarray(volume.numpy().transpose(1, 2, 0))
+    total = cv2.boxFilter(planes, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    count = cv2.boxFilter(np.ones(planes.shape[:2], np.float32), -1, (3, 3), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+    total = total.reshape(planes.shape) / count[..., None]
+    return torch.from_numpy(np.ascontiguousarray(total.transpose(2, 0, 1)))
+
+
 def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched."""
     window = config.stereo_window | 1
@@ -168,8 +187,7 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) ->
     near, far = ref.depth_range
     inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=ref.grey.device)
     keep = max(1, math.ceil(len(sources) / 2))
-    best = cost_volume(ref, sources, 1.0 / inv, window, keep)
-    best = _box(best[:, None], 3)[:, 0]
+    best = _aggregate(cost_volume(ref, sources, 1.0 / inv, window, keep))
 
     I_r = ref.grey[None, None]
     mu_r = _box(I_r, window)
@@ -225,6 +243,18 @@ def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
 def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config: EstimateConfig,
                    progress=None) -> list[np.ndarray]:
     """Filtered depth maps (stereo size, float32 metres in the views' units, 0 = none) for all views."""
+    threads = torch.get_num_threads()
+    if views and views[0].grey.device.type == "cpu":
+        # The cost volume is the native kernel's (its own threads); the rest are small tensor operations that
+        # threads do not speed up and that spin-wait for minutes on a busy machine.
+        torch.set_num_threads(1)
+    try:
+        return _estimate_depth(views, neighbours, config, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _estimate_depth(views, neighbours, config, progress) -> list[np.ndarray]:
     raw, costs = [], []
     with torch.no_grad():
         for r, view in enumerate(views):
