@@ -217,7 +217,7 @@ def scene_scores(capture_dir: Path, scene_dir: Path, texture_size: int) -> dict:
     gt = load_ground_truth(capture_dir)
     ap = perception.summarise([perception.evaluate_scene(capture, gt, perception.run_ours(capture),
                                                          capture_dir.name)])
-    reconstruction._reconstruct(capture_dir, scene_dir, True, texture_size)
+    reconstruction.reconstruct_benchmark(capture_dir, scene_dir, True, texture_size)
     recon = reconstruction.summarise([reconstruction.evaluate_scene(capture_dir, scene_dir)])
     return {"AP25": ap["AP25"], "chamfer_gt_perception_cm": recon["chamfer_cm"],
             "objects_matched": recon["objects matched"], "objects_gt": recon["objects in GT"]}
