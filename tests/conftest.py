@@ -8,6 +8,12 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = Path(os.environ.get("FIRE3D_SHARED_DATA", REPO.parent / "shared" / "data"))
 
+# The core suite makes its own data: generated rooms use only our own shapes, never the shared meshes, so
+# they are the same rooms on every machine (backend.eval.synth.scene.OWN_SHAPES_ENV; set here, before
+# any backend import, so the backend processes the tests start inherit it). Tests of the shared data
+# take the ``shared_data`` fixture and pass its paths explicitly.
+os.environ["FIRE3D_SYNTH_OWN_SHAPES"] = "1"
+
 
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
@@ -17,7 +23,7 @@ def repo_root() -> Path:
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The research-licensed development data; tests using it skip when it is absent."""
-    if not SHARED_DATA.is_dir():
+    if not SHARED_DATA.is_dir() or not any(SHARED_DATA.iterdir()):
         pytest.skip(f"development data not found at {SHARED_DATA}")
     return SHARED_DATA
 

@@ -24,6 +24,10 @@ TIERS = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 WALL_THICKNESS = 0.1
 DEFAULT_MESH_ROOT = Path(os.environ.get(
     "FIRE3D_SHARED_DATA", Path(__file__).resolve().parents[3].parent / "shared" / "data")) / "object_meshes"
+"""Third-party meshes (ShapeNet-style chairs, real-item scans) that rooms include when the folder is present."""
+OWN_SHAPES_ENV = "FIRE3D_SYNTH_OWN_SHAPES"
+"""Set to 1, rooms use only our own shapes even where DEFAULT_MESH_ROOT exists: the core test suite sets it,
+so its rooms are the same with or without the shared data beside the project."""
 
 
 @dataclass(frozen=True)
@@ -303,6 +307,7 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
     """Lay out one benchmark room; the same (tier, seed, n_objects, split) always gives the same scene.
 
     ``split`` (``dev``/``test``, see designs.py) picks the designs; None takes the seed's split.
+    ``mesh_root`` None builds from our own shapes only; so does the default when FIRE3D_SYNTH_OWN_SHAPES=1.
     """
     if tier not in TIERS:
         raise ValueError(f"unknown tier {tier!r}: choose one of {', '.join(TIERS)}")
@@ -318,6 +323,8 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
         size = np.minimum(size * np.sqrt(need / size.prod()), 7.0)
     height = float(rng.uniform(2.5, 3.0))
     room = Room((float(size[0]), float(size[1])), height, bool(rng.random() < 0.5), random_room_materials(rng))
+    if mesh_root is DEFAULT_MESH_ROOT and os.environ.get(OWN_SHAPES_ENV) == "1":
+        mesh_root = None
     if mesh_root is not None and not Path(mesh_root).is_dir():
         if str(mesh_root) not in _warned_missing:
             _warned_missing.add(str(mesh_root))
