@@ -151,6 +151,7 @@ F3D_HD void sn_cell_vertex(const Padded& g, int i, int j, int k, float out[3]) {
     double ata[6] = {0, 0, 0, 0, 0, 0};  // xx xy xz yy yz zz
     double atb[3] = {0, 0, 0};
     double mass[3] = {0, 0, 0};
+    double lo_p[3] = {1e30, 1e30, 1e30}, hi_p[3] = {-1e30, -1e30, -1e30};  // bounds of the crossings
     int count = 0;
     for (int axis = 0; axis < 3; ++axis) {
         for (int e = 0; e < 4; ++e) {
@@ -166,6 +167,10 @@ F3D_HD void sn_cell_vertex(const Padded& g, int i, int j, int k, float out[3]) {
             t = t < 0 ? 0 : (t > 1 ? 1 : t);
             double p[3] = {(double)a0[0], (double)a0[1], (double)a0[2]};
             p[axis] += t;
+            for (int c = 0; c < 3; ++c) {
+                lo_p[c] = p[c] < lo_p[c] ? p[c] : lo_p[c];
+                hi_p[c] = p[c] > hi_p[c] ? p[c] : hi_p[c];
+            }
             double g0[3], g1[3], nrm[3];
             sn_gradient(g, a0[0], a0[1], a0[2], g0);
             sn_gradient(g, a1[0], a1[1], a1[2], g1);
@@ -207,6 +212,10 @@ F3D_HD void sn_cell_vertex(const Padded& g, int i, int j, int k, float out[3]) {
     int lo[3] = {i, j, k};
     for (int c = 0; c < 3; ++c) {
         double x = mass[c] + y[c];
+        // Within the bounds of the crossings: where the gradient normals are degenerate (a sheet one
+        // sample thick) the QEF minimum can lie a whole cell away from the surface, e.g. outside the
+        // object's box although every crossing is inside it. Corners and edges lie within these bounds.
+        x = x < lo_p[c] ? lo_p[c] : (x > hi_p[c] ? hi_p[c] : x);
         // Strictly inside the cell: vertices of neighbouring cells never coincide, so welding
         // the copies a UV unwrap makes along seams restores exactly this closed surface.
         const double inset = 1e-3;
