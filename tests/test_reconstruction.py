@@ -52,6 +52,30 @@ def test_meshes_are_closed_solids_inside_their_boxes(scene_dir):
             assert v[:, 2].min() >= -0.02 and v[:, 2].max() <= ext[2] + 0.02, entry.id
 
 
+def test_meshing_a_box_cut_field_stays_inside_the_box():
+    """The reconstruction intersects each field with its box (geometric.py); the mesher must not undo that.
+
+    A noisy field cut by a box whose faces lie on sample rows is full of one-sample-thick sheets on
+    the faces, where the QEF vertex is ill-posed: it once landed up to a voxel outside (a sofa arm 3 cm).
+    """
+    import fire3d_native
+
+    voxel, dims = 0.03, (24, 20, 16)
+    origin = np.array([-0.345, -0.285, -0.06], np.float32)
+    half, top = np.array([0.255, 0.195]), 0.3  # faces on samples 3, 20 (x), 3, 16 (y), 2, 12 (z)
+    axes = [origin[a] + np.arange(dims[a]) * voxel for a in range(3)]
+    p = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    q = np.c_[np.abs(p[:, :2]) - half, np.maximum(-p[:, 2], p[:, 2] - top)]
+    box = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+    for seed in range(4):
+        field = np.random.default_rng(seed).normal(0, voxel, len(p))
+        sdf = np.maximum(field, box).astype(np.float32).reshape(dims)
+        [(v, f)] = fire3d_native.mesh_sdf([sdf], origin[None], np.array([voxel], np.float32), device="cpu")
+        assert len(f) > 0
+        out = max((np.abs(v[:, :2]) - half).max(), -v[:, 2].min(), v[:, 2].max() - top)
+        assert out < 0.01 * voxel, f"seed {seed}: a vertex {out / voxel:.2f} voxel outside the box"
+
+
 def test_textures_have_no_unfilled_texels(scene_dir):
     for entry, tm in _objects(scene_dir):
         assert tm.base_color.shape[0] == (512 if entry.kind == "object" else 2048)
