@@ -79,7 +79,7 @@ def finest_footprints(capture: Capture, meshes: list[tuple[np.ndarray, np.ndarra
             continue
         points = trimesh.sample.sample_surface(trimesh.Trimesh(vertices, faces, process=False), samples, seed=0)[0]
         world = points @ pose[:3, :3].T + pose[:3, 3]
-        cam = np.einsum("nji,nvj->nvi", R, world[None] - t[:, None])  # (frames, points, 3)
+        cam = (world[None] - t[:, None]) @ R  # (frames, points, 3): R^T (p - t) for every frame
         z = cam[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = K[:, None, 0, 0] * cam[..., 0] / z + K[:, None, 0, 2]
