@@ -53,7 +53,7 @@ def test_an_atlas_is_the_smallest_that_keeps_texels_within_the_footprint():
 
 def test_charts_too_many_for_a_small_atlas_get_a_larger_one():
     # 300 separate little cubes: 1800 charts, whose padding alone would not fit in 128 x 128
-    cubes = trimesh.util.concatenate([trimesh.creation.box([0.01] * 3).apply_translation([0.03 * (i % 20), 0.03 * (i // 20), 0])
-                                      for i in range(300)])
+    cubes = trimesh.util.concatenate([trimesh.creation.box([0.01] * 3).apply_translation(
+        [0.03 * (i % 20), 0.03 * (i // 20), 0]) for i in range(300)])
     _, _, uvs, size = box_charts(cubes.vertices, cubes.faces, 1024, texel_m=0.05)
     assert size > 128 and uvs.min() >= 0 and uvs.max() <= 1
