@@ -8,10 +8,10 @@ written as its own GLB.
 
 ``voxel_pieces`` is our own decomposition (the default): the solid is voxelised, cut along its
 box axes where its cross-section changes most, and each piece is the hull of the object's own
-surface vertices in it, so no piece reaches beyond the surface. It takes about a fifth of a
-second per object, where V-HACD (``convex_pieces``, through pybullet) took about a second and
-left pieces with 1.3-2.2 times the object's volume against 1.0-1.25 here (four desks, shelves and
-sofas of the demo room). V-HACD runs in child processes (``backend.export.vhacd_child``), one per
+surface points in it, so no piece reaches beyond the surface. It takes about a fifth of a second
+per object, where V-HACD (``convex_pieces``, through pybullet) took about a second and left pieces
+with 1.3-2.2 times the object's volume against 1.1-1.35 here (the four desks, shelves and sofas
+of the demo room that needed pieces). V-HACD runs in child processes (``backend.export.vhacd_child``), one per
 core: it holds the interpreter while it works, and a child can be killed at once when the job is
 cancelled.
 """
@@ -173,11 +173,11 @@ def _voxel_pieces(mesh: trimesh.Trimesh, resolution: int, concave_ratio: float, 
     # The surface as points no further apart than about a voxel (a decimated flat face can span the
     # whole object, so its corners alone would not do): the mesh's vertices and even samples.
     samples = int(min(20 * resolution, max(1000, 2 * mesh.area / float(np.mean(step)) ** 2)))
-    vertices = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, samples, seed=0)[0]])
+    surface = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, samples, seed=0)[0]])
     # Each point belongs to its nearest solid voxel (the surface lies within a voxel of them).
-    cell = np.clip(np.floor((vertices - low) / step).astype(np.int64), 0, shape - 1)
+    cell = np.clip(np.floor((surface - low) / step).astype(np.int64), 0, shape - 1)
     _, nearest = ndimage.distance_transform_edt(~occupied, return_indices=True)
-    vertex_voxel = np.ravel_multi_index(tuple(nearest[:, cell[:, 0], cell[:, 1], cell[:, 2]]), tuple(shape))
+    point_voxel = np.ravel_multi_index(tuple(nearest[:, cell[:, 0], cell[:, 1], cell[:, 2]]), tuple(shape))
     region = np.full(occupied.size, -1, np.int64)  # region id of each voxel
     connect = np.ones((3, 3, 3), bool)
 
@@ -190,9 +190,9 @@ def _voxel_pieces(mesh: trimesh.Trimesh, resolution: int, concave_ratio: float, 
 
     def points_of(voxels: np.ndarray, tag: int, every: int = 1) -> np.ndarray:
         region[np.ravel_multi_index(tuple(voxels.T), tuple(shape))] = tag
-        return vertices[::every][region[vertex_voxel[::every]] == tag]
+        return surface[::every][region[point_voxel[::every]] == tag]
 
-    every = -(-len(vertices) // (4 * SCORING_POINTS))  # cuts are compared on a subset of the points
+    every = -(-len(surface) // (4 * SCORING_POINTS))  # cuts are compared on a subset of the points
 
     def score(voxels: np.ndarray) -> float:
         nonlocal tag
@@ -218,7 +218,7 @@ def _voxel_pieces(mesh: trimesh.Trimesh, resolution: int, concave_ratio: float, 
             # Cut where the cross-section changes most (a table top over its legs, a shelf board
             # between its sides), or through the middle.
             jumps = np.abs(np.diff(np.log1p(np.bincount(coords - first))))
-            for cut in {*(np.argsort(-jumps, kind="stable")[:2] + first + 1).tolist(), (first + last + 1) // 2}:
+            for cut in sorted({*(np.argsort(-jumps, kind="stable")[:2] + first + 1).tolist(), (first + last + 1) // 2}):
                 below = coords < cut
                 volume = score(voxels[below]) + score(voxels[~below])
                 if best is None or volume < best[0]:
