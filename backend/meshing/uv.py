@@ -137,7 +137,7 @@ def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padd
     if texel_m is not None:
         tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
-        atlas_size = _edge_for(np.sqrt(area / 0.6) / texel_m, min_atlas, atlas_size)
+        atlas_size = _edge_for(np.sqrt(area / 0.6) / texel_m, min_atlas, atlas_size)  # its charts fill ~60 %
 
     atlas = xatlas.Atlas()
     atlas.add_mesh(np.asarray(vertices, np.float32), np.asarray(faces, np.uint32))
