@@ -39,7 +39,7 @@ def add_arguments(p) -> None:
                         f"(default: {DEFAULT_BLENDER.relative_to(REPO)})")
     p.add_argument("--cache", default="build/perception_bench", help="folder generated captures are kept in")
     p.add_argument("--work-dir", help="where scene folders and .blend files go (default: a temporary folder)")
-    p.add_argument("--decomposition", choices=("voxel", "vhacd"), default="voxel",
+    p.add_argument("--decomposition", choices=("vhacd", "voxel"), default="vhacd",
                    help="how concave objects that overlap a neighbour get their convex pieces (physics.decomposition)")
 
 

@@ -6,14 +6,15 @@ stool, that hull fills the space the neighbour stands in, and the solver throws 
 the first frame. Those objects, and only those, get a convex decomposition instead, each piece
 written as its own GLB.
 
-``voxel_pieces`` is our own decomposition (the default): the solid is voxelised, cut along its
-box axes where its cross-section changes most, and each piece is the hull of the object's own
-surface points in it, so no piece reaches beyond the surface. It takes about a fifth of a second
-per object, where V-HACD (``convex_pieces``, through pybullet) took about a second and left pieces
-with 1.3-2.2 times the object's volume against 1.1-1.35 here (the four desks, shelves and sofas
-of the demo room that needed pieces). V-HACD runs in child processes (``backend.export.vhacd_child``), one per
-core: it holds the interpreter while it works, and a child can be killed at once when the job is
-cancelled.
+``convex_pieces`` (the default) runs V-HACD through pybullet in child processes
+(``backend.export.vhacd_child``), one per core: it holds the interpreter while it works, and a
+child can be killed at once when the job is cancelled. ``voxel_pieces`` is our own decomposition
+(``physics.decomposition: voxel``): the solid is voxelised, cut along its box axes where its
+cross-section changes most, and each piece is the hull of the object's own surface points in it,
+so no piece reaches beyond the surface. On the demo room's four objects that need pieces it took
+0.16-0.37 s each against V-HACD's 0.75-1.2 s, with pieces of 1.1-1.35 times the object's volume
+against 1.3-2.2; but in Blender it kept 74 of 100 rigid bodies of 9 benchmark rooms still against
+V-HACD's 78, so V-HACD stays the default until it does as well.
 """
 
 import os

@@ -43,9 +43,10 @@ class PhysicsConfig:
     """A concave object whose convex hull would reach into a neighbour (a desk with a chair tucked
     under it, a shelf holding items) collides through convex pieces instead of its hull, which a
     solver would push the neighbour out of at the first frame."""
-    decomposition: Literal["voxel", "vhacd"] = "voxel"
-    """How those pieces are made: ``voxel``, our cuts of the voxelised solid (about 0.1-0.3 s an
-    object, pieces hug the surface), or ``vhacd``, V-HACD through pybullet (about 1 s an object)."""
+    decomposition: Literal["vhacd", "voxel"] = "vhacd"
+    """How those pieces are made: ``vhacd``, V-HACD through pybullet (about 0.7 s an object), or
+    ``voxel``, our cuts of the voxelised solid (0.2-0.4 s, pieces hug the surface; on the benchmark
+    rooms so far it keeps a few more rigid bodies from staying put, so it is not the default yet)."""
     stand_on_footprint: bool = True
     """An object that would tip over as reconstructed (its centre of mass outside what touches the
     floor: a table whose far legs no camera saw) collides through the hull of itself and its box's
