@@ -14,7 +14,7 @@ import trimesh
 
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
-from backend.geometry import OBB, vertex_normals
+from backend.geometry import OBB, transform_points, vertex_normals
 from backend.meshing.config import MeshingConfig
 from backend.meshing.observed import observed_vertices
 from backend.meshing.types import ObjectAsset
@@ -78,7 +78,7 @@ def finest_footprints(capture: Capture, meshes: list[tuple[np.ndarray, np.ndarra
         if len(faces) == 0:
             continue
         points = trimesh.sample.sample_surface(trimesh.Trimesh(vertices, faces, process=False), samples, seed=0)[0]
-        world = points @ pose[:3, :3].T + pose[:3, 3]
+        world = transform_points(pose, points)
         cam = (world[None] - t[:, None]) @ R  # (frames, points, 3): R^T (p - t) for every frame
         z = cam[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
