@@ -471,6 +471,16 @@ def test_nearest_points_equal_scipy_ckdtree():
         np.testing.assert_array_equal(got_d, want_d)
         np.testing.assert_array_equal(got_i, want_i)
     assert np.isinf(got_d).any() and np.isfinite(got_d).any()
+    # One bound per query, mixed in any order (carving bounds each sample by its own grid's band).
+    bounds = rng.choice([np.inf, 0.15, 0.01, 0.0], len(queries))
+    got_d, got_i = fn.nearest_points(points, queries, bounds)
+    for bound in (np.inf, 0.15, 0.01, 0.0):
+        mine = bounds == bound
+        want_d, want_i = tree.query(queries[mine], k=1, distance_upper_bound=bound)
+        np.testing.assert_array_equal(got_d[mine], want_d)
+        np.testing.assert_array_equal(got_i[mine], want_i)
+    with pytest.raises(ValueError, match="one per query"):
+        fn.nearest_points(points, queries, bounds[:-1])
 
 
 def test_nearest_points_ties_go_to_the_lowest_index_in_any_order_and_thread_count():

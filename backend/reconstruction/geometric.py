@@ -73,6 +73,20 @@ def _box_sdf(points: np.ndarray, extents: np.ndarray) -> np.ndarray:
     return (outside + inside).astype(np.float32)
 
 
+ATTRIBUTE_REACH = 2
+"""Samples within this many (Chebyshev) of a zero crossing of the field get attributes: a mesh
+vertex's nearest sample lies next to one (surface nets put vertices in cells with a sign change,
+and decimation moves them less than a sample further)."""
+
+
+def _near_zero_crossing(sdf: np.ndarray, reach: int) -> np.ndarray:
+    """Samples with both an inside (negative) and an outside sample within ``reach`` samples."""
+    inside = sdf < 0
+    size = 2 * reach + 1
+    return ndimage.maximum_filter(inside, size=size, mode="nearest") & ~ndimage.minimum_filter(
+        inside, size=size, mode="nearest")
+
+
 def _mirror_agreement(occ: np.ndarray, surf: np.ndarray, axis: int) -> float:
     """Share of observed-surface samples whose mirror image across ``axis`` is not carved."""
     n = surf.sum()
@@ -149,16 +163,16 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     labels = np.full(len(instances.points), -1, np.int64)  # -1 = background / unlabelled
     for b, inst in enumerate(objects):
         labels[inst.point_indices] = b
-    # Samples still solid after carving keep their nearest point however far (deep insides); the
-    # rest only within the attribute radius, for the field and colours (a constant, so an object's
-    # field does not depend on its batch). One native exact query of every sample (cKDTree's
-    # distances, ties to the lowest index), warm-started from the previous grid sample's answer.
-    dist_all, nn_all = fire3d_native.nearest_points(instances.points, world)
-    beyond_band = ~not_free & ~(dist_all < cfg.attribute_radius)
-    dist_all[beyond_band] = np.inf
-    nn_all[beyond_band] = len(instances.points)
-    found = nn_all < len(instances.points)
-    labels = np.append(labels, -1)  # index len(points) = no point within the band
+    # The nearest observed point of each sample (one native exact query: cKDTree's distances, ties to
+    # the lowest index), each searched only as far as it is used. A sample still solid after
+    # carving keeps its nearest point however far: whose point it is decides whether it stays solid
+    # (deep insides). Every other sample only within its grid's surface band, for the field's
+    # plane distance. Colours are looked up afterwards, only where meshing reads them.
+    voxels = np.array([g.voxel for g in grids], np.float64)
+    band = np.minimum(cfg.surface_band_voxels * voxels, cfg.attribute_radius)
+    dist_all, nn_all = fire3d_native.nearest_points(instances.points, world,
+                                                    np.where(not_free, np.inf, band[owner]))
+    labels = np.append(labels, -1)  # index len(points) = no point within the bound
 
     # Own observed surface is always solid (thin parts: legs, shelf boards).
     own_pts = [instances.points[inst.point_indices] for inst in objects]
@@ -209,13 +223,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
 
     # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.
     sdf = np.empty(total, np.float32)
-    attributes = np.empty((total, 5), np.float32)
-    attributes[:, 3] = cfg.default_roughness
-    attributes[:, 4] = cfg.default_metallic
-    colors = np.asarray(instances.colors, np.float32)
-    attributes[:, :3] = 0.5
-    attributes[found, :3] = colors[nn_all[found]]
     normals = np.asarray(instances.normals, np.float32)
+    near_surface = np.zeros(total, bool)
     for b, g in enumerate(grids):
         s = slice(offsets[b], offsets[b + 1])
         shape = tuple(g.dims)
@@ -241,6 +250,20 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
             field[idx] = plane[agree]
         # Intersect with the box: the zero crossing lands exactly on its faces (flat base on the support).
         sdf[s] = np.maximum(field, _box_sdf(local[s], ext[b]))
+        near_surface[s] = _near_zero_crossing(sdf[s].reshape(shape), ATTRIBUTE_REACH).reshape(-1)
+
+    # 4. Attributes (base colour, roughness, metallic) of the nearest observed point, within the
+    # attribute radius (a solid sample's however far), at the samples near the surface: meshing
+    # reads a mesh vertex's nearest sample and nothing else.
+    attributes = np.empty((total, 5), np.float32)
+    attributes[:, :3] = 0.5
+    attributes[:, 3] = cfg.default_roughness
+    attributes[:, 4] = cfg.default_metallic
+    lookup = np.flatnonzero(near_surface & (nn_all == len(instances.points)) & ~not_free)
+    if len(lookup):
+        _, nn_all[lookup] = fire3d_native.nearest_points(instances.points, world[lookup], cfg.attribute_radius)
+    coloured = np.flatnonzero(near_surface & (nn_all < len(instances.points)))
+    attributes[coloured, :3] = np.asarray(instances.colors, np.float32)[nn_all[coloured]]
     return ObjectFields(
         ids=[inst.id for inst in objects],
         kinds=["object"] * len(objects),

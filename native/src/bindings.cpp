@@ -202,16 +202,21 @@ std::tuple<Out<int32_t>, Out<int32_t>, Out<int32_t>> count_visibility(In<float> 
             to_numpy(std::move(occluded), {(size_t)M})};
 }
 
-std::tuple<Out<double>, Out<int64_t>> nearest(In<double> points, In<float> queries, double max_distance) {
+std::tuple<Out<double>, Out<int64_t>> nearest(In<double> points, In<float> queries, In<double> max_distance) {
     if (points.ndim() != 2 || points.shape(1) != 3 || queries.ndim() != 2 || queries.shape(1) != 3)
         throw std::invalid_argument("nearest: points and queries must be (N, 3) and (M, 3)");
-    if (!(max_distance >= 0.0)) throw std::invalid_argument("nearest: max_distance must be non-negative");
     const int64_t N = (int64_t)points.shape(0), M = (int64_t)queries.shape(0);
+    const int64_t n_bounds = (int64_t)max_distance.size();
+    if (max_distance.ndim() != 1 || (n_bounds != 1 && n_bounds != M))
+        throw std::invalid_argument("nearest: max_distance must hold one value or one per query");
+    for (int64_t i = 0; i < n_bounds; ++i)
+        if (!(max_distance.data()[i] >= 0.0)) throw std::invalid_argument("nearest: max_distance must be non-negative");
     std::vector<double> distance(M);
     std::vector<int64_t> index(M);
     {
         nb::gil_scoped_release release;
-        carving::nearest_cpu(points.data(), N, queries.data(), M, max_distance, distance.data(), index.data());
+        carving::nearest_cpu(points.data(), N, queries.data(), M, max_distance.data(), n_bounds, distance.data(),
+                             index.data());
     }
     return {to_numpy(std::move(distance), {(size_t)M}), to_numpy(std::move(index), {(size_t)M})};
 }

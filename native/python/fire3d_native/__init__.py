@@ -351,19 +351,24 @@ def count_visibility(points: np.ndarray, depths: Sequence[np.ndarray], projectio
                                   float(per_m2), float(min_facing_cos))
 
 
-def nearest_points(points: np.ndarray, queries: np.ndarray, max_distance: float = np.inf
+def nearest_points(points: np.ndarray, queries: np.ndarray, max_distance: float | np.ndarray = np.inf
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The nearest of ``points`` (N, 3) to each of ``queries`` (M, 3), exactly (a k-d tree, all cores).
 
     Returns (distance (M,) float64, index (M,) int64), like SciPy's ``cKDTree.query(k=1)``: the same
-    distances (float64 arithmetic in its order, queries read as float32), ties to the lowest index;
-    with a finite ``max_distance`` only points closer than it count and a query with none gets
-    distance inf and index N. Neighbouring queries (grid samples in order) run fastest: each
-    starts from the previous answer. Releases the GIL.
+    distances (float64 arithmetic in its order, queries read as float32), ties to the lowest index.
+    ``max_distance`` (a number, or (M,) one per query): only points closer than it count, and a
+    query with none gets distance inf and index N; the search stays within it, so a tight bound is
+    cheap. Neighbouring queries (grid samples in order) run fastest: each starts from the previous
+    answer. Releases the GIL.
     """
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     queries = np.ascontiguousarray(queries, dtype=np.float32).reshape(-1, 3)
-    return _core.nearest(points, queries, float(max_distance))
+    bounds = np.ascontiguousarray(max_distance, dtype=np.float64).reshape(-1)
+    if len(bounds) not in (1, len(queries)):
+        raise ValueError(f"nearest_points: max_distance must be one number or one per query "
+                         f"({len(queries)}), got {len(bounds)}")
+    return _core.nearest(points, queries, bounds)
 
 
 # ---- stereo ----------------------------------------------------------------------------------------

@@ -112,8 +112,8 @@ void search(const Tree& t, const double* q, double& best2, int64_t& best, std::v
 
 }  // namespace
 
-void nearest_cpu(const double* points, int64_t n_points, const float* queries, int64_t n_queries, double max_distance,
-                 double* distance, int64_t* index) {
+void nearest_cpu(const double* points, int64_t n_points, const float* queries, int64_t n_queries,
+                 const double* max_distance, int64_t n_bounds, double* distance, int64_t* index) {
     const double inf = std::numeric_limits<double>::infinity();
     if (n_points == 0) {
         std::fill(distance, distance + n_queries, inf);
@@ -128,7 +128,6 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
     t.xyz.resize(3 * n_points);
     for (int64_t i = 0; i < n_points; ++i)
         for (int a = 0; a < 3; ++a) t.xyz[3 * i + a] = points[3 * t.order[i] + a];
-    const double limit2 = std::isinf(max_distance) ? inf : max_distance * max_distance;
 
     constexpr int64_t kChunk = 1024;
     const int64_t chunks = (n_queries + kChunk - 1) / kChunk;
@@ -141,19 +140,24 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
             int64_t previous = -1;
             for (int64_t i = c * kChunk; i < std::min(n_queries, (c + 1) * kChunk); ++i) {
                 const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1], (double)queries[3 * i + 2]};
-                double best2 = inf;
+                const double bound = max_distance[n_bounds == 1 ? 0 : i];
+                const double limit2 = std::isinf(bound) ? inf : bound * bound;
+                // Start from the bound: a point at exactly the bound may be taken, and is then rejected
+                // below, while anything strictly closer still replaces it.
+                double best2 = limit2;
                 int64_t best = n_points;
-                if (previous >= 0) {  // warm start: the previous answer bounds this one
-                    best2 = point_d2(q, &points[3 * previous]);
-                    best = previous;
+                if (previous >= 0) {  // warm start: the previous answer bounds this one, when tighter
+                    const double d2 = point_d2(q, &points[3 * previous]);
+                    if (d2 <= best2) {
+                        best2 = d2;
+                        best = previous;
+                    }
                 }
-                // Unbounded search, then the bound: the same answer as a bounded search (the nearest
-                // point closer than the bound is the nearest point), and far cheaper with a warm start.
                 search(t, q, best2, best, stack);
-                previous = best;
-                if (best2 < limit2) {
+                if (best2 < limit2 && best < n_points) {
                     distance[i] = std::sqrt(best2);
                     index[i] = best;
+                    previous = best;
                 } else {
                     distance[i] = inf;
                     index[i] = n_points;
