@@ -21,7 +21,7 @@ struct ObjectMesh {
 ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, float voxel_size, bool parallel) {
     const int px = X + 2, py = Y + 2, pz = Z + 2;
     const int64_t n_samples = (int64_t)px * py * pz;
-    std::vector<float> a(n_samples), b(n_samples);
+    std::vector<float> a(n_samples);
     const float outside = voxel_size > 0 ? voxel_size : 1.0f;
     const float fill = -1e-3f * outside;
 
@@ -31,20 +31,46 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
             for (int k = 0; k < pz; ++k) a[((int64_t)i * py + j) * pz + k] = sn_padded_value(src, X, Y, Z, i, j, k, outside);
 
     // Remove ambiguous configurations (Jacobi sweeps until nothing changes; monotone, so it ends).
-    for (;;) {
+    // The first sweep visits every sample; later ones only the 3×3×3 neighbourhoods of the samples
+    // the previous sweep filled: sn_needs_fill reads nothing beyond a sample's 26 neighbours, so
+    // elsewhere the previous sweep's answer (no fill) still holds. The result is that of full sweeps.
+    std::vector<int64_t> filled;
+    {
         Padded g{a.data(), px, py, pz};
-        int changed = 0;
-#pragma omp parallel for schedule(static) reduction(| : changed) if (parallel)
+        std::vector<char> fix(n_samples, 0);
+#pragma omp parallel for schedule(static) if (parallel)
         for (int i = 0; i < px; ++i)
             for (int j = 0; j < py; ++j)
-                for (int k = 0; k < pz; ++k) {
-                    int64_t idx = g.at(i, j, k);
-                    bool fix = sn_needs_fill(g, i, j, k);
-                    b[idx] = fix ? fill : a[idx];
-                    changed |= fix ? 1 : 0;
-                }
-        std::swap(a, b);
-        if (!changed) break;
+                for (int k = 0; k < pz; ++k) fix[g.at(i, j, k)] = sn_needs_fill(g, i, j, k) ? 1 : 0;
+        for (int64_t idx = 0; idx < n_samples; ++idx)
+            if (fix[idx]) filled.push_back(idx);
+    }
+    std::vector<char> queued(n_samples, 0);
+    std::vector<int64_t> candidates, fills;
+    while (!filled.empty()) {
+        for (int64_t idx : filled) a[idx] = fill;
+        candidates.clear();
+        for (int64_t idx : filled) {
+            const int i = (int)(idx / ((int64_t)py * pz)), j = (int)(idx / pz % py), k = (int)(idx % pz);
+            for (int di = -1; di <= 1; ++di)
+                for (int dj = -1; dj <= 1; ++dj)
+                    for (int dk = -1; dk <= 1; ++dk) {
+                        const int ii = i + di, jj = j + dj, kk = k + dk;
+                        if (ii < 0 || jj < 0 || kk < 0 || ii >= px || jj >= py || kk >= pz) continue;
+                        const int64_t n = ((int64_t)ii * py + jj) * pz + kk;
+                        if (!queued[n]) {
+                            queued[n] = 1;
+                            candidates.push_back(n);
+                        }
+                    }
+        }
+        Padded g{a.data(), px, py, pz};
+        fills.clear();
+        for (int64_t n : candidates) {  // every test reads the sweep's starting state: a Jacobi sweep
+            queued[n] = 0;
+            if (sn_needs_fill(g, (int)(n / ((int64_t)py * pz)), (int)(n / pz % py), (int)(n % pz))) fills.push_back(n);
+        }
+        filled.swap(fills);
     }
     Padded g{a.data(), px, py, pz};
 
