@@ -233,9 +233,13 @@ def _top_down(capture: Capture) -> TopDownMap | None:
     origin = extent.min(0) - FLOOR_CELL_M
     size = np.ceil((extent.max(0) + FLOOR_CELL_M - origin) / FLOOR_CELL_M).astype(int) + 1
     cells = np.floor((points[:, :2] - origin) / FLOOR_CELL_M).astype(np.int32)
-    outline = np.concatenate([cells, np.floor((centres - origin) / FLOOR_CELL_M).astype(np.int32)])
+    camera_cells = np.floor((centres - origin) / FLOOR_CELL_M).astype(np.int32)
+    # The hull of the occupied cells (the same polygon as the hull of every point, from far fewer).
+    occupied = np.zeros((size[1], size[0]), np.uint8)
+    occupied[cells[:, 1], cells[:, 0]] = 1
+    occupied[camera_cells[:, 1], camera_cells[:, 0]] = 1
     footprint = np.zeros((size[1], size[0]), np.uint8)
-    cv2.fillConvexPoly(footprint, cv2.convexHull(outline.reshape(-1, 1, 2)), 1)
+    cv2.fillConvexPoly(footprint, cv2.convexHull(cv2.findNonZero(occupied)), 1)
     seen = np.zeros_like(footprint, dtype=bool)
     low = points[:, 2] < floor + LOW_HEIGHT_M
     seen[cells[low, 1], cells[low, 0]] = True
