@@ -8,6 +8,7 @@ is given; ``run_reconstruction`` is the same job behind :func:`backend.output.ou
 (the CLI, benchmarks, batch runs; the server opens the folder itself to announce it).
 """
 
+import concurrent.futures
 import time
 from pathlib import Path
 
@@ -40,21 +41,31 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     job.report("capture", 0.0, f"reading {input_path}")
     capture = read_capture(input_path, config.capture, job)
     capture_check = None
-    if config.capture.check != "off":
+
+    def run_check() -> dict:
         from backend.capture.check import check_capture, write_check
 
-        job.report("capture", 0.8, "checking the capture")
         check = check_capture(capture)
         write_check(capture, check, folder)
-        capture_check = {"ok": check.ok, "findings": [f.sentence() for f in check.findings]}
         job.capture_checked(check.to_json(), Path(folder) / "capture_check.png", ask=config.capture.check == "ask")
+        return {"ok": check.ok, "findings": [f.sentence() for f in check.findings]}
+
+    if config.capture.check == "ask":  # a capture with a problem waits for the user before the long stages
+        job.report("capture", 0.8, "checking the capture")
+        capture_check = run_check()
     timings["capture"] = time.perf_counter() - start
 
-    t = time.perf_counter()
-    job.report("perception", 0.0, f"{len(capture.frames)} frames")
-    instances = perception.perceive(capture, job)
-    timings["perception"] = time.perf_counter() - t
-    job.report("perception", 1.0, f"{len(instances.objects)} objects")
+    # A check that only reports is measured while perception runs (OpenCV and NumPy release the GIL,
+    # and perception leaves a core idle at times); its report is in before reconstruction starts.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as background:
+        report = background.submit(run_check) if config.capture.check == "report" else None
+        t = time.perf_counter()
+        job.report("perception", 0.0, f"{len(capture.frames)} frames")
+        instances = perception.perceive(capture, job)
+        if report is not None:
+            capture_check = report.result()
+        timings["perception"] = time.perf_counter() - t
+        job.report("perception", 1.0, f"{len(instances.objects)} objects")
 
     t = time.perf_counter()
     object_fields = reconstruction.reconstruct(capture, instances, job)
