@@ -59,18 +59,38 @@ def _object_grid(obb, cfg: ReconstructionConfig) -> _Grid:
     return _Grid(dims=dims, origin=lo.astype(np.float32), voxel=voxel, pose=obb.pose)
 
 
+def _axes(g: _Grid) -> list[np.ndarray]:
+    """The float32 sample coordinates along each grid axis (object frame)."""
+    return [g.origin[a] + np.arange(g.dims[a], dtype=np.float32) * np.float32(g.voxel) for a in range(3)]
+
+
 def _positions(g: _Grid) -> np.ndarray:
-    axes = [g.origin[a] + np.arange(g.dims[a], dtype=np.float32) * np.float32(g.voxel) for a in range(3)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return np.stack(np.meshgrid(*_axes(g), indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def _box_sdf(points: np.ndarray, extents: np.ndarray) -> np.ndarray:
-    """Signed distance to the object-frame box [−x/2, x/2] × [−y/2, y/2] × [0, z] (negative inside)."""
-    centre = np.array([0.0, 0.0, extents[2] / 2])
-    q = np.abs(points - centre) - extents / 2
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
-    inside = np.minimum(q.max(axis=1), 0.0)
-    return (outside + inside).astype(np.float32)
+def _box_offsets(g: _Grid, extents: np.ndarray) -> list[np.ndarray]:
+    """Per axis, each sample's (float64) distance beyond the object-frame box
+    [−x/2, x/2] × [−y/2, y/2] × [0, z] along that axis (negative inside)."""
+    centre = (0.0, 0.0, extents[2] / 2)
+    return [np.abs(axis.astype(np.float64) - centre[a]) - extents[a] / 2 for a, axis in enumerate(_axes(g))]
+
+
+def _in_box(g: _Grid, extents: np.ndarray) -> np.ndarray:
+    """(X·Y·Z,) the samples inside the box (faces included, within a micrometre), from the axes."""
+    x, y, z = (axis.astype(np.float64) for axis in _axes(g))
+    inside = [np.abs(x) <= extents[0] / 2 + 1e-6, np.abs(y) <= extents[1] / 2 + 1e-6,
+              (z >= -1e-6) & (z <= extents[2] + 1e-6)]
+    return (inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]).reshape(-1)
+
+
+def _box_sdf(g: _Grid, extents: np.ndarray) -> np.ndarray:
+    """(X·Y·Z,) float32 signed distance of each sample to the object-frame box (negative inside),
+    separably from the axes (the (N, 3) arithmetic of a point-wise box distance, term by term)."""
+    qx, qy, qz = _box_offsets(g, extents)
+    ox, oy, oz = (np.maximum(q, 0.0) ** 2 for q in (qx, qy, qz))
+    outside = np.sqrt((ox[:, None, None] + oy[None, :, None]) + oz[None, None, :])
+    inside = np.minimum(np.maximum(np.maximum(qx[:, None, None], qy[None, :, None]), qz[None, None, :]), 0.0)
+    return (outside + inside).astype(np.float32).reshape(-1)
 
 
 ATTRIBUTE_REACH = 2
@@ -134,18 +154,14 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     total = int(offsets[-1])
 
-    local = np.concatenate([_positions(g) for g in grids]) if grids else np.zeros((0, 3), np.float32)
     owner = np.repeat(np.arange(len(grids)), counts)
-    world = np.empty_like(local)
+    world = np.empty((total, 3), np.float32)
     for b, g in enumerate(grids):
-        s = slice(offsets[b], offsets[b + 1])
-        world[s] = transform_points(g.pose, local[s]).astype(np.float32)
+        world[offsets[b]:offsets[b + 1]] = transform_points(g.pose, _positions(g))
 
     # Inside the support-extended box (not the padding).
     ext = np.stack([inst.obb.extents for inst in objects]) if objects else np.zeros((0, 3))
-    half = ext[owner, :2] / 2
-    in_box = (np.all(np.abs(local[:, :2]) <= half + 1e-6, axis=1)
-              & (local[:, 2] >= -1e-6) & (local[:, 2] <= ext[owner, 2] + 1e-6))
+    in_box = np.concatenate([_in_box(g, ext[b]) for b, g in enumerate(grids)]) if grids else np.zeros(0, bool)
 
     # 1. Carving evidence from every frame, for every object's samples in one pass.
     if job is not None:
@@ -249,7 +265,7 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
             idx = np.flatnonzero(near)[agree]
             field[idx] = plane[agree]
         # Intersect with the box: the zero crossing lands exactly on its faces (flat base on the support).
-        sdf[s] = np.maximum(field, _box_sdf(local[s], ext[b]))
+        sdf[s] = np.maximum(field, _box_sdf(g, ext[b]))
         near_surface[s] = _near_zero_crossing(sdf[s].reshape(shape), ATTRIBUTE_REACH).reshape(-1)
 
     # 4. Attributes (base colour, roughness, metallic) of the nearest observed point, within the
