@@ -24,7 +24,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     """Reconstruct ``input_path`` into ``folder`` (absent or empty); return its scene.json path."""
     from backend.capture import read_capture
     from backend.engines import choose_engines
-    from backend.export.scene_writer import camera_path, write_scene
+    from backend.export.scene_writer import camera_path, plan_physics, write_scene
     from backend.meshing.assets import build_assets
     from backend.perception.engines import ENGINES as PERCEPTION
     from backend.reconstruction.engines import ENGINES as RECONSTRUCTION
@@ -78,22 +78,32 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
                    and len(bg.point_indices) else np.full(3, 0.6))
     room_attrs = np.tile(np.r_[room_colour, 0.8, 0.0].astype(np.float32), (len(room.vertices), 1))
     job.report("meshing", 0.0, f"meshing {len(object_fields)} objects")
-    assets, stage_times = build_assets(capture, object_fields, room, config.meshing, device=config.device,
-                                       room_attributes=room_attrs, job=job)
-    timings.update(stage_times)
-    job.report("export", 0.0, f"writing {len(assets)} objects")
+    # Settling and collision shapes need only the geometry: they are worked out while the textures
+    # bake, and export waits for them (the wait counts as export).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as background:
+        planned = []
 
-    timings["total"] = time.perf_counter() - start
-    capture_info = {"path": str(Path(input_path).absolute()), "frames": len(capture.frames),
-                    "leveling_rotation": capture.leveling_rotation,
-                    "leveling_translation": capture.leveling_translation}
-    if capture.estimated is not None:  # RGB-only input: how poses, depth and scale were estimated
-        capture_info["estimated"] = capture.estimated
-    scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
-                             capture_info=capture_info, timings=timings, physics=config.physics,
-                             settle=config.export.settle, scene_glb=config.export.scene_glb,
-                             usd=config.export.usd, config=to_dict(config), cameras=camera_path(capture),
-                             capture_check=capture_check, job=job)
+        def plan(geometry):
+            planned.append(background.submit(plan_physics, geometry, config.physics, config.export.settle,
+                                             job=job, report=False))
+
+        assets, stage_times = build_assets(capture, object_fields, room, config.meshing, device=config.device,
+                                           room_attributes=room_attrs, job=job, geometry_ready=plan)
+        timings.update(stage_times)
+        job.report("export", 0.0, f"writing {len(assets)} objects")
+
+        timings["total"] = time.perf_counter() - start
+        capture_info = {"path": str(Path(input_path).absolute()), "frames": len(capture.frames),
+                        "leveling_rotation": capture.leveling_rotation,
+                        "leveling_translation": capture.leveling_translation}
+        if capture.estimated is not None:  # RGB-only input: how poses, depth and scale were estimated
+            capture_info["estimated"] = capture.estimated
+        scene_json = write_scene(assets, folder, engine=choice.name, engine_reason=choice.reason,
+                                 capture_info=capture_info, timings=timings, physics=config.physics,
+                                 settle=config.export.settle, scene_glb=config.export.scene_glb,
+                                 usd=config.export.usd, config=to_dict(config), cameras=camera_path(capture),
+                                 capture_check=capture_check, physics_plan=planned[0] if planned else None,
+                                 job=job)
     job.report("export", 1.0, "done")
     return scene_json
 

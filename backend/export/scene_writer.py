@@ -16,9 +16,12 @@ client can import it while the rest is still being written.
 import os
 import re
 import time
+from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from backend.errors import Fire3DError
 from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over, voxel_pieces
@@ -85,11 +88,46 @@ def _existing_folder(out_dir: str | os.PathLike) -> Path:
     return out_dir
 
 
+@dataclass
+class PhysicsPlan:
+    """What export needs from the geometry alone: settling offsets and collision shapes."""
+
+    offsets: dict[str, np.ndarray]
+    """Per asset id, the world translation that rests it on its support."""
+    welded: dict[str, trimesh.Trimesh]
+    """Per object id, its mesh with UV-seam vertices welded (one closed surface)."""
+    pieces: dict[str, list[trimesh.Trimesh]]
+    """Per object id that needs more than its hull: its convex collision pieces (object frame)."""
+
+
+def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None, settle: bool = True,
+                 job=None, report: bool = True) -> PhysicsPlan:
+    """Settle the assets and choose their collision shapes. Reads only their geometry, so it can run
+    while their textures are baked (then with ``report`` off: ``job`` only for cancellation, the
+    progress shown stays the baking's)."""
+    physics = physics or PhysicsConfig()
+    offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+    welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
+    pieces = {}
+    if physics.decompose_overlapping:
+        concave = overlapping_concave(assets, offsets, welded)
+        if concave and job is not None and report:
+            job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
+        decompose = voxel_pieces if physics.decomposition == "voxel" else convex_pieces
+        pieces = dict(zip(concave, decompose([welded[i] for i in concave], physics.decomposition_resolution, job=job),
+                          strict=True))
+    if physics.stand_on_footprint:
+        for asset in assets:
+            if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
+                pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+    return PhysicsPlan(offsets, welded, pieces)
+
+
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
                 timings: dict[str, float], physics: PhysicsConfig | None = None, settle: bool = True,
                 scene_glb: bool = True, engine_reason: str | None = None, config: dict | None = None,
                 cameras: dict | None = None, capture_check: dict | None = None, usd: str = "none",
-                job=None) -> Path:
+                physics_plan: PhysicsPlan | Future | None = None, job=None) -> Path:
     """Write the scene folder ``out_dir`` (absent or empty) and return the path of its ``scene.json``.
 
     ``capture_info``: ``{"path", "frames", "leveling_rotation" (3×3, identity if absent)}``.
@@ -98,6 +136,9 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     ``cameras``: the capture's camera path (:func:`camera_path`), recorded in scene.json.
     ``capture_check``: ``{"ok", "findings"}`` of the capture check, recorded in scene.json.
     ``usd``: ``usdc`` or ``usdz`` also writes the scene as a USD stage (:mod:`backend.export.usd`).
+    ``physics_plan``: :func:`plan_physics` of these assets with ``physics`` and ``settle`` when it was
+    made already, or the future of one being made (while baking; waiting for it counts as export);
+    else it is made here.
     """
     start = time.perf_counter()
     _check_assets(assets)
@@ -108,20 +149,9 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                   dtype=np.float64)}
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
-    offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
-    welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
-    pieces = {}
-    if physics.decompose_overlapping:
-        concave = overlapping_concave(assets, offsets, welded)
-        if concave and job is not None:
-            job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
-        decompose = voxel_pieces if physics.decomposition == "voxel" else convex_pieces
-        pieces = dict(zip(concave, decompose([welded[i] for i in concave], physics.decomposition_resolution, job=job),
-                          strict=True))
-    if physics.stand_on_footprint:
-        for asset in assets:
-            if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
-                pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+    plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
+    plan = plan or plan_physics(assets, physics, settle, job=job)
+    offsets, welded, pieces = plan.offsets, plan.welded, plan.pieces
 
     folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()

@@ -7,6 +7,7 @@ batches); unwrapping runs per object on the already small meshes.
 import concurrent.futures
 import functools
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,11 +118,13 @@ class _Mesh:
 
 
 def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None, config: MeshingConfig | None = None,
-                 *, device: str = "auto", room_attributes: np.ndarray | None = None,
-                 job=None) -> tuple[list[ObjectAsset], dict]:
+                 *, device: str = "auto", room_attributes: np.ndarray | None = None, job=None,
+                 geometry_ready: Callable[[list[ObjectAsset]], None] | None = None) -> tuple[list[ObjectAsset], dict]:
     """Textured assets for every object of ``fields`` (plus the room shell) and stage timings.
 
     ``device``: ``auto``, ``cpu`` or ``cuda`` for the native kernels.
+    ``geometry_ready``: called with the assets once their geometry is final (meshed and unwrapped),
+    before their textures are baked into them; work on the geometry can run while baking does.
     """
     cfg = config or MeshingConfig()
     native = _native()
@@ -162,8 +165,16 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     if job is not None:
         job.report("baking", 0.0, f"baking {len(items)} textures")
 
+    assets = [
+        ObjectAsset(id=m.id, kind=m.kind, vertices=m.vertices.astype(np.float32), faces=m.faces.astype(np.int32),
+                    uvs=m.uvs, base_color=None, metallic_roughness=None, pose=np.asarray(m.pose, np.float64),
+                    obb=m.obb, normals=m.normals, confidence=m.confidence, name=m.name)
+        for m in items
+    ]
+    if geometry_ready is not None:
+        geometry_ready(assets)
+
     t = time.perf_counter()
-    textures = []
     if items:
         frames = capture.frames
         rgb = np.stack([f.rgb for f in frames])
@@ -178,15 +189,10 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
             rgb, depth, K, T, normals=[m.normals for m in items],
             depth_tolerance=cfg.depth_tolerance, depth_tolerance_rel=cfg.depth_tolerance_rel,
             max_views=cfg.max_views, device=device, progress=counter)
-        textures = _run_reporting(bake, counter, job, "baking", "textures")
+        for asset, texture in zip(assets, _run_reporting(bake, counter, job, "baking", "textures"), strict=True):
+            asset.base_color, asset.metallic_roughness = texture[0], texture[1]
     timings["baking"] = time.perf_counter() - t
 
-    assets = [
-        ObjectAsset(id=m.id, kind=m.kind, vertices=m.vertices.astype(np.float32), faces=m.faces.astype(np.int32),
-                    uvs=m.uvs, base_color=tex[0], metallic_roughness=tex[1], pose=np.asarray(m.pose, np.float64),
-                    obb=m.obb, normals=m.normals, confidence=m.confidence, name=m.name)
-        for m, tex in zip(items, textures)
-    ]
     observed = observed_vertices(capture, [a.vertices for a in assets], [a.normals for a in assets],
                                  [a.pose for a in assets], cfg)
     for asset, seen in zip(assets, observed):
