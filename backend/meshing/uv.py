@@ -39,11 +39,12 @@ def _face_charts(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
 
 def _shelf_pack(sizes: np.ndarray, atlas: int, padding: int) -> np.ndarray | None:
     """Top-left texel of each (w, h) box, shelf-packed into ``atlas``², or None if they do not fit."""
-    order = np.argsort(-sizes[:, 1], kind="stable")
-    pos = np.zeros_like(sizes)
+    order = np.argsort(-sizes[:, 1], kind="stable").tolist()
+    boxes = (sizes + 2 * padding).tolist()  # plain ints: this loop runs a few times per mesh
+    pos = [(0, 0)] * len(boxes)
     x = y = shelf = 0
     for i in order:
-        w, h = sizes[i] + 2 * padding
+        w, h = boxes[i]
         if x + w > atlas:
             x, y = 0, y + shelf
             shelf = 0
@@ -52,7 +53,7 @@ def _shelf_pack(sizes: np.ndarray, atlas: int, padding: int) -> np.ndarray | Non
         pos[i] = (x + padding, y + padding)
         x += w
         shelf = max(shelf, h)
-    return pos
+    return np.array(pos, dtype=sizes.dtype).reshape(-1, 2)
 
 
 def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
