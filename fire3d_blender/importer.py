@@ -140,6 +140,9 @@ class SceneImport:
             part.hide_render = True
             part["fire3d_collision_part_of"] = entry.id
         physics.apply_physics(obj, entry.physics, parts, self.scene)
+        for other in entry.physics.glued_to:  # both list each other: the second to arrive glues
+            if other in self.objects and entry.physics.dynamic:
+                physics.glue(self.objects[other], obj, self.objects_collection, self.created, self.scene)
         self.objects[entry.id] = obj
         return obj
 

@@ -66,6 +66,29 @@ def apply_physics(obj: bpy.types.Object, physics: Physics, collision_parts: list
         add_rigid_body(part, "ACTIVE", "BOX" if physics.collision == "box" else "CONVEX_HULL", scene=scene)
 
 
+def glue(a: bpy.types.Object, b: bpy.types.Object, collection: bpy.types.Collection, created: list,
+         scene: bpy.types.Scene | None = None) -> bpy.types.Object:
+    """Hold two rigid bodies together with a FIXED constraint that also stops them colliding with
+    each other (scene.json ``glued_to``): an empty in ``collection``, linked into the rigid-body
+    world's constraint collection (created if missing); what it creates is appended to ``created``."""
+    scene = scene or bpy.context.scene
+    world = scene.rigidbody_world
+    if world.constraints is None:
+        world.constraints = bpy.data.collections.new("RigidBodyConstraints")
+        created.append(world.constraints)
+    empty = bpy.data.objects.new(f"{a.name} + {b.name} glue", None)
+    created.append(empty)
+    collection.objects.link(empty)
+    empty.matrix_world = a.matrix_world
+    empty.empty_display_size = 0.05
+    world.constraints.objects.link(empty)  # linking creates the constraint, as for rigid bodies
+    constraint = empty.rigid_body_constraint
+    constraint.type = "FIXED"
+    constraint.object1, constraint.object2 = a, b
+    constraint.disable_collisions = True
+    return empty
+
+
 def box_collision_mesh(name: str, obj: bpy.types.Object) -> tuple[bpy.types.Mesh, np.ndarray]:
     """A box spanning ``obj``'s object-frame bounds, centred on its origin, and where that centre is."""
     corners = np.array([corner[:] for corner in obj.bound_box])

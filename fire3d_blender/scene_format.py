@@ -79,6 +79,8 @@ class Physics:
     collision: str
     collision_parts: list[str] = field(default_factory=list)
     """GLB paths (relative to the scene folder) of convex pieces when ``collision`` is convex_decomposition."""
+    glued_to: list[str] = field(default_factory=list)
+    """Ids of objects held to this one by a fixed joint (their collision shapes overlap; optional key)."""
 
 
 @dataclass
@@ -207,6 +209,9 @@ def parse_object(entry: dict, where: str) -> SceneObject:
     parts = [check_relative(part, "a collision part", where) for part in parts]
     if collision == "convex_decomposition" and not parts:
         raise SceneFormatError(f"{where}: collision is convex_decomposition but collision_parts is empty")
+    glued_to = phys.get("glued_to") or []
+    if not isinstance(glued_to, list) or not all(isinstance(g, str) for g in glued_to):
+        raise SceneFormatError(f"{where}: physics.glued_to must be a list of object ids")
     dynamic = phys.get("dynamic", kind == "object")
     if not isinstance(dynamic, bool):
         raise SceneFormatError(f"{where}: physics.dynamic must be true or false, got {dynamic!r:.60}")
@@ -219,6 +224,7 @@ def parse_object(entry: dict, where: str) -> SceneObject:
         restitution=_number(phys.get("restitution", 0.0), "physics.restitution", where, 0.0),
         collision=collision,
         collision_parts=parts,
+        glued_to=glued_to,
     )
     if dynamic and physics.mass_kg <= 0:
         raise SceneFormatError(f"{where}: physics.mass_kg must be positive for a dynamic object")

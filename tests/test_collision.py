@@ -101,14 +101,17 @@ def test_an_exported_desk_over_a_stool_stays_put_only_with_its_pieces(tmp_path, 
     written = write_scene(scene(stool_x=0.05), tmp_path / "scene", engine="geometric",
                           capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False,
                           physics=PhysicsConfig(decompose_overlapping=decompose))
-    collision = {e.id: e.physics.collision for e in read_scene(written).objects}
+    objects = read_scene(written).objects
+    collision = {e.id: e.physics.collision for e in objects}
     assert collision == {"background": "mesh", "obj_000": "convex_decomposition" if decompose else "convex_hull",
                          "obj_001": "convex_hull", "obj_002": "convex_hull"}
+    glued = {e.id: e.physics.glued_to for e in objects}
+    if decompose:  # the stool stands free under the desk's pieces
+        assert glued == {"background": None, "obj_000": None, "obj_001": None, "obj_002": None}
+    else:  # the desk's hull fills the stool's space: too deep to push, so the stool is glued to the desk
+        assert glued == {"background": None, "obj_000": ["obj_001"], "obj_001": ["obj_000"], "obj_002": None}
     moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
-    if decompose:
-        assert max(moved.values()) < 0.02, moved
-    else:  # the desk's hull fills the stool's space: the solver throws them apart
-        assert max(moved.values()) > 0.05, moved
+    assert max(moved.values()) < 0.02, moved
 
 
 def two_legged_table() -> trimesh.Trimesh:

@@ -33,12 +33,18 @@ class Physics:
     """One of ``COLLISION_SHAPES``."""
     collision_parts: list[str] | None = None
     """GLBs of convex pieces, relative to the scene folder; only with ``convex_decomposition``."""
+    glued_to: list[str] | None = None
+    """Ids of objects this one is held to by a fixed joint (both entries list each other): their
+    collision shapes overlap too deeply to push apart (fragments of one thing, an item jammed in a
+    shelf's piece), so they move as one and do not collide with each other."""
 
     def to_json(self) -> dict:
         d = {"dynamic": self.dynamic, "mass_kg": self.mass_kg, "density_kg_m3": self.density_kg_m3,
              "friction": self.friction, "restitution": self.restitution, "collision": self.collision}
         if self.collision_parts is not None:
             d["collision_parts"] = list(self.collision_parts)
+        if self.glued_to:
+            d["glued_to"] = list(self.glued_to)
         return d
 
     @classmethod
@@ -46,7 +52,7 @@ class Physics:
         return cls(dynamic=bool(d["dynamic"]), mass_kg=float(d["mass_kg"]),
                    density_kg_m3=float(d["density_kg_m3"]), friction=float(d["friction"]),
                    restitution=float(d["restitution"]), collision=str(d["collision"]),
-                   collision_parts=d.get("collision_parts"))
+                   collision_parts=d.get("collision_parts"), glued_to=d.get("glued_to"))
 
 
 @dataclass

@@ -26,7 +26,7 @@ from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
 from backend.export.physics import background_physics, object_physics, welded_mesh
-from backend.export.settle import settle_offsets
+from backend.export.settle import rest_collision_shapes, settle_offsets
 from backend.geometry import OBB, is_rigid
 from backend.meshing.observed import observed_share
 from backend.meshing.types import ObjectAsset
@@ -122,6 +122,14 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         for asset in assets:
             if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
                 pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+    glued: dict[str, list[str]] = {}
+    if settle:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
+        resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
+                                                          else [welded[i].vertices] for i in welded})
+        offsets = resting.offsets
+        for a, b, _ in resting.glued:
+            glued.setdefault(a, []).append(b)
+            glued.setdefault(b, []).append(a)
 
     folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
@@ -141,6 +149,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(welded[asset.id], asset.obb.extents, physics))
+        body.glued_to = glued.get(asset.id)
         if asset.id in pieces:
             body.collision, body.collision_parts = "convex_decomposition", []
             for k, piece in enumerate(pieces[asset.id]):

@@ -85,7 +85,12 @@ def _boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
 
 
 def _drop(body: _Body, supports: list[_Body]) -> None:
-    """Move ``body`` vertically so its lowest point over its supports touches the highest of them."""
+    """Move ``body`` vertically so its lowest point over its supports touches the highest of them.
+
+    The height is found from the reconstructed one each time, never from an earlier round's: a
+    rise accepted round after round would otherwise ratchet an object that overlaps a neighbour up
+    onto it (a shelf's fragment ended 57 cm above where the cameras saw it, and fell)."""
+    body.offset[2] = 0.0
     points = body.samples[np.linspace(0, len(body.samples) - 1, min(len(body.samples), MAX_RAYS)).astype(int)]
     points = points + body.offset
     lo, hi = body.bounds
@@ -106,7 +111,7 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
     height = hi[2] - lo[2]
     rise = rise[rise <= max(MAX_SINK_M, MAX_SINK_FRACTION * height)]
     if len(rise):
-        body.offset[2] += float(rise.max())
+        body.offset[2] = float(rise.max())
 
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
@@ -186,3 +191,103 @@ def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds
     offsets = {b.id: b.offset.copy() for b in bodies}
     offsets[background.id] = np.zeros(3)
     return offsets
+
+
+
+SHAPE_TOLERANCE_M = 0.003
+"""Overlap between two objects' collision shapes that is left alone: about what Blender's solver
+absorbs without a visible jump (its margins are 1 mm)."""
+MAX_SHAPE_PUSH_M = 0.01
+"""Overlaps up to this deep are pushed apart (a resting contact a few millimetres off); deeper ones
+are glued: two fragments of one object, or an item inside a shelf's convex piece, where a push
+would carry an object visibly away from where it was seen."""
+
+
+@dataclass
+class RestingShapes:
+    offsets: dict[str, np.ndarray]
+    """World translation per asset id, the settle pass's amended."""
+    glued: list[tuple[str, str, float]]
+    """(id, id, overlap in metres) of the pairs to hold together with a fixed joint."""
+
+
+def rest_collision_shapes(assets: list[ObjectAsset], offsets: dict[str, np.ndarray],
+                          shapes: dict[str, list[np.ndarray]], tolerance_m: float = SHAPE_TOLERANCE_M,
+                          rounds: int = 6) -> RestingShapes:
+    """Make the objects' *collision shapes* rest as the settle pass made their meshes rest.
+
+    The settle pass separates the meshes, but a solver collides convex hulls or convex pieces,
+    which reach further: a box beside a sofa's arm sits inside the arm's hull, a book inside the
+    piece V-HACD made of a shelf's compartment, two fragments of one armchair inside each other.
+    Bullet throws such pairs apart at the first frame (10-60 cm on the benchmark rooms). A pair that
+    overlaps by at most ``MAX_SHAPE_PUSH_M`` is pushed apart along the contact normal, the smaller
+    object moving (sideways rather than down into what holds it); a pair still overlapping by more
+    than ``tolerance_m`` is glued. ``shapes``: per dynamic object id, its convex pieces
+    (object-frame vertices; its hull when it has no pieces). Translations only, as in the settle pass.
+    """
+    from backend.export.collision import _pybullet
+
+    pybullet = _pybullet()
+    objects = [a for a in assets if a.kind == "object" and a.id in shapes]
+    offsets = {k: np.asarray(v, np.float64).copy() for k, v in offsets.items()}
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        bodies, volume, bounds = {}, {}, {}
+        for asset in objects:
+            world = [transform_points(asset.pose, np.asarray(piece, np.float64)) for piece in shapes[asset.id]]
+            bodies[asset.id] = [pybullet.createMultiBody(0, pybullet.createCollisionShape(
+                pybullet.GEOM_MESH, vertices=piece.tolist(), physicsClientId=client), physicsClientId=client)
+                for piece in world]
+            every = np.vstack(world)
+            bounds[asset.id] = np.stack([every.min(axis=0), every.max(axis=0)])
+            volume[asset.id] = float(np.prod(np.ptp(every, axis=0)))
+
+        def place(object_id):
+            for body in bodies[object_id]:
+                pybullet.resetBasePositionAndOrientation(body, offsets[object_id].tolist(), [0, 0, 0, 1],
+                                                         physicsClientId=client)
+
+        def deepest(a, b):  # (depth, normal pointing from b to a) of the two objects' deepest contact
+            best = (0.0, None)
+            for body_a in bodies[a]:
+                for body_b in bodies[b]:
+                    for point in pybullet.getClosestPoints(body_a, body_b, 0.0, physicsClientId=client):
+                        if -point[8] > best[0]:
+                            best = (-point[8], np.asarray(point[7], np.float64))
+            return best
+
+        def overlapping():  # (a, b, depth, normal) of every pair overlapping beyond the tolerance
+            out = []
+            for i, a in enumerate(objects):
+                for b in objects[i + 1:]:
+                    box_a, box_b = bounds[a.id] + offsets[a.id], bounds[b.id] + offsets[b.id]
+                    if np.any(box_a[0] > box_b[1]) or np.any(box_b[0] > box_a[1]):
+                        continue
+                    depth, normal = deepest(a.id, b.id)
+                    if depth > tolerance_m and normal is not None:
+                        out.append((a.id, b.id, depth, normal))
+            return out
+
+        for object_id in bodies:
+            place(object_id)
+        for _ in range(rounds):
+            moved = False
+            for a, b, depth, normal in overlapping():
+                if depth > MAX_SHAPE_PUSH_M:
+                    continue
+                # the smaller object moves, as a person would nudge it; never down into what holds it
+                mover, push = (a, normal) if volume[a] <= volume[b] else (b, -normal)
+                if push[2] < 0:
+                    push = np.array([push[0], push[1], 0.0])
+                    if np.linalg.norm(push) < 0.3:
+                        continue
+                    push /= np.linalg.norm(push)
+                offsets[mover] = offsets[mover] + push * (depth + 5e-4)
+                place(mover)
+                moved = True
+            if not moved:
+                break
+        glued = [(a, b, float(depth)) for a, b, depth, _ in overlapping()]
+    finally:
+        pybullet.disconnect(physicsClientId=client)
+    return RestingShapes(offsets, glued)
