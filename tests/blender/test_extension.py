@@ -185,10 +185,10 @@ def test_a_stool_tucked_under_a_desk_stays_put_through_the_desks_convex_pieces(e
     bpy.ops.fire3d.import_scene(directory=str(folder))
     objects = [o for o in imported_collections(bpy_scene)[0].all_objects if o.get("fire3d_kind") == "object"]
     moved = extension.fire3d_blender.physics.rest_check(bpy_scene, objects, frames=60)
-    if hulls_only:  # the desk's hull fills the stool's space: the solver throws them apart
-        assert max(moved.values()) > 0.05, moved
-    else:
-        assert max(moved.values()) < 0.02, moved
+    assert max(moved.values()) < 0.02, moved
+    # the desk's hull fills the stool's space: without pieces the export can only glue the stool to it
+    constraints = bpy_scene.rigidbody_world.constraints
+    assert len(constraints.objects if constraints else []) == (1 if hulls_only else 0)
 
 
 # --- live jobs: the modal operator's timer calls SceneJob.step; background mode blocks on it ---
