@@ -26,7 +26,7 @@ from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
 from backend.export.physics import background_physics, object_physics, welded_mesh
-from backend.export.settle import rest_collision_shapes, settle_offsets
+from backend.export.settle import rest_collision_shapes, settle_scene
 from backend.geometry import OBB, is_rigid
 from backend.meshing.observed import observed_share
 from backend.meshing.types import ObjectAsset
@@ -108,7 +108,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                   dtype=np.float64)}
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
-    offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+    settled = settle_scene(assets) if settle else None
+    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
     pieces = {}
     if physics.decompose_overlapping:
@@ -123,11 +124,12 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
             if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
                 pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
     glued: dict[str, list[str]] = {}
-    if settle:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
+    if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
         resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
                                                           else [welded[i].vertices] for i in welded})
         offsets = resting.offsets
-        for a, b, _ in resting.glued:
+        # glued: overlapping too deeply to push apart, or perched where they would tip off their support
+        for a, b in {tuple(sorted(pair)) for pair in [g[:2] for g in resting.glued] + settled.perched}:
             glued.setdefault(a, []).append(b)
             glued.setdefault(b, []).append(a)
 

@@ -31,6 +31,8 @@ SURFACE_SAMPLES = 1500
 """Surface points per object used to measure penetration (plus its vertices)."""
 MAX_RAYS = 2000
 """Surface points per object cast down to find its support."""
+CONTACT_M = 0.01
+"""Points of an object within this of its support after the drop are where it touches it."""
 MAX_SINK_M = 0.05
 MAX_SINK_FRACTION = 0.25
 """An object is raised onto a surface only if that lifts it by at most max(MAX_SINK_M,
@@ -47,6 +49,12 @@ class _Body:
     """(N, 3) world-space surface points (vertices and area-uniform samples) at the reconstructed pose."""
     volume: float
     offset: np.ndarray
+    centre_of_mass: np.ndarray | None = None
+    """World-space, at the reconstructed pose."""
+    support: str | None = None
+    """Id of what the drop step set it on (the background's id for the floor); None: nothing below."""
+    contact: np.ndarray | None = None
+    """(K, 2) world xy of its points that touch that support."""
     _scene: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False)
     _bounds: np.ndarray | None = field(default=None, repr=False)
 
@@ -73,7 +81,8 @@ def _body(asset: ObjectAsset) -> _Body:
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
     samples, _ = trimesh.sample.sample_surface(mesh, SURFACE_SAMPLES, seed=0)
     return _Body(asset.id, np.asarray(mesh.vertices), np.asarray(mesh.faces), np.vstack([mesh.vertices, samples]),
-                 float(abs(mesh.volume)), np.zeros(3))
+                 float(abs(mesh.volume)), np.zeros(3),
+                 np.asarray(mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass))
 
 
 def _tensor(points: np.ndarray) -> o3d.core.Tensor:
@@ -97,21 +106,27 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
     mid_z = 0.5 * (lo[2] + hi[2])
     rays = np.column_stack([points[:, :2], np.full(len(points), mid_z), np.tile([0.0, 0.0, -1.0], (len(points), 1))])
     t_hit = np.full(len(points), np.inf)
-    for support in supports:
+    hit_by = np.full(len(points), -1)
+    for k, support in enumerate(supports):
         s_lo, s_hi = support.bounds
         # every ray starts inside the body's footprint at mid-height and goes down
         if np.any(s_lo[:2] > hi[:2] + 1e-6) or np.any(s_hi[:2] < lo[:2] - 1e-6) or s_lo[2] > mid_z:
             continue
         shifted = rays.copy()
         shifted[:, :3] -= support.offset
-        t_hit = np.minimum(t_hit, support.scene.cast_rays(_tensor(shifted))["t_hit"].numpy().astype(np.float64))
-    hit = np.isfinite(t_hit)
-    rise = (mid_z - t_hit[hit]) - points[hit, 2]
+        t = support.scene.cast_rays(_tensor(shifted))["t_hit"].numpy().astype(np.float64)
+        hit_by[t < t_hit] = k
+        t_hit = np.minimum(t_hit, t)
+    rise = (mid_z - t_hit) - points[:, 2]
     # a surface far above the object's bottom is a neighbour it overlaps sideways, not its support
     height = hi[2] - lo[2]
-    rise = rise[rise <= max(MAX_SINK_M, MAX_SINK_FRACTION * height)]
-    if len(rise):
-        body.offset[2] = float(rise.max())
+    usable = np.isfinite(t_hit) & (rise <= max(MAX_SINK_M, MAX_SINK_FRACTION * height))
+    body.support, body.contact = None, None
+    if np.any(usable):
+        body.offset[2] = float(rise[usable].max())
+        touching = usable & (rise >= body.offset[2] - CONTACT_M)
+        body.support = supports[int(hit_by[np.flatnonzero(touching)[np.argmax(rise[touching])]])].id
+        body.contact = points[touching, :2]
 
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
@@ -170,9 +185,17 @@ def _separate(bodies: list[_Body], background: _Body, tolerance: float) -> bool:
     return moved
 
 
-def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> dict[str, np.ndarray]:
-    """World translation per asset id that puts every object on its support without overlaps
-    beyond ``tolerance_m``; the background's is always zero."""
+@dataclass
+class Settled:
+    offsets: dict[str, np.ndarray]
+    """World translation per asset id (the background's always zero)."""
+    perched: list[tuple[str, str]]
+    """(object id, id of the object it rests on) where it would tip off: its centre of mass is not
+    over what it touches (a chair's back cut from its seat, standing on the seat's rear edge)."""
+
+
+def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> Settled:
+    """Put every object on its support without overlaps beyond ``tolerance_m``; see the module's doc."""
     background = _body(next(a for a in assets if a.kind == "background"))
     bodies = [_body(a) for a in assets if a.kind != "background"]
 
@@ -190,8 +213,25 @@ def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds
         drop_all()
     offsets = {b.id: b.offset.copy() for b in bodies}
     offsets[background.id] = np.zeros(3)
-    return offsets
+    perched = [(b.id, b.support) for b in bodies
+               if b.support not in (None, background.id) and not _over_contact(b.centre_of_mass + b.offset, b.contact)]
+    return Settled(offsets, perched)
 
+
+def _over_contact(centre: np.ndarray, contact: np.ndarray) -> bool:
+    """Is the point's xy inside the polygon spanned by the contact points?"""
+    from scipy.spatial import Delaunay, QhullError
+
+    try:
+        return bool(Delaunay(contact).find_simplex(centre[None, :2])[0] >= 0)
+    except (QhullError, ValueError):  # fewer than three points, or all on a line: a knife edge
+        return False
+
+
+def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> dict[str, np.ndarray]:
+    """World translation per asset id that puts every object on its support without overlaps
+    beyond ``tolerance_m``; the background's is always zero."""
+    return settle_scene(assets, tolerance_m, rounds).offsets
 
 
 SHAPE_TOLERANCE_M = 0.003
