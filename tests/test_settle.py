@@ -147,3 +147,39 @@ def test_exported_scene_stays_put_in_a_rigid_body_simulation(tmp_path):
                       timings={}, settle=False, scene_glb=False)
     unsettled = simulate_scene(raw.parent, seconds=2.0)
     assert max(m.displacement_m for m in unsettled.values()) > 0.03  # the pass is what keeps the scene still
+
+
+def test_an_item_through_a_shelf_board_is_not_ratcheted_up_round_after_round():
+    """Each round's drop starts from where the item was seen: it may be raised onto a board by at
+    most a quarter of its height, however many rounds the overlap with the shelf takes."""
+    from backend.export.settle import MAX_SINK_FRACTION
+
+    boards = [standing_box([0.8, 0.3, 0.02]).apply_translation([0, 0, z]) for z in (0.0, 0.3, 0.6)]
+    sides = [standing_box([0.02, 0.3, 0.62]).apply_translation([x, 0, 0]) for x in (-0.39, 0.39)]
+    shelf = asset_from_mesh(trimesh.boolean.union(boards + sides, engine="manifold"), pose(), "obj_000")
+    item = asset_from_mesh(standing_box([0.3, 0.2, 0.7]), pose(0.0, 0.0, 0.25), "obj_001")
+    offsets = settle_offsets([room_asset(), shelf, item])
+    assert offsets["obj_001"][2] <= MAX_SINK_FRACTION * 0.7 + 1e-6  # it went 0.37 m up when rises added up
+
+
+def test_a_slab_standing_on_the_edge_of_a_seat_is_perched_a_book_on_a_table_is_not():
+    from backend.export.settle import settle_scene
+
+    seat = asset_from_mesh(standing_box([0.5, 0.5, 0.45]), pose(), "obj_000")
+    back = asset_from_mesh(standing_box([0.45, 0.05, 0.5]), pose(0.0, 0.26, 0.46), "obj_001")  # 1.5 cm on the seat
+    furniture = asset_from_mesh(table(), pose(2.0, 0.0, 0.0), "obj_002")
+    book = asset_from_mesh(standing_box([0.25, 0.18, 0.04]), pose(2.1, 0.1, 0.76), "obj_003")
+    settled = settle_scene([room_asset(), seat, back, furniture, book])
+    assert settled.perched == [("obj_001", "obj_000")]
+    np.testing.assert_allclose(settled.offsets["obj_001"], [0.0, 0.0, -0.01], atol=1e-4)  # set down on the seat
+
+
+def test_an_exported_back_perched_on_its_seat_is_glued_to_it_and_stays_put(tmp_path):
+    seat = asset_from_mesh(standing_box([0.5, 0.5, 0.45]), pose(), "obj_000")
+    back = asset_from_mesh(standing_box([0.45, 0.05, 0.5]), pose(0.0, 0.26, 0.46), "obj_001")
+    written = write_scene([room_asset(), seat, back], tmp_path / "scene", engine="geometric",
+                          capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False)
+    glued = {e.id: e.physics.glued_to for e in read_scene(written).objects}
+    assert glued == {"background": None, "obj_000": ["obj_001"], "obj_001": ["obj_000"]}
+    motions = simulate_scene(written, seconds=2.0)
+    assert max(m.displacement_m for m in motions.values()) < 0.02, motions
