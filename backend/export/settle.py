@@ -94,7 +94,8 @@ def _boxes_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
 
 
 def _drop(body: _Body, supports: list[_Body]) -> None:
-    """Move ``body`` vertically so its lowest point over its supports touches the highest of them.
+    """Move ``body`` vertically so its lowest point over its supports (the background first)
+    touches the highest of them.
 
     The height is found from the reconstructed one each time, never from an earlier round's: a
     rise accepted round after round would otherwise ratchet an object that overlaps a neighbour up
@@ -125,8 +126,14 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
     if np.any(usable):
         body.offset[2] = float(rise[usable].max())
         touching = usable & (rise >= body.offset[2] - CONTACT_M)
-        body.support = supports[int(hit_by[np.flatnonzero(touching)[np.argmax(rise[touching])]])].id
-        body.contact = points[touching, :2]
+        support = supports[int(hit_by[np.flatnonzero(touching)[np.argmax(rise[touching])]])]
+        body.support, body.contact = support.id, points[touching, :2]
+        if body.offset[2] > 0 and support is not supports[0] and not _over_contact(
+                body.centre_of_mass + body.offset, body.contact):
+            # raised onto a neighbour's edge it overlaps (a cabinet onto the box beside it) and
+            # tipping off it: that is no support; set it on what is below and leave the overlap
+            # to the separate step
+            _drop(body, [s for s in supports if s is not support])
 
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
