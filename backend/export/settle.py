@@ -131,9 +131,12 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
         if body.offset[2] > 0 and support is not supports[0] and not _over_contact(
                 body.centre_of_mass + body.offset, body.contact):
             # raised onto a neighbour's edge it overlaps (a cabinet onto the box beside it) and
-            # tipping off it: that is no support; set it on what is below and leave the overlap
-            # to the separate step
-            _drop(body, [s for s in supports if s is not support])
+            # tipping off it: that is no support; if the floor is just below, set it there and
+            # leave the overlap to the separate step
+            raised = body.offset[2], body.support, body.contact
+            _drop(body, supports[:1])
+            if body.support is None or abs(body.offset[2]) > MAX_SINK_M:
+                body.offset[2], body.support, body.contact = raised
 
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
