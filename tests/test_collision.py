@@ -149,3 +149,17 @@ def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
             assert moved < 0.02
         else:
             assert moved > 0.1  # as reconstructed, it falls on its face
+
+
+def test_without_glue_a_hull_only_desk_throws_its_stool_out(tmp_path):
+    """physics.glue off: nothing holds the stool in the desk's hull, and the solver throws them apart."""
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.config import PhysicsConfig
+    from backend.export.scene_writer import read_scene, write_scene
+
+    written = write_scene(scene(stool_x=0.05), tmp_path / "scene", engine="geometric",
+                          capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False,
+                          physics=PhysicsConfig(decompose_overlapping=False, glue=False))
+    assert all(e.physics.glued_to is None for e in read_scene(written).objects)
+    moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
+    assert max(moved.values()) > 0.05, moved

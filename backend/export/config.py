@@ -51,6 +51,11 @@ class PhysicsConfig:
     """An object that would tip over as reconstructed (its centre of mass outside what touches the
     floor: a table whose far legs no camera saw) collides through the hull of itself and its box's
     bottom face, so it stands where it was seen standing."""
+    glue: bool = True
+    """Objects whose collision shapes overlap too deeply to push apart (fragments of one object, an
+    item inside a shelf's convex piece), or that would tip off the object they rest on, are held to
+    it by a fixed joint (scene.json ``glued_to``; a FIXED rigid-body constraint in Blender) instead of
+    being thrown apart by the solver at the first frame."""
     decomposition_resolution: int = bounded(50000, 10000, 2000000)
     """Voxels in each such object's bounding box that the decomposition works on; more is finer and slower."""
 

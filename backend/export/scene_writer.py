@@ -129,7 +129,8 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                           else [welded[i].vertices] for i in welded})
         offsets = resting.offsets
         # glued: overlapping too deeply to push apart, or perched where they would tip off their support
-        for a, b in {tuple(sorted(pair)) for pair in [g[:2] for g in resting.glued] + settled.perched}:
+        pairs = [g[:2] for g in resting.glued] + settled.perched if physics.glue else []
+        for a, b in sorted({tuple(sorted(pair)) for pair in pairs}):
             glued.setdefault(a, []).append(b)
             glued.setdefault(b, []).append(a)
 
