@@ -183,3 +183,21 @@ def test_an_exported_back_perched_on_its_seat_is_glued_to_it_and_stays_put(tmp_p
     assert glued == {"background": None, "obj_000": ["obj_001"], "obj_001": ["obj_000"]}
     motions = simulate_scene(written, seconds=2.0)
     assert max(m.displacement_m for m in motions.values()) < 0.02, motions
+
+
+def test_a_glued_pair_is_a_fixed_joint_in_the_usd_stage(tmp_path):
+    pxr = pytest.importorskip("pxr")
+    from backend.export.usd import write_usd
+
+    seat = asset_from_mesh(standing_box([0.5, 0.5, 0.45]), pose(), "obj_000")
+    back = asset_from_mesh(standing_box([0.45, 0.05, 0.5]), pose(0.0, 0.26, 0.46), "obj_001")
+    written = write_scene([room_asset(), seat, back], tmp_path / "scene", engine="geometric",
+                          capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False)
+    stage = pxr.Usd.Stage.Open(str(write_usd(written.parent, tmp_path / "scene.usda")))
+    joints = [p for p in stage.Traverse() if p.IsA(pxr.UsdPhysics.FixedJoint)]
+    assert len(joints) == 1
+    joint = pxr.UsdPhysics.FixedJoint(joints[0])
+    bodies = [str(t) for t in joint.GetBody0Rel().GetTargets() + joint.GetBody1Rel().GetTargets()]
+    assert [stage.GetPrimAtPath(b).GetCustomDataByKey("fire3d:id") for b in bodies] == ["obj_000", "obj_001"]
+    # the joint holds the back where it rests on the seat: its frame in the seat's is the back's pose
+    np.testing.assert_allclose(joint.GetLocalPos0Attr().Get(), [0.0, 0.26, 0.45], atol=2e-3)

@@ -7,6 +7,7 @@
     <name>                     Mesh in the object frame: primvars:normals, primvars:st; CollisionAPI +
                                MeshCollisionAPI (convexHull, boundingCube, ...)
     collision/part_<k>         only for convex_decomposition with parts: one invisible convex-hull collider each
+  Joints/<a>_<b>               UsdPhysics.FixedJoint for each glued pair (scene.json glued_to)
   Background                   Xform + Mesh "background": a static collider (no rigid body) with approximation "none"
   Looks/<name>                 UsdPreviewSurface: diffuseColor from the base-colour texture (sRGB), roughness
                                and metallic from the G and B channels of the metallic-roughness texture (raw)
@@ -185,7 +186,27 @@ def _write_stage(scene_dir: Path, stage_path: Path, texture_dir: str = "textures
                 _collider(part_mesh.GetPrim(), "convexHull", physics_material)
         else:
             _collider(mesh.GetPrim(), APPROXIMATION[body.collision] if body.dynamic else "none", physics_material)
+    _glue_joints(stage, manifest.objects, names)
     stage.GetRootLayer().Save()
+
+
+def _glue_joints(stage, objects: list[SceneObject], names: dict[str, str]) -> None:
+    """scene.json ``glued_to`` as UsdPhysics fixed joints under /World/Joints (a joint's bodies do not
+    collide with each other, UsdPhysics' default), each holding the second body where it is in the first's frame."""
+    poses = {e.id: np.asarray(e.pose, dtype=np.float64) for e in objects}
+    pairs = sorted({tuple(sorted((e.id, other))) for e in objects for other in (e.physics.glued_to or [])
+                    if other in poses})
+    if pairs:
+        UsdGeom.Scope.Define(stage, "/World/Joints")
+    for a, b in pairs:
+        joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/{names[a]}_{names[b]}")
+        joint.CreateBody0Rel().SetTargets([f"/World/Objects/{names[a]}"])
+        joint.CreateBody1Rel().SetTargets([f"/World/Objects/{names[b]}"])
+        relative = np.linalg.inv(poses[a]) @ poses[b]
+        joint.CreateLocalPos0Attr(Gf.Vec3f(*relative[:3, 3].tolist()))
+        joint.CreateLocalRot0Attr(Gf.Quatf(Gf.Matrix4d(relative.T.tolist()).ExtractRotationQuat()))
+        joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
+        joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
 
 
 def write_usd(scene_dir: str | os.PathLike, stage_path: str | os.PathLike) -> Path:
