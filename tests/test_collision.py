@@ -151,6 +151,28 @@ def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
             assert moved > 0.1  # as reconstructed, it falls on its face
 
 
+@pytest.mark.parametrize("decomposition", ["vhacd", "voxel"])
+def test_a_two_legged_table_over_a_stool_keeps_its_pieces_and_stands_on_its_footprint(tmp_path, decomposition):
+    """Decomposed because the stool stands under it, and tipping as seen: its pieces get pads under
+    its box's corners, so it neither falls on its face nor fills the stool's space."""
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.config import PhysicsConfig
+    from backend.export.scene_writer import read_scene, write_scene
+
+    floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
+    floor.pose[2, 3] = -0.1
+    assets = [floor, asset_from_mesh(two_legged_table(), pose(), "obj_000"),
+              asset_from_mesh(standing([0.35, 0.35, 0.45]), pose(0.0, 0.05), "obj_001")]
+    written = write_scene(assets, tmp_path / "scene", engine="geometric", capture_info={"path": "x", "frames": 1},
+                          timings={}, scene_glb=False, physics=PhysicsConfig(decomposition=decomposition))
+    entries = {e.id: e for e in read_scene(written).objects}
+    assert entries["obj_000"].physics.collision == "convex_decomposition"
+    assert len(entries["obj_000"].physics.collision_parts) >= 6  # its pieces and four pads
+    assert entries["obj_001"].physics.glued_to is None  # the stool stands free under it
+    moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
+    assert max(moved.values()) < 0.02, moved
+
+
 def test_without_glue_a_hull_only_desk_throws_its_stool_out(tmp_path):
     """physics.glue off: nothing holds the stool in the desk's hull, and the solver throws them apart."""
     from backend.eval.physics_check import simulate_scene

@@ -113,6 +113,17 @@ def standing_hull(vertices: np.ndarray, extents: np.ndarray) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(np.vstack([vertices, corners]))
 
 
+def corner_pads(vertices: np.ndarray, extents: np.ndarray, thickness_m: float = 0.01) -> list[trimesh.Trimesh]:
+    """Four small pads under the corners of the object's box: the extra convex pieces that stand a
+    decomposed object on its footprint when it would tip over, where its unseen legs would be
+    (``standing_hull`` would fill the space its pieces keep free under it, and so would a plate)."""
+    x, y, z = extents[0] / 2, extents[1] / 2, float(np.asarray(vertices)[:, 2].min())
+    side = min(0.05, 0.15 * float(min(extents[0], extents[1])))
+    return [trimesh.creation.box(bounds=[[sx * x - (sx > 0) * side, sy * y - (sy > 0) * side, z],
+                                         [sx * x + (sx < 0) * side, sy * y + (sy < 0) * side, z + thickness_m]])
+            for sx in (-1, 1) for sy in (-1, 1)]
+
+
 SCORING_POINTS = 800
 """Surface points, at most, a candidate cut's hulls are measured on."""
 

@@ -21,7 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from backend.errors import Fire3DError
-from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over, voxel_pieces
+from backend.export.collision import (
+    convex_pieces,
+    corner_pads,
+    overlapping_concave,
+    standing_hull,
+    tips_over,
+    voxel_pieces,
+)
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
@@ -121,8 +128,11 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                           strict=True))
     if physics.stand_on_footprint:
         for asset in assets:
-            if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
-                pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents):
+                if asset.id in pieces:  # a table over a stool whose far legs no camera saw
+                    pieces[asset.id] += corner_pads(asset.vertices, asset.obb.extents)
+                else:
+                    pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
     glued: dict[str, list[str]] = {}
     if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
         resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
