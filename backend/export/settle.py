@@ -13,6 +13,13 @@ and slides. The pass moves objects by translations only, as little as it can:
    direction that takes its penetrating surface points out;
 
 and repeats while the second step moved something (a pushed object may need a new support).
+Each drop starts from the height the object was seen at, so rises never add up over rounds.
+
+What it cannot fix it reports (``Settled.perched``): an object resting on another with its
+centre of mass off what it touches would tip off it. The export then settles the *collision
+shapes* (``rest_collision_shapes``, once the hulls and convex pieces are chosen): shallow
+overlaps are pushed apart, deep ones and perched objects are glued with a fixed joint
+(scene.json ``glued_to``), the honest outcome for a fragment perception cut from its object.
 
 Objects are assumed watertight (signed distance uses inside/outside). The background may be
 open; its faces must face the free space of the room (the side the cameras saw).
