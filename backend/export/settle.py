@@ -236,13 +236,14 @@ def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: 
 
 
 def _over_contact(centre: np.ndarray, contact: np.ndarray) -> bool:
-    """Is the point's xy inside the polygon spanned by the contact points?"""
-    from scipy.spatial import Delaunay, QhullError
+    """Is the point's xy inside the convex polygon spanned by the contact points?"""
+    from scipy.spatial import ConvexHull, QhullError
 
     try:
-        return bool(Delaunay(contact).find_simplex(centre[None, :2])[0] >= 0)
+        polygon = ConvexHull(contact)
     except (QhullError, ValueError):  # fewer than three points, or all on a line: a knife edge
         return False
+    return bool(np.all(polygon.equations[:, :2] @ centre[:2] + polygon.equations[:, 2] <= 1e-9))
 
 
 def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> dict[str, np.ndarray]:
