@@ -24,12 +24,19 @@ import numpy as np
 import trimesh
 
 from backend.errors import Fire3DError
-from backend.export.collision import convex_pieces, overlapping_concave, standing_hull, tips_over, voxel_pieces
+from backend.export.collision import (
+    convex_pieces,
+    corner_pads,
+    overlapping_concave,
+    standing_hull,
+    tips_over,
+    voxel_pieces,
+)
 from backend.export.config import PhysicsConfig
 from backend.export.gltf import PngCache, TexturedMesh, read_glb, write_assembled_glb, write_mesh_glb
 from backend.export.manifest import TIMING_KEYS, SceneManifest, SceneObject, read_manifest, write_manifest
 from backend.export.physics import background_physics, object_physics, welded_mesh
-from backend.export.settle import settle_offsets
+from backend.export.settle import rest_collision_shapes, settle_scene
 from backend.geometry import OBB, is_rigid
 from backend.meshing.observed import observed_share
 from backend.meshing.types import ObjectAsset
@@ -90,7 +97,7 @@ def _existing_folder(out_dir: str | os.PathLike) -> Path:
 
 @dataclass
 class PhysicsPlan:
-    """What export needs from the geometry alone: settling offsets and collision shapes."""
+    """What export needs from the geometry alone: settling offsets, collision shapes and glued pairs."""
 
     offsets: dict[str, np.ndarray]
     """Per asset id, the world translation that rests it on its support."""
@@ -98,6 +105,8 @@ class PhysicsPlan:
     """Per object id, its mesh with UV-seam vertices welded (one closed surface)."""
     pieces: dict[str, list[trimesh.Trimesh]]
     """Per object id that needs more than its hull: its convex collision pieces (object frame)."""
+    glued: dict[str, list[str]]
+    """Per object id, the ids it is held to by a fixed joint (``physics.glue``)."""
 
 
 def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None, settle: bool = True,
@@ -106,7 +115,8 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     while their textures are baked (then with ``report`` off: ``job`` only for cancellation, the
     progress shown stays the baking's)."""
     physics = physics or PhysicsConfig()
-    offsets = settle_offsets(assets) if settle else {a.id: np.zeros(3) for a in assets}
+    settled = settle_scene(assets) if settle else None
+    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
     pieces = {}
     if physics.decompose_overlapping:
@@ -118,9 +128,22 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
                           strict=True))
     if physics.stand_on_footprint:
         for asset in assets:
-            if asset.id in welded and asset.id not in pieces and tips_over(welded[asset.id], asset.obb.extents):
-                pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
-    return PhysicsPlan(offsets, welded, pieces)
+            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents):
+                if asset.id in pieces:  # a table over a stool whose far legs no camera saw
+                    pieces[asset.id] += corner_pads(asset.vertices, asset.obb.extents)
+                else:
+                    pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+    glued: dict[str, list[str]] = {}
+    if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
+        resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
+                                                          else [welded[i].vertices] for i in welded})
+        offsets = resting.offsets
+        # glued: overlapping too deeply to push apart, or perched where they would tip off their support
+        pairs = [g[:2] for g in resting.glued] + settled.perched if physics.glue else []
+        for a, b in sorted({tuple(sorted(pair)) for pair in pairs}):
+            glued.setdefault(a, []).append(b)
+            glued.setdefault(b, []).append(a)
+    return PhysicsPlan(offsets, welded, pieces, glued)
 
 
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,
@@ -151,7 +174,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         capture["estimated"] = capture_info["estimated"]
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
     plan = plan or plan_physics(assets, physics, settle, job=job)
-    offsets, welded, pieces = plan.offsets, plan.welded, plan.pieces
+    offsets, welded, pieces, glued = plan.offsets, plan.welded, plan.pieces, plan.glued
 
     folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
@@ -171,6 +194,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
         write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(welded[asset.id], asset.obb.extents, physics))
+        body.glued_to = glued.get(asset.id)
         if asset.id in pieces:
             body.collision, body.collision_parts = "convex_decomposition", []
             for k, piece in enumerate(pieces[asset.id]):
