@@ -1,0 +1,53 @@
+"""RGB-only structure from motion: OpenCV's SIFT stands in for COLMAP's (four times cheaper), so its
+features must be COLMAP's own as the matcher and mapper see them."""
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from backend.capture.rgb.sfm import sift_features
+
+
+def textured_frame(seed: int = 0) -> np.ndarray:
+    """A 320 x 240 RGB frame of blurred blobs: corners and blobs at every scale, like a cluttered room."""
+    rng = np.random.default_rng(seed)
+    grey = np.zeros((240, 320), np.float32)
+    for size in (8, 20, 48):
+        noise = rng.random((240 // size + 2, 320 // size + 2)).astype(np.float32)
+        grey += cv2.resize(noise, (320, 240), interpolation=cv2.INTER_CUBIC)[:240, :320]
+    grey = cv2.normalize(grey, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return cv2.cvtColor(grey, cv2.COLOR_GRAY2RGB)
+
+
+@pytest.mark.filterwarnings("ignore:pycolmap.Sift is deprecated")
+def test_opencv_sift_gives_colmaps_keypoints_and_descriptors():
+    pycolmap = pytest.importorskip("pycolmap")
+    rgb = textured_frame()
+    options = pycolmap.FeatureExtractionOptions()
+    options.use_gpu = False
+    options.sift.first_octave = -1
+    options.sift.max_num_features = 2048
+    theirs, their_desc = pycolmap.Sift(options, pycolmap.Device.cpu).extract(
+        cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0)
+    ours, our_desc = sift_features(rgb, 2048)
+    assert len(ours) > 100 and our_desc.dtype == np.uint8
+    distance, nearest = cKDTree(ours[:, :2]).query(np.asarray(theirs)[:, :2])
+    # The same pixel convention (centres at +0.5): most of COLMAP's keypoints have one of ours on top of them.
+    same = distance < 0.05
+    assert same.mean() > 0.6, f"only {same.mean():.0%} of COLMAP's keypoints coincide with ours"
+    a = np.asarray(getattr(their_desc, "data", their_desc), np.float64)[same]
+    b = our_desc[nearest[same]].astype(np.float64)
+    cosine = (a * b).sum(1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    assert np.median(cosine) > 0.98  # RootSIFT as COLMAP normalises it
+
+
+def test_large_frames_start_sift_at_their_own_size():
+    rgb = textured_frame(1)
+    big = cv2.resize(rgb, (1280, 960), interpolation=cv2.INTER_CUBIC)
+    small_keypoints, _ = sift_features(rgb, 4096)
+    big_keypoints, _ = sift_features(big, 4096)
+    # Halved before OpenCV's doubling, the 1280 x 960 frame finds the same keypoints as the 320 x 240 one, x 4.
+    distance, _ = cKDTree(big_keypoints[:, :2] / 4).query(small_keypoints[:, :2])
+    assert np.median(distance) < 0.5
+
