@@ -169,15 +169,15 @@ def _aggregate(volume: torch.Tensor) -> torch.Tensor:
     """(D, H, W) costs averaged over each pixel's 3 × 3 neighbourhood (within the image), per plane."""
     if volume.device.type != "cpu":
         return _box(volume[:, None], 3)[:, 0]
-    import cv2
-
-    # OpenCV filters all planes at once as the channels of one image, several times faster than avg_pool2d.
-    planes = np.ascontiguousarray(volume.numpy().transpose(1, 2, 0))
-    total = cv2.boxFilter(planes, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    count = cv2.boxFilter(np.ones(planes.shape[:2], np.float32), -1, (3, 3), normalize=False,
-                          borderType=cv2.BORDER_CONSTANT)
-    total = total.reshape(planes.shape) / count[..., None]
-    return torch.from_numpy(np.ascontiguousarray(total.transpose(2, 0, 1)))
+    # Sums of shifted slices of the (D, H, W) array as it is: no transposes to and from an image layout.
+    cost = np.pad(volume.numpy(), ((0, 0), (1, 1), (1, 1)))
+    rows = cost[:, :-2] + cost[:, 1:-1] + cost[:, 2:]
+    total = rows[:, :, :-2] + rows[:, :, 1:-1] + rows[:, :, 2:]
+    h, w = volume.shape[1:]
+    count = np.pad(np.ones((h, w), np.float32), 1)
+    count = count[:-2] + count[1:-1] + count[2:]
+    count = count[:, :-2] + count[:, 1:-1] + count[:, 2:]
+    return torch.from_numpy(total / count)
 
 
 def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
