@@ -220,8 +220,14 @@ def sift_features(rgb: np.ndarray, max_features: int) -> tuple[np.ndarray, np.nd
         grey = cv2.resize(grey, (grey.shape[1] // 2, grey.shape[0] // 2), interpolation=cv2.INTER_AREA)
     # Contrast threshold 0.02 over 3 layers per octave is COLMAP's peak threshold (0.02 / 3), half OpenCV's
     # default; the precise upscale maps pixel x to 2x (the default shifts keypoints, which cost 0.3 cm of ATE).
-    sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=0.02, enable_precise_upscale=True)
-    keypoints, desc = sift.detectAndCompute(grey, None)
+    sift = cv2.SIFT_create(contrastThreshold=0.02, enable_precise_upscale=True)
+    keypoints = sift.detect(grey, None)
+    if len(keypoints) > max_features:
+        # Like COLMAP, keep the coarsest scales (OpenCV would keep the strongest responses, mostly fine-scale
+        # features that do not survive the change of viewpoint between photos: 13 of 25 kitchen photos registered).
+        order = np.argsort([-k.size for k in keypoints], kind="stable")[:max_features]
+        keypoints = [keypoints[i] for i in order]
+    keypoints, desc = sift.compute(grey, keypoints)
     if desc is None or not len(keypoints):
         return np.zeros((0, 6), np.float32), np.zeros((0, 128), np.uint8)
     xy = (np.array([k.pt for k in keypoints], np.float32) + 0.5) * factor
