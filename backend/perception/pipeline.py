@@ -4,6 +4,7 @@ import time
 from dataclasses import replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from backend.capture.observations import FusedCloud, fuse_point_cloud
 from backend.capture.types import Capture
@@ -11,9 +12,16 @@ from backend.errors import Fire3DError
 from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
+from backend.perception.freespace import FreeSpace, grow_into_unseen
 from backend.perception.segmentation import drop_small, segment_objects
 from backend.perception.structure import against_wall, find_structure, on_structure, tall_and_narrow, wall_like
-from backend.perception.support import HIDDEN_UNDERSIDE, find_supports, merge_parts, split_items_off_surfaces
+from backend.perception.support import (
+    HIDDEN_UNDERSIDE,
+    find_supports,
+    merge_parts,
+    on_bottom_board,
+    split_items_off_surfaces,
+)
 from backend.perception.types import Instance, Instances
 
 
@@ -66,8 +74,9 @@ def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, s
 
 
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
-                   timings: dict[str, float] | None = None) -> Instances:
-    """Instances of an already fused cloud (see :func:`perceive`)."""
+                   timings: dict[str, float] | None = None, free: FreeSpace | None = None) -> Instances:
+    """Instances of an already fused cloud (see :func:`perceive`); with ``free`` (the capture's
+    observed free space) boxes grow into the unseen space behind what was seen from one side."""
     config = config or PerceptionConfig()
     timings = {} if timings is None else timings
     t = time.perf_counter()
@@ -101,20 +110,29 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
 
     t = time.perf_counter()
     typical_views = float(np.median(cloud.view_count)) if len(cloud) else 1.0
-    boxes, scores, members = [], [], []
-    for k in range(len(bottoms)):
-        index = rest[seg == k]
-        box = fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile)
-        boxes.append(box)
+    members = [rest[seg == k] for k in range(len(bottoms))]
+    boxes = [fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile) for k, index in enumerate(members)]
+    scores = []
+    for k, index in enumerate(members):
+        box = boxes[k]
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
+        held = supports[k] is not None or (bottoms[k] == structure.floor_z
+                                           and on_bottom_board(box, len(index), boxes, k, config.voxel_size))
         score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views,
-                               held=supports[k] is not None, floating=floating)
+                               held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
         scores.append(score)
-        members.append(index)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
+    if free is not None and len(kept):
+        tree = cKDTree(points)
+        walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
+        for k in kept:
+            own = np.zeros(len(points), bool)
+            own[members[k]] = True
+            boxes[k] = grow_into_unseen(boxes[k], points[members[k]], normals[members[k]], free, tree, own,
+                                        walls, config.voxel_size, config.voxel_size / 2)
     new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}
     instances = []
     if structure.mask.any():
@@ -144,8 +162,9 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
     timings: dict[str, float] = {}
     t = time.perf_counter()
     cloud = fuse(capture, config)
+    free = FreeSpace(capture)
     timings["fusion"] = time.perf_counter() - t
-    instances = perceive_cloud(cloud, config, timings)
+    instances = perceive_cloud(cloud, config, timings, free)
     instances.timings_s["total"] = sum(v for k, v in timings.items() if k != "total")
     return instances
 

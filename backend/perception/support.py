@@ -138,6 +138,17 @@ def _free_standing(points: np.ndarray, labels: np.ndarray, part: Part, floor_z: 
         points, labels, part.index, box, config.neighbour_radius_voxels * config.voxel_size)
 
 
+def on_bottom_board(box, n_points: int, boxes: list, k: int, voxel: float) -> bool:
+    """True when ``box`` (``boxes[k]``, of ``n_points`` points) is a solid item standing inside a
+    taller neighbour's box: an item on a shelf's bottom board, which the floor plane takes, so it
+    rests on the shelf as an item on a higher board does. Only small items (under 30 cm): a larger
+    solid piece inside a shelf's box is a compartment of it."""
+    if box.extents[:2].max() > 0.3 or not solid_item(box, n_points, voxel):
+        return False
+    return any(j != k and other.extents[2] > 2 * box.extents[2] and other.volume > 4 * box.volume
+               and other.contains(box.center[None])[0] for j, other in enumerate(boxes))
+
+
 def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
                 config: PerceptionConfig) -> np.ndarray:
     """Relabel so that parts of one object cut apart at concave joints come back together.

@@ -1,0 +1,103 @@
+"""Observed free space: where the depth frames saw through, and boxes grown into what no frame saw.
+
+A camera that sees a surface at depth d has seen the space in front of it empty. A bag seen from
+the front only (its back to a wall) leaves points on its front; the box around them is as deep as
+that skin, half the bag's depth on the benchmark's dev split. Its back lies in space no frame saw
+through, so the box may grow there; where a frame saw through (its sides seen from around it),
+where other surfaces or a wall stand, or where its own surface shows where it ends (a box's lid),
+it does not.
+"""
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from backend.geometry import OBB
+
+
+class FreeSpace:
+    """Per-frame depth maps, intrinsics and world-to-camera poses of a capture."""
+
+    def __init__(self, capture, stride: int = 2):
+        self.depth = np.stack([np.asarray(f.depth[::stride, ::stride], np.float32) for f in capture.frames])
+        K = np.stack([f.K for f in capture.frames]).astype(np.float64)
+        self.K = K.copy()
+        self.K[:, :2, :] /= stride
+        self.world_to_cam = np.linalg.inv(np.stack([f.T_world_cam for f in capture.frames]))
+
+    def seen_through(self, points: np.ndarray, margin: float) -> np.ndarray:
+        """Per point: how many frames saw a surface more than ``margin`` behind it along their ray
+        (it is observed empty there)."""
+        R, t = self.world_to_cam[:, :3, :3], self.world_to_cam[:, :3, 3]
+        cam = np.einsum("fij,nj->fni", R, points) + t[:, None, :]
+        z = cam[..., 2]
+        safe = np.where(z > 1e-3, z, 1.0)
+        u = np.round(self.K[:, 0, 0, None] * cam[..., 0] / safe + self.K[:, 0, 2, None]).astype(np.int64)
+        v = np.round(self.K[:, 1, 1, None] * cam[..., 1] / safe + self.K[:, 1, 2, None]).astype(np.int64)
+        f, h, w = self.depth.shape
+        inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        frame = np.broadcast_to(np.arange(f)[:, None], z.shape)
+        d = np.zeros(z.shape, np.float32)
+        d[inside] = self.depth[frame[inside], v[inside], u[inside]]
+        return np.count_nonzero(inside & (d > z + margin), axis=0)
+
+
+def _face_seen(box: OBB, local: np.ndarray, normals: np.ndarray, axis: int, side: int, voxel: float) -> bool:
+    """True when the object's own points close its ``side`` face along ``axis``: its seen surface is
+    not a skin facing away from the face (a bag seen from the front has 75-100 % of its points
+    facing forward; a table, a sofa or a desk seen from one side, at most half), outward-facing
+    surface covers the face (a box's back seen by some frame), or its top reaches the face's edge
+    all along it (a box's lid seen from above; a bag's rounded top reaches only part of it)."""
+    other = 1 - axis
+    if np.mean(side * normals @ box.rotation[:, axis] < -0.3) < 0.7:
+        return True
+    near = np.abs(local[:, axis] - side * box.extents[axis] / 2) < 2 * voxel
+    outward = near & (side * normals @ box.rotation[:, axis] > 0.5)
+    if np.count_nonzero(outward) * voxel * voxel > 0.3 * box.extents[other] * box.extents[2]:
+        return True
+    up = near & (normals[:, 2] > 0.7)
+    return bool(up.any() and np.ptp(local[up, other]) > 0.9 * box.extents[other])
+
+
+def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: FreeSpace, tree: cKDTree,
+                     own: np.ndarray, walls: np.ndarray, step: float, margin: float, max_growth: float = 1.0) -> OBB:
+    """``box`` around ``points`` (with ``normals``) grown along its horizontal axes, through each
+    face that no own surface covers, in slabs of ``step`` that no frame saw through (by more than
+    ``margin``) and that hold no surface of another object (``tree``: every point of the cloud,
+    ``own``: per point, whether it is this object's) and lie inside the ``walls`` ((W, 4) planes,
+    normals into the room; the wall behind an object is as unseen as its back); by at most
+    ``max_growth`` × its extent per axis and never wider than its longer side."""
+    extents = box.extents.copy()
+    local_points = box.to_local(points)
+    lo, hi = -extents / 2, extents / 2
+    long_side = float(extents[:2].max())
+    grid = np.linspace(-0.25, 0.25, 5)
+    for axis in (0, 1):
+        other = 1 - axis
+        limit = min(max_growth * extents[axis], max(long_side - extents[axis], 0.0))
+        grown = 0.0
+        for side in (1, -1):
+            if _face_seen(box, local_points, normals, axis, side, step):
+                continue
+            while grown + step <= limit + 1e-9:
+                face = hi[axis] if side > 0 else lo[axis]
+                s, zz = np.meshgrid(grid, np.linspace(-0.3, 0.3, 4))
+                local = np.zeros((s.size, 3))
+                local[:, axis] = face + side * step
+                local[:, other] = (lo[other] + hi[other]) / 2 + s.ravel() * (hi[other] - lo[other])
+                local[:, 2] = (lo[2] + hi[2]) / 2 + zz.ravel() * (hi[2] - lo[2])
+                world = box.center + local @ box.rotation.T
+                if len(walls) and np.any(world @ walls[:, :3].T + walls[:, 3] < step):
+                    break  # a wall
+                if np.mean(free.seen_through(world, margin) > 0) > 0.5:
+                    break  # a frame saw through there: the object ends at this face
+                near = tree.query_ball_point(world, step / 2, p=np.inf)
+                if any(len(n) and not own[n].all() for n in near):
+                    break  # another surface stands there
+                if side > 0:
+                    hi[axis] += step
+                else:
+                    lo[axis] -= step
+                grown += step
+    if np.allclose(lo, -extents / 2) and np.allclose(hi, extents / 2):
+        return box
+    return OBB.from_yaw(box.center + box.rotation @ ((lo + hi) / 2), box.yaw, hi - lo)
