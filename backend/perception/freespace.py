@@ -41,6 +41,17 @@ class FreeSpace:
         return np.count_nonzero(inside & (d > z + margin), axis=0)
 
 
+def seen_under(box: OBB, floor_z: float, free: FreeSpace, margin: float) -> float:
+    """The fraction of the space between the floor and ``box``'s bottom, under its footprint, that
+    some frame saw through."""
+    bottom = box.center[2] - box.extents[2] / 2
+    grid = np.linspace(-0.4, 0.4, 5)
+    x, y, z = np.meshgrid(grid * box.extents[0], grid * box.extents[1], np.linspace(0.1, 0.9, 5))
+    samples = box.center + np.c_[x.ravel(), y.ravel(), np.zeros(x.size)] @ box.rotation.T
+    samples[:, 2] = floor_z + z.ravel() * (bottom - floor_z)
+    return float(np.mean(free.seen_through(samples, margin) > 0))
+
+
 def _face_seen(box: OBB, local: np.ndarray, normals: np.ndarray, axis: int, side: int, voxel: float) -> bool:
     """True when the object's own points close its ``side`` face along ``axis``: its seen surface is
     not a skin facing away from the face (a bag seen from the front has 75-100 % of its points

@@ -12,7 +12,7 @@ from backend.errors import Fire3DError
 from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
-from backend.perception.freespace import FreeSpace, grow_into_unseen
+from backend.perception.freespace import FreeSpace, grow_into_unseen, seen_under
 from backend.perception.segmentation import drop_small, segment_objects
 from backend.perception.structure import against_wall, find_structure, on_structure, tall_and_narrow, wall_like
 from backend.perception.support import (
@@ -23,6 +23,9 @@ from backend.perception.support import (
     split_items_off_surfaces,
 )
 from backend.perception.types import Instance, Instances
+
+HIDDEN_BELOW_SCORE = 0.75
+"""Score factor for an object above the floor under which no frame saw (see :func:`perceive_cloud`)."""
 
 
 def fuse(capture: Capture, config: PerceptionConfig) -> FusedCloud:
@@ -122,6 +125,11 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                                held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
+        if (free is not None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE
+                and seen_under(box, structure.floor_z, free, config.voxel_size / 2) < 0.1):
+            # Above the floor with no frame seeing under it: the visible top of something whose lower part no
+            # frame saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
+            score *= HIDDEN_BELOW_SCORE
         scores.append(score)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
