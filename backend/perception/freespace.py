@@ -9,7 +9,6 @@ it does not.
 """
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from backend.geometry import OBB
 
@@ -69,46 +68,48 @@ def _face_seen(box: OBB, local: np.ndarray, normals: np.ndarray, axis: int, side
     return bool(up.any() and np.ptp(local[up, other]) > 0.9 * box.extents[other])
 
 
-def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: FreeSpace, tree: cKDTree,
+def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: FreeSpace, cloud: np.ndarray,
                      own: np.ndarray, walls: np.ndarray, step: float, margin: float, max_growth: float = 1.0) -> OBB:
     """``box`` around ``points`` (with ``normals``) grown along its horizontal axes, through each
     face that no own surface covers, in slabs of ``step`` that no frame saw through (by more than
-    ``margin``) and that hold no surface of another object (``tree``: every point of the cloud,
+    ``margin``) and that hold no surface of another object (``cloud``: every point of the cloud,
     ``own``: per point, whether it is this object's) and lie inside the ``walls`` ((W, 4) planes,
     normals into the room; the wall behind an object is as unseen as its back); by at most
     ``max_growth`` × its extent per axis and never wider than its longer side."""
     extents = box.extents.copy()
     local_points = box.to_local(points)
+    open_faces = [(axis, side) for axis in (0, 1) for side in (1, -1)
+                  if not _face_seen(box, local_points, normals, axis, side, step)]
+    if not open_faces:
+        return box
+    reach = OBB(box.center, box.rotation, extents * np.r_[1 + 2 * max_growth, 1 + 2 * max_growth, 1])
+    others = cloud[reach.contains(cloud, margin=step) & ~own]  # surfaces the box could grow into
     lo, hi = -extents / 2, extents / 2
     long_side = float(extents[:2].max())
     grid = np.linspace(-0.25, 0.25, 5)
-    for axis in (0, 1):
+    grown = {0: 0.0, 1: 0.0}
+    for axis, side in open_faces:
         other = 1 - axis
         limit = min(max_growth * extents[axis], max(long_side - extents[axis], 0.0))
-        grown = 0.0
-        for side in (1, -1):
-            if _face_seen(box, local_points, normals, axis, side, step):
-                continue
-            while grown + step <= limit + 1e-9:
-                face = hi[axis] if side > 0 else lo[axis]
-                s, zz = np.meshgrid(grid, np.linspace(-0.3, 0.3, 4))
-                local = np.zeros((s.size, 3))
-                local[:, axis] = face + side * step
-                local[:, other] = (lo[other] + hi[other]) / 2 + s.ravel() * (hi[other] - lo[other])
-                local[:, 2] = (lo[2] + hi[2]) / 2 + zz.ravel() * (hi[2] - lo[2])
-                world = box.center + local @ box.rotation.T
-                if len(walls) and np.any(world @ walls[:, :3].T + walls[:, 3] < step):
-                    break  # a wall
-                if np.mean(free.seen_through(world, margin) > 0) > 0.5:
-                    break  # a frame saw through there: the object ends at this face
-                near = tree.query_ball_point(world, step / 2, p=np.inf)
-                if any(len(n) and not own[n].all() for n in near):
-                    break  # another surface stands there
-                if side > 0:
-                    hi[axis] += step
-                else:
-                    lo[axis] -= step
-                grown += step
+        while grown[axis] + step <= limit + 1e-9:
+            face = hi[axis] if side > 0 else lo[axis]
+            s, zz = np.meshgrid(grid, np.linspace(-0.3, 0.3, 4))
+            local = np.zeros((s.size, 3))
+            local[:, axis] = face + side * step
+            local[:, other] = (lo[other] + hi[other]) / 2 + s.ravel() * (hi[other] - lo[other])
+            local[:, 2] = (lo[2] + hi[2]) / 2 + zz.ravel() * (hi[2] - lo[2])
+            world = box.center + local @ box.rotation.T
+            if len(walls) and np.any(world @ walls[:, :3].T + walls[:, 3] < step):
+                break  # a wall
+            if np.mean(free.seen_through(world, margin) > 0) > 0.5:
+                break  # a frame saw through there: the object ends at this face
+            if len(others) and np.any(np.abs(others[None] - world[:, None]).max(axis=2) < step / 2):
+                break  # another surface stands there
+            if side > 0:
+                hi[axis] += step
+            else:
+                lo[axis] -= step
+            grown[axis] += step
     if np.allclose(lo, -extents / 2) and np.allclose(hi, extents / 2):
         return box
     return OBB.from_yaw(box.center + box.rotation @ ((lo + hi) / 2), box.yaw, hi - lo)

@@ -4,7 +4,6 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from backend.capture.observations import FusedCloud, fuse_point_cloud
 from backend.capture.types import Capture
@@ -134,12 +133,11 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     if free is not None and len(kept):
-        tree = cKDTree(points)
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
         for k in kept:
             own = np.zeros(len(points), bool)
             own[members[k]] = True
-            boxes[k] = grow_into_unseen(boxes[k], points[members[k]], normals[members[k]], free, tree, own,
+            boxes[k] = grow_into_unseen(boxes[k], points[members[k]], normals[members[k]], free, points, own,
                                         walls, config.voxel_size, config.voxel_size / 2)
     new_id = {int(k): f"obj_{n:03d}" for n, k in enumerate(kept)}
     instances = []
