@@ -63,39 +63,3 @@ def test_touching_and_stacked_boxes_stay_two():
     assert len(instances.objects) == 4
     for g in gt:
         assert iou_best([o.obb for o in instances.objects], g) > 0.6
-
-
-def _box_surface(lo, hi, step=0.02, faces="all"):
-    """Points on a 2 cm grid over an axis-aligned box's faces, with outward normals."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    points, normals = [], []
-    for axis in range(3):
-        for side, at in ((-1, lo[axis]), (1, hi[axis])):
-            if faces != "all" and (axis, side) not in faces:
-                continue
-            u, v = [k for k in range(3) if k != axis]
-            gu, gv = np.meshgrid(np.arange(lo[u], hi[u] + 1e-9, step), np.arange(lo[v], hi[v] + 1e-9, step))
-            p = np.zeros((gu.size, 3))
-            p[:, axis], p[:, u], p[:, v] = at, gu.ravel(), gv.ravel()
-            n = np.zeros_like(p)
-            n[:, axis] = side
-            points.append(p)
-            normals.append(n)
-    return np.concatenate(points), np.concatenate(normals)
-
-
-def test_legless_seat_beside_a_table_stays_apart():
-    """Dev scan split: a scan eroded an armchair's legs, so its seat floats 35 cm up, and the top of
-    a table pushed against it rests on the seat's edge. The seat stands on its unseen legs; it
-    does not hang off the table, so the two stay apart."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
-
-    seat, seat_n = _box_surface([-0.7, -0.3, 0.35], [0.0, 0.3, 0.65], faces=[(0, -1), (0, 1), (1, -1), (1, 1), (2, 1)])
-    top, top_n = _box_surface([-0.06, -0.4, 0.66], [1.0, 0.4, 0.70], faces=[(2, 1), (0, -1), (0, 1), (1, -1), (1, 1)])
-    keep = ~((seat[:, 2] > 0.64) & (seat[:, 0] > -0.02))  # the top hides most of the seat under it
-    points = np.concatenate([seat[keep], top])
-    normals = np.concatenate([seat_n[keep], top_n])
-    labels = np.r_[np.zeros(keep.sum(), int), np.ones(len(top), int)]
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 2

@@ -87,17 +87,6 @@ def _holds_up(lower, upper, gap: float) -> bool:
     return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
-def _on_unseen_legs(box, floor_z: float) -> bool:
-    """True for a large low piece floating above the floor (a footprint of 0.2 m² or more, at least
-    30 cm wide, its bottom under 50 cm): an armchair's or a chair's seat whose legs a scan eroded or
-    no camera saw. It stands on them, so it joins only what it touches under its middle (a swivel
-    chair's lift), not what touches its side (a table pushed against it); a back cushion, an arm
-    or a shelf board is narrower."""
-    width = float(box.extents[:2].min())
-    return bool(width >= 0.3 and box.extents[0] * box.extents[1] >= 0.2
-                and box.center[2] - box.extents[2] / 2 - floor_z < 0.5)
-
-
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[np.ndarray, np.ndarray]:
     """One pass over the graph: per segment the segment it joins (itself when it stays) and whether
     it rests inside its holder's box. ``labels`` must be 0..n-1."""
@@ -138,10 +127,6 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
             continue
         if inside:
             target[a] = max(inside, key=lambda b: contact[a, b])  # a piece inside a bigger neighbour's box
-        elif not grounded and _on_unseen_legs(box, floor_z):
-            under = [int(b) for b in touching if box.contains(np.r_[boxes[b].center[:2], box.center[2]][None])[0]]
-            if under:  # a seat on its gas lift and base
-                target[a] = max(under, key=lambda b: contact[a, b])
         elif not grounded:
             target[a] = best  # floats: hangs off what it touches
         elif (width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]:
