@@ -9,6 +9,7 @@ it does not.
 """
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from backend.geometry import OBB
 
@@ -84,6 +85,7 @@ def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: Fr
         return box
     reach = OBB(box.center, box.rotation, extents * np.r_[1 + 2 * max_growth, 1 + 2 * max_growth, 1])
     others = cloud[reach.contains(cloud, margin=step) & ~own]  # surfaces the box could grow into
+    others = cKDTree(others) if len(others) else None
     lo, hi = -extents / 2, extents / 2
     long_side = float(extents[:2].max())
     grid = np.linspace(-0.25, 0.25, 5)
@@ -103,7 +105,7 @@ def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: Fr
                 break  # a wall
             if np.mean(free.seen_through(world, margin) > 0) > 0.5:
                 break  # a frame saw through there: the object ends at this face
-            if len(others) and np.any(np.abs(others[None] - world[:, None]).max(axis=2) < step / 2):
+            if others is not None and others.query_ball_point(world, step / 2, p=np.inf, return_length=True).any():
                 break  # another surface stands there
             if side > 0:
                 hi[axis] += step
