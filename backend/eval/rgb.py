@@ -243,6 +243,34 @@ def _row(name: str, r: dict) -> str:
             f"{'' if obj is None else f'{obj * 100:6.1f}':>6} {r['seconds_wall']:7.1f} {r['seconds_cpu']:7.1f}")
 
 
+def kitchen_job(photos: Path, settings, scene_dir: Path, preview: Path) -> str:
+    """The whole job on a folder of photos without ground truth (the kitchen): how many register,
+    what comes out, and a preview picture of the scene saved at ``preview``; a line saying so."""
+    from backend.errors import Fire3DError
+    from backend.export.preview import render_preview
+    from backend.export.scene_writer import read_scene
+    from backend.pipeline import run_reconstruction
+
+    if not photos.is_dir():
+        return f"kitchen: skipped, {photos} is absent"
+    n_photos = sum(1 for p in photos.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    wall, cpu = time.perf_counter(), time.process_time()
+    try:
+        run_reconstruction(photos, scene_dir, settings)
+    except Fire3DError as e:
+        return f"kitchen: {n_photos} photos, the job failed: {e}"
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    manifest = read_scene(scene_dir)
+    estimated = manifest.capture.get("estimated", {})
+    preview.parent.mkdir(parents=True, exist_ok=True)
+    render_preview(scene_dir, preview)
+    objects = [e for e in manifest.objects if e.kind == "object"]
+    sizes = ", ".join(f"{e.name} {'×'.join(f'{x:.2f}' for x in e.obb.extents)} m"
+                      for e in sorted(objects, key=lambda e: -float(np.prod(e.obb.extents)))[:6])
+    return (f"kitchen: {estimated.get('registered', '?')} of {n_photos} photos registered; {len(objects)} objects "
+            f"(largest: {sizes}); {wall:.1f} s wall, {cpu:.1f} s CPU; preview {preview}")
+
+
 HEADER = (f"{'capture':<28} {'reg':>7} {'ATEcm':>7} {'scale%':>7} {'AbsRel':>7} {'AR(s)':>7} {'d1':>6} "
           f"{'comp%':>6} {'obj%':>6} {'wall s':>7} {'cpu s':>7}")
 
@@ -273,12 +301,15 @@ def run(args: argparse.Namespace) -> int:
                 instances = [gt.instances(i) for i in range(len(truth.frames))]
                 results[name] = _scored(name, evaluate_capture, truth, instances, options, tmp / f"{name}-work",
                                         args.poses, gt if args.scene else None, args.texture_size)
+        data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
         if args.icl:
-            data = Path(args.data) if args.data else Path(__file__).resolve().parents[2].parent / "shared" / "data"
             icl = data / "icl_livingroom1"
             truth = read_capture(icl, CaptureConfig(max_frames=args.icl_frames, resize=(320, 240)))
             results["icl_livingroom1"] = _scored("icl_livingroom1 (320x240)", evaluate_capture, truth, None, options,
                                                  tmp / "icl-work")
+        if args.kitchen:
+            photos = data / "kitchen_rgb_only" / "images"
+            print(kitchen_job(photos, settings, tmp / "kitchen-scene", Path(args.kitchen)))
     for name, r in results.items():
         if "error" in r:
             continue
