@@ -117,6 +117,8 @@ class SceneImport:
         obj["fire3d_confidence"] = entry.confidence
         if entry.observed_share is not None:
             obj["fire3d_observed_share"] = entry.observed_share
+        if entry.settle_offset_m is not None:  # how far export set it down from where it was seen
+            obj["fire3d_settle_offset_m"] = [float(v) for v in entry.settle_offset_m]
         obj["fire3d_job"] = self.source_job
         if entry.obb:
             obj["fire3d_obb_center"] = [float(v) for v in entry.obb.get("center", ())]

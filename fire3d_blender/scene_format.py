@@ -97,6 +97,9 @@ class SceneObject:
     physics: Physics
     observed_share: float | None = None
     """Share (0–1) of the surface a camera saw; absent in scenes written before it existed."""
+    settle_offset_m: np.ndarray | None = None
+    """(3,) how far export moved the object to rest it on its support (a piece seen in mid-air is set
+    down); absent in scenes written before it existed."""
 
 
 @dataclass
@@ -239,6 +242,8 @@ def parse_object(entry: dict, where: str) -> SceneObject:
         physics=physics,
         observed_share=(_number(entry["observed_share"], "observed_share", where)
                         if entry.get("observed_share") is not None else None),
+        settle_offset_m=(_matrix(entry["settle_offset_m"], (3,), "settle_offset_m", where)
+                         if entry.get("settle_offset_m") is not None else None),
     )
 
 
