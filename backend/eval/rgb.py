@@ -246,6 +246,7 @@ def _row(name: str, r: dict) -> str:
 def kitchen_job(photos: Path, settings, scene_dir: Path, preview: Path) -> str:
     """The whole job on a folder of photos without ground truth (the kitchen): how many register,
     what comes out, and a preview picture of the scene saved at ``preview``; a line saying so."""
+    from backend.capture.image_io import RGB_SUFFIXES
     from backend.errors import Fire3DError
     from backend.export.preview import render_preview
     from backend.export.scene_writer import read_scene
@@ -253,7 +254,7 @@ def kitchen_job(photos: Path, settings, scene_dir: Path, preview: Path) -> str:
 
     if not photos.is_dir():
         return f"kitchen: skipped, {photos} is absent"
-    n_photos = sum(1 for p in photos.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    n_photos = sum(1 for p in photos.iterdir() if p.suffix.lower() in RGB_SUFFIXES)
     wall, cpu = time.perf_counter(), time.process_time()
     try:
         run_reconstruction(photos, scene_dir, settings)
