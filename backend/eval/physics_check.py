@@ -14,6 +14,7 @@ import numpy as np
 import pybullet
 import trimesh
 
+from backend.export.manifest import glued_pairs
 from backend.export.physics import welded_mesh
 from backend.export.scene_writer import load_object_glb, read_scene
 from backend.geometry import transform_points
@@ -93,19 +94,18 @@ def simulate_scene(scene_dir: str | os.PathLike, seconds: float = 2.0) -> dict[s
                                     restitution=entry.physics.restitution, physicsClientId=client)
             if entry.physics.dynamic:
                 bodies[entry.id] = (body, mesh.vertices - com, transform_points(entry.pose, mesh.vertices))
-        for entry in manifest.objects:  # glued pairs: one fixed joint each, and no collisions between them
-            for other in entry.physics.glued_to or []:
-                if entry.id < other and entry.id in bodies and other in bodies:
-                    a, b = bodies[entry.id][0], bodies[other][0]
-                    pybullet.setCollisionFilterPair(a, b, -1, -1, 0, physicsClientId=client)
-                    # the joint holds b where it is now in a's frame
-                    pos_a, orn_a = pybullet.getBasePositionAndOrientation(a, physicsClientId=client)
-                    pos_b, orn_b = pybullet.getBasePositionAndOrientation(b, physicsClientId=client)
-                    inv_pos, inv_orn = pybullet.invertTransform(pos_a, orn_a)
-                    rel_pos, rel_orn = pybullet.multiplyTransforms(inv_pos, inv_orn, pos_b, orn_b)
-                    joint = pybullet.createConstraint(a, -1, b, -1, pybullet.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
-                                                      parentFrameOrientation=rel_orn, physicsClientId=client)
-                    pybullet.changeConstraint(joint, maxForce=1e6, physicsClientId=client)
+        for id_a, id_b in glued_pairs(manifest.objects):  # one fixed joint each, and no collisions between them
+            if id_a in bodies and id_b in bodies:
+                a, b = bodies[id_a][0], bodies[id_b][0]
+                pybullet.setCollisionFilterPair(a, b, -1, -1, 0, physicsClientId=client)
+                # the joint holds b where it is now in a's frame
+                pos_a, orn_a = pybullet.getBasePositionAndOrientation(a, physicsClientId=client)
+                pos_b, orn_b = pybullet.getBasePositionAndOrientation(b, physicsClientId=client)
+                inv_pos, inv_orn = pybullet.invertTransform(pos_a, orn_a)
+                rel_pos, rel_orn = pybullet.multiplyTransforms(inv_pos, inv_orn, pos_b, orn_b)
+                joint = pybullet.createConstraint(a, -1, b, -1, pybullet.JOINT_FIXED, [0, 0, 0], rel_pos, [0, 0, 0],
+                                                  parentFrameOrientation=rel_orn, physicsClientId=client)
+                pybullet.changeConstraint(joint, maxForce=1e6, physicsClientId=client)
         for _ in range(int(round(seconds / TIME_STEP_S))):
             pybullet.stepSimulation(physicsClientId=client)
         motions = {}

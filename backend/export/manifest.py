@@ -94,6 +94,14 @@ class SceneObject:
                    observed_share=float(d["observed_share"]) if d.get("observed_share") is not None else None)
 
 
+def glued_pairs(objects: list[SceneObject]) -> list[tuple[str, str]]:
+    """Each pair of ``objects`` held by a fixed joint (``physics.glued_to``) once, as (lower id,
+    higher id), in order."""
+    ids = {e.id for e in objects}
+    return sorted({tuple(sorted((e.id, other))) for e in objects for other in (e.physics.glued_to or [])
+                   if other in ids})
+
+
 @dataclass
 class SceneManifest:
     """Everything ``scene.json`` holds."""

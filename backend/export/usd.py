@@ -29,7 +29,7 @@ import numpy as np
 
 from backend.errors import Fire3DError
 from backend.export.gltf import PngCache
-from backend.export.manifest import SceneObject
+from backend.export.manifest import SceneObject, glued_pairs
 from backend.export.scene_writer import load_object_glb, read_scene
 
 try:
@@ -194,8 +194,7 @@ def _glue_joints(stage, objects: list[SceneObject], names: dict[str, str]) -> No
     """scene.json ``glued_to`` as UsdPhysics fixed joints under /World/Joints (a joint's bodies do not
     collide with each other, UsdPhysics' default), each holding the second body where it is in the first's frame."""
     poses = {e.id: np.asarray(e.pose, dtype=np.float64) for e in objects}
-    pairs = sorted({tuple(sorted((e.id, other))) for e in objects for other in (e.physics.glued_to or [])
-                    if other in poses})
+    pairs = glued_pairs(objects)
     if pairs:
         UsdGeom.Scope.Define(stage, "/World/Joints")
     for a, b in pairs:
