@@ -7,7 +7,7 @@ import trimesh
 from backend.eval.physics_check import simulate_scene
 from backend.export.plain_asset import asset_from_mesh
 from backend.export.scene_writer import read_scene, write_scene
-from backend.export.settle import settle_offsets
+from backend.export.settle import settle_scene
 from backend.geometry import transform_points
 
 TOLERANCE_M = 0.005
@@ -77,7 +77,7 @@ def test_floating_box_drops_and_sunk_box_rises(style):
     assets = [room_asset(style),
               asset_from_mesh(standing_box([0.4, 0.3, 0.3]), pose(0.5, 0.0, 0.10, 0.3), "obj_000"),
               asset_from_mesh(standing_box([0.4, 0.3, 0.3]), pose(-0.5, 0.0, -0.05, -0.7), "obj_001")]
-    offsets = settle_offsets(assets)
+    offsets = settle_scene(assets).offsets
     np.testing.assert_allclose(offsets["obj_000"], [0.0, 0.0, -0.10], atol=1e-4)
     np.testing.assert_allclose(offsets["obj_001"], [0.0, 0.0, 0.05], atol=1e-4)
     np.testing.assert_array_equal(offsets["background"], np.zeros(3))
@@ -89,7 +89,7 @@ def test_interpenetrating_boxes_are_pushed_apart_a_little():
     assets = [room_asset(), big, small]
     before = penetration(world_mesh(big, 0), world_mesh(small, 0))
     assert before > 0.04
-    offsets = settle_offsets(assets)
+    offsets = settle_scene(assets).offsets
     assert penetration(world_mesh(big, offsets["obj_000"]), world_mesh(small, offsets["obj_001"])) <= TOLERANCE_M
     np.testing.assert_array_equal(offsets["obj_000"], np.zeros(3))  # the smaller one moves
     assert abs(offsets["obj_001"][2]) < 1e-4  # sideways only, it stays on the floor
@@ -99,7 +99,7 @@ def test_interpenetrating_boxes_are_pushed_apart_a_little():
 @pytest.mark.parametrize("style", ["shell", "slabs"])
 def test_object_pushed_out_of_a_wall(style):
     crate = asset_from_mesh(standing_box([0.4, 0.3, 0.3]), pose(2.4, 0.0, 0.0), "obj_000")  # wall at x = 2.5
-    offsets = settle_offsets([room_asset(style), crate])
+    offsets = settle_scene([room_asset(style), crate]).offsets
     assert world_mesh(crate, offsets["obj_000"]).bounds[1, 0] <= 2.5 + TOLERANCE_M
     assert offsets["obj_000"][0] > -0.15
 
@@ -107,7 +107,7 @@ def test_object_pushed_out_of_a_wall(style):
 def test_box_on_a_table_stays_on_the_table():
     furniture = asset_from_mesh(table(), pose(0.0, 0.0, 0.01, 0.5), "obj_000")
     book = asset_from_mesh(standing_box([0.25, 0.18, 0.04]), pose(0.1, 0.1, 0.78, 1.0), "obj_001")
-    offsets = settle_offsets([room_asset(), furniture, book])
+    offsets = settle_scene([room_asset(), furniture, book]).offsets
     np.testing.assert_allclose(offsets["obj_000"], [0.0, 0.0, -0.01], atol=1e-4)
     np.testing.assert_allclose(offsets["obj_001"], [0.0, 0.0, 0.75 - 0.78], atol=1e-4)  # onto the top at 0.75
 
@@ -158,13 +158,11 @@ def test_an_item_through_a_shelf_board_is_not_ratcheted_up_round_after_round():
     sides = [standing_box([0.02, 0.3, 0.62]).apply_translation([x, 0, 0]) for x in (-0.39, 0.39)]
     shelf = asset_from_mesh(trimesh.boolean.union(boards + sides, engine="manifold"), pose(), "obj_000")
     item = asset_from_mesh(standing_box([0.3, 0.2, 0.7]), pose(0.0, 0.0, 0.25), "obj_001")
-    offsets = settle_offsets([room_asset(), shelf, item])
+    offsets = settle_scene([room_asset(), shelf, item]).offsets
     assert offsets["obj_001"][2] <= MAX_SINK_FRACTION * 0.7 + 1e-6  # it went 0.37 m up when rises added up
 
 
 def test_a_slab_standing_on_the_edge_of_a_seat_is_perched_a_book_on_a_table_is_not():
-    from backend.export.settle import settle_scene
-
     seat = asset_from_mesh(standing_box([0.5, 0.5, 0.45]), pose(), "obj_000")
     back = asset_from_mesh(standing_box([0.45, 0.05, 0.5]), pose(0.0, 0.26, 0.46), "obj_001")  # 1.5 cm on the seat
     furniture = asset_from_mesh(table(), pose(2.0, 0.0, 0.0), "obj_002")

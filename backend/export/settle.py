@@ -246,12 +246,6 @@ def _over_contact(centre: np.ndarray, contact: np.ndarray) -> bool:
     return bool(np.all(polygon.equations[:, :2] @ centre[:2] + polygon.equations[:, 2] <= 1e-9))
 
 
-def settle_offsets(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> dict[str, np.ndarray]:
-    """World translation per asset id that puts every object on its support without overlaps
-    beyond ``tolerance_m``; the background's is always zero."""
-    return settle_scene(assets, tolerance_m, rounds).offsets
-
-
 SHAPE_TOLERANCE_M = 0.003
 """Overlap between two objects' collision shapes that is left alone: about what Blender's solver
 absorbs without a visible jump (its margins are 1 mm)."""
