@@ -81,6 +81,27 @@ def test_floor_below_a_large_table_top_is_chosen():
     assert abs(_to_level(levelled, G, np.array([[1.8, 2.2, 0.0]]))[0, 2]) < 0.02
 
 
+def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floor():
+    # Photos aimed down at a table (as the kitchen photo set): the floor is out of sight, but chair seats and a
+    # cupboard stand lower than the table top, which no floor allows.
+    boxes = [((-0.8, -0.5, 0.70), (0.8, 0.5, 0.75)),  # the table top
+             ((-1.3, -0.25, 0.40), (-0.9, 0.25, 0.45)), ((0.9, -0.25, 0.40), (1.3, 0.25, 0.45)),  # chair seats
+             ((-1.0, 1.4, 0.0), (1.0, 1.8, 0.6))]  # a low cupboard behind the table
+    scene = RaycastRoom(boxes)
+    K = intrinsics(128, 96)
+    poses = [look_at((1.3 * np.cos(a), 1.1 * np.sin(a), 1.3), (0, 0, 0.7))
+             for a in np.linspace(0, 2 * np.pi, 10, endpoint=False)]
+    capture = Capture(frames=[scene.render(T, K, 128, 96) for T in poses])
+    capture, G = _disturbed(capture, 4)
+    floor = estimate_floor(capture)
+    assert not floor.from_floor_plane and floor.surface == "table_top"
+    levelled = level_capture(capture)
+    assert _tilt_deg(levelled, G) < 2.0
+    # The table top stands one table height (0.74 m) above the assumed floor, not at z = 0.
+    top = _to_level(levelled, G, np.array([[0.0, 0.0, 0.75], [0.7, 0.4, 0.75]]))[:, 2]
+    np.testing.assert_allclose(top, 0.74, atol=0.02)
+
+
 def test_without_a_floor_the_mean_camera_up_is_used():
     # Cameras held upright facing one wall: the only plane is vertical, so no floor qualifies.
     scene = RaycastRoom([((-3.0, 2.0, 0.3), (3.0, 2.1, 2.7))])

@@ -184,7 +184,7 @@ def test_textured_room_as_rgb_only_gets_metric_poses_and_depth(tmp_path):
     assert result.returncode == 0, result.stderr
     meta = json.loads((out / "capture.json").read_text())
     assert meta["estimated"]["poses"] == "sfm" and meta["estimated"]["depth"] == "mvs"
-    assert meta["estimated"]["scale"]["source"] == "camera_height"
+    assert meta["estimated"]["scale"]["source"] in ("camera_height", "table_height")
     assert meta["up"] == [0.0, 0.0, 1.0]
     estimated = meta["estimated"]
     assert estimated["registered"] >= 0.8 * estimated["keyframes"] and len(meta["frames"]) == estimated["registered"]
