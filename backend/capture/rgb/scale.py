@@ -85,9 +85,10 @@ def find_table_top(capture, up: np.ndarray, floor_height: float, units_per_metre
     if area < MIN_TABLE_AREA * units_per_metre ** 2:
         return None
     near = (heights >= edges[peak] - 2 * bin_width) & (heights < edges[peak] + 3 * bin_width)  # the summed bins
-    log.debug("table top candidate at %.3f (prior %.2f m), area %.3f (prior %.2f m²)", np.median(heights[near]),
-              np.median(heights[near]) / units_per_metre, area, area / units_per_metre ** 2)
-    return TableTop(float(np.median(heights[near])), area)
+    top = TableTop(float(np.median(heights[near])), area)
+    log.debug("table top at %.3f (%.2f m under the camera prior), %.2f m² under it", top.height,
+              top.height / units_per_metre, area / units_per_metre ** 2)
+    return top
 
 
 def camera_height_scale(capture, camera_height: float) -> tuple[float, dict]:
