@@ -55,5 +55,6 @@ def test_space_under_a_table_is_seen_under_a_block_not():
     free = FreeSpace(capture)
     top = OBB.from_yaw([-0.8, 0.0, 0.68], 0.0, [0.9, 0.6, 0.04])
     over_block = OBB.from_yaw([0.9, 0.2, 0.55], 0.0, [0.5, 0.5, 0.1])
-    assert seen_under(top, 0.0, free, 0.01) > 0.3
-    assert seen_under(over_block, 0.0, free, 0.01) < 0.1
+    under_top, under_block = seen_under([top, over_block], 0.0, free, 0.01)
+    assert under_top > 0.3
+    assert under_block < 0.1

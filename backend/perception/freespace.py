@@ -8,48 +8,47 @@ where other surfaces or a wall stand, or where its own surface shows where it en
 it does not.
 """
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.capture.observations import DepthMargin, count_visibility
 from backend.geometry import OBB
 
 
 class FreeSpace:
-    """Per-frame depth maps, intrinsics and world-to-camera poses of a capture."""
+    """A capture's depth frames at a pixel stride (every ``stride``-th row and column, intrinsics
+    scaled to match): enough to tell where a frame saw through, at a quarter of the pixels."""
 
     def __init__(self, capture, stride: int = 2):
-        self.depth = np.stack([np.asarray(f.depth[::stride, ::stride], np.float32) for f in capture.frames])
-        K = np.stack([f.K for f in capture.frames]).astype(np.float64)
-        self.K = K.copy()
-        self.K[:, :2, :] /= stride
-        self.world_to_cam = np.linalg.inv(np.stack([f.T_world_cam for f in capture.frames]))
+        scale = np.diag([1.0 / stride, 1.0 / stride, 1.0])
+        frames = [replace(f, depth=np.ascontiguousarray(f.depth[::stride, ::stride], np.float32), K=scale @ f.K)
+                  for f in capture.frames]
+        self.capture = replace(capture, frames=frames)
 
     def seen_through(self, points: np.ndarray, margin: float) -> np.ndarray:
         """Per point: how many frames saw a surface more than ``margin`` behind it along their ray
-        (it is observed empty there)."""
-        R, t = self.world_to_cam[:, :3, :3], self.world_to_cam[:, :3, 3]
-        cam = np.einsum("fij,nj->fni", R, points) + t[:, None, :]
-        z = cam[..., 2]
-        safe = np.where(z > 1e-3, z, 1.0)
-        u = np.round(self.K[:, 0, 0, None] * cam[..., 0] / safe + self.K[:, 0, 2, None]).astype(np.int64)
-        v = np.round(self.K[:, 1, 1, None] * cam[..., 1] / safe + self.K[:, 1, 2, None]).astype(np.int64)
-        f, h, w = self.depth.shape
-        inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        frame = np.broadcast_to(np.arange(f)[:, None], z.shape)
-        d = np.zeros(z.shape, np.float32)
-        d[inside] = self.depth[frame[inside], v[inside], u[inside]]
-        return np.count_nonzero(inside & (d > z + margin), axis=0)
+        (it is observed empty there): the free count of visibility carving."""
+        points = np.asarray(points, np.float32).reshape(-1, 3)
+        return count_visibility(self.capture, points, DepthMargin(base=margin, per_m2=0.0)).free
 
 
-def seen_under(box: OBB, floor_z: float, free: FreeSpace, margin: float) -> float:
-    """The fraction of the space between the floor and ``box``'s bottom, under its footprint, that
-    some frame saw through."""
-    bottom = box.center[2] - box.extents[2] / 2
+def seen_under(boxes: list[OBB], floor_z: float, free: FreeSpace, margin: float) -> np.ndarray:
+    """Per box: the fraction of the space between the floor and the box's bottom, under its
+    footprint, that some frame saw through (one visibility count for all boxes)."""
     grid = np.linspace(-0.4, 0.4, 5)
-    x, y, z = np.meshgrid(grid * box.extents[0], grid * box.extents[1], np.linspace(0.1, 0.9, 5))
-    samples = box.center + np.c_[x.ravel(), y.ravel(), np.zeros(x.size)] @ box.rotation.T
-    samples[:, 2] = floor_z + z.ravel() * (bottom - floor_z)
-    return float(np.mean(free.seen_through(samples, margin) > 0))
+    x, y, z = (c.ravel() for c in np.meshgrid(grid, grid, np.linspace(0.1, 0.9, 5)))
+    samples = []
+    for box in boxes:
+        bottom = box.center[2] - box.extents[2] / 2
+        below = box.center + np.c_[x * box.extents[0], y * box.extents[1], np.zeros(x.size)] @ box.rotation.T
+        below[:, 2] = floor_z + z * (bottom - floor_z)
+        samples.append(below)
+    if not samples:
+        return np.zeros(0)
+    seen = free.seen_through(np.concatenate(samples), margin) > 0
+    return seen.reshape(len(boxes), x.size).mean(axis=1)
 
 
 def _face_seen(box: OBB, local: np.ndarray, normals: np.ndarray, axis: int, side: int, voxel: float) -> bool:
@@ -89,21 +88,26 @@ def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: Fr
     lo, hi = -extents / 2, extents / 2
     long_side = float(extents[:2].max())
     grid = np.linspace(-0.25, 0.25, 5)
-    grown = {0: 0.0, 1: 0.0}
+    s, zz = (c.ravel() for c in np.meshgrid(grid, np.linspace(-0.3, 0.3, 4)))
     for axis, side in open_faces:
         other = 1 - axis
         limit = min(max_growth * extents[axis], max(long_side - extents[axis], 0.0))
-        while grown[axis] + step <= limit + 1e-9:
-            face = hi[axis] if side > 0 else lo[axis]
-            s, zz = np.meshgrid(grid, np.linspace(-0.3, 0.3, 4))
-            local = np.zeros((s.size, 3))
-            local[:, axis] = face + side * step
-            local[:, other] = (lo[other] + hi[other]) / 2 + s.ravel() * (hi[other] - lo[other])
-            local[:, 2] = (lo[2] + hi[2]) / 2 + zz.ravel() * (hi[2] - lo[2])
-            world = box.center + local @ box.rotation.T
+        grown = (hi[axis] - lo[axis]) - extents[axis]  # by the axis' other face already
+        steps = int(np.floor((limit - grown) / step + 1e-9))
+        if steps == 0:
+            continue
+        # Every slab this face could grow into, in one visibility count: slab i lies i + 1 steps out.
+        face = hi[axis] if side > 0 else lo[axis]
+        local = np.zeros((steps, s.size, 3))
+        local[..., axis] = face + side * step * np.arange(1, steps + 1)[:, None]
+        local[..., other] = (lo[other] + hi[other]) / 2 + s * (hi[other] - lo[other])
+        local[..., 2] = (lo[2] + hi[2]) / 2 + zz * (hi[2] - lo[2])
+        slabs = box.center + local @ box.rotation.T
+        seen = (free.seen_through(slabs.reshape(-1, 3), margin) > 0).reshape(steps, s.size).mean(axis=1)
+        for world, seen_through in zip(slabs, seen):
             if len(walls) and np.any(world @ walls[:, :3].T + walls[:, 3] < step):
                 break  # a wall
-            if np.mean(free.seen_through(world, margin) > 0) > 0.5:
+            if seen_through > 0.5:
                 break  # a frame saw through there: the object ends at this face
             if others is not None and others.query_ball_point(world, step / 2, p=np.inf, return_length=True).any():
                 break  # another surface stands there
@@ -111,7 +115,6 @@ def grow_into_unseen(box: OBB, points: np.ndarray, normals: np.ndarray, free: Fr
                 hi[axis] += step
             else:
                 lo[axis] -= step
-            grown[axis] += step
     if np.allclose(lo, -extents / 2) and np.allclose(hi, extents / 2):
         return box
     return OBB.from_yaw(box.center + box.rotation @ ((lo + hi) / 2), box.yaw, hi - lo)

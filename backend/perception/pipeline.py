@@ -114,6 +114,13 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     typical_views = float(np.median(cloud.view_count)) if len(cloud) else 1.0
     members = [rest[seg == k] for k in range(len(bottoms))]
     boxes = [fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile) for k, index in enumerate(members)]
+    # Above the floor with no frame seeing under it: the visible top of something whose lower part no frame
+    # saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
+    raised = [k for k in range(len(boxes)) if bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE]
+    hidden_below = set()
+    if free is not None and raised:
+        under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
+        hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
     scores = []
     for k, index in enumerate(members):
         box = boxes[k]
@@ -124,10 +131,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                                held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
-        if (free is not None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE
-                and seen_under(box, structure.floor_z, free, config.voxel_size / 2) < 0.1):
-            # Above the floor with no frame seeing under it: the visible top of something whose lower part no
-            # frame saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
+        if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
         scores.append(score)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
