@@ -63,3 +63,61 @@ def test_touching_and_stacked_boxes_stay_two():
     assert len(instances.objects) == 4
     for g in gt:
         assert iou_best([o.obb for o in instances.objects], g) > 0.6
+
+
+def _box_surface(lo, hi, step=0.02, faces="all"):
+    """Points on the faces of the axis-aligned box ``lo``–``hi`` (every ``step``) with outward
+    normals; ``faces`` a subset of "+x -x +y -y +z -z", or "all"."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    points, normals = [], []
+    for axis in range(3):
+        for side, value in ((1, hi[axis]), (-1, lo[axis])):
+            if faces != "all" and f"{'+' if side > 0 else '-'}{'xyz'[axis]}" not in faces.split():
+                continue
+            u, v = [a for a in range(3) if a != axis]
+            gu = np.arange(lo[u], hi[u] + 1e-9, step)
+            gv = np.arange(lo[v], hi[v] + 1e-9, step)
+            grid = np.zeros((len(gu) * len(gv), 3))
+            grid[:, u], grid[:, v] = np.repeat(gu, len(gv)), np.tile(gv, len(gu))
+            grid[:, axis] = value
+            normal = np.zeros(3)
+            normal[axis] = side
+            points.append(grid)
+            normals.append(np.tile(normal, (len(grid), 1)))
+    return np.concatenate(points), np.concatenate(normals)
+
+
+def test_seat_corner_on_one_leg_joins_its_chair():
+    """Dev sparse s0: a chair's seat was seen only in part, so the crease cut left a corner of the seat
+    on one front leg apart from the back, the rear legs and the seat's rear strip. The corner touches
+    the floor, but its weight is not over its one foot: it cannot stand alone, so it joins the rest."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [  # label 0: back, rear legs, seat's rear strip; label 1: a seat corner on its leg
+        (0, _box_surface([-0.24, -0.2, 0.42], [0.24, -0.16, 0.84])),
+        (0, _box_surface([-0.22, -0.2, 0.03], [-0.18, -0.16, 0.42], faces="+x -x +y -y")),
+        (0, _box_surface([0.18, -0.2, 0.03], [0.22, -0.16, 0.42], faces="+x -x +y -y")),
+        (0, _box_surface([-0.24, -0.16, 0.42], [0.24, -0.1, 0.45], faces="+z")),
+        (1, _box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")),
+        (1, _box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")),
+    ]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 1, "the seat corner stayed apart from its chair"
+
+
+def test_box_seen_from_the_front_stands_alone():
+    """A box seen from the front and above has feet only along its front edge, and a seat corner on
+    one leg only under that leg: the box stands on its own, the corner does not."""
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.fragments import stands_alone
+
+    box_points, _ = _box_surface([0.0, 0.0, 0.03], [0.4, 0.3, 0.35], faces="-y +z")
+    assert stands_alone(box_points, fit_yaw_box(box_points, 0.0), 0.04)
+    seat, _ = _box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")
+    leg, _ = _box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")
+    corner = np.concatenate([seat, leg])
+    assert not stands_alone(corner, fit_yaw_box(corner, 0.0), 0.04)

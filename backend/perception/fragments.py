@@ -32,6 +32,31 @@ def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
     return counts
 
 
+def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
+    """True when a piece on the floor (``points``, in ``box``) stands on its own feet, its lowest
+    points (within ``foot`` of its bottom): they reach along at least half of one side of its
+    footprint, or its footprint's centre lies within ``margin`` of their convex hull. A box seen from
+    the front (its feet along its front edge), a bag or a chair on its four legs stands; a corner of a
+    seat on one leg, cut from the rest of its chair, does not. The footprint's centre, not the points'
+    mean: a leg is sampled all round and would pull the mean over itself."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    z = points[:, 2]
+    feet = points[z < np.quantile(z, 0.02) + foot]
+    spread = np.ptp(box.to_local(feet)[:, :2], axis=0)
+    if np.any(spread >= 0.5 * box.extents[:2]):
+        return True
+    centre = box.center[:2]
+    feet = feet[:, :2]
+    if np.min(np.linalg.norm(feet - centre, axis=1)) <= margin:
+        return True
+    try:
+        hull = ConvexHull(feet)
+    except (QhullError, ValueError):  # fewer than three feet, or all in a line
+        return False
+    return bool(np.max(hull.equations[:, :2] @ centre + hull.equations[:, 2]) <= margin)
+
+
 def _resting(points: np.ndarray, labels: np.ndarray, index: np.ndarray, box, up: np.ndarray, up_tree: cKDTree,
              radius: float, cap: float, drop: float) -> int | None:
     """The segment whose upward-facing surface the bottom of segment ``index`` rests on, or None.
@@ -131,6 +156,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
             target[a] = best  # floats: hangs off what it touches
         elif (width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]:
             target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc
+        elif sizes[best] > sizes[a] and not stands_alone(points[members[a]], box, 2 * config.voxel_size):
+            target[a] = best  # its weight is not over its feet: a corner of a seat on one leg
     return target, inside_holder
 
 
