@@ -44,16 +44,17 @@ def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: in
     """Normals fitted to each point's nearest neighbours (PCA), facing the cameras.
 
     The fused per-pixel normals fall back to the viewing ray at silhouettes, which on thin
-    parts (legs) and edges would read as creases; a local plane fit does not.
+    parts (legs) and edges would read as creases; a local plane fit does not. Open3D's fit (the
+    same neighbours and plane) costs a third of a NumPy one: on noisy captures, fitted over 36
+    neighbours, it was the costliest step of segmentation.
     """
-    from scipy.spatial import cKDTree
+    import open3d as o3d
 
     if len(points) <= neighbours:
         return view_normals.astype(np.float64)
-    _, nearest = cKDTree(points).query(points, neighbours)
-    local = points[nearest] - points[nearest].mean(axis=1, keepdims=True)
-    covariance = np.einsum("nki,nkj->nij", local, local)
-    normals = np.linalg.eigh(covariance)[1][:, :, 0]  # eigenvector of the smallest eigenvalue
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
+    normals = np.asarray(cloud.normals).copy()
     flip = np.einsum("ij,ij->i", normals, view_normals) < 0
     normals[flip] *= -1
     return normals
@@ -114,6 +115,13 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     typical_views = float(np.median(cloud.view_count)) if len(cloud) else 1.0
     members = [rest[seg == k] for k in range(len(bottoms))]
     boxes = [fit_yaw_box(points[index], bottoms[k], config.box_trim_quantile) for k, index in enumerate(members)]
+    # Above the floor with no frame seeing under it: the visible top of something whose lower part no frame
+    # saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
+    raised = [k for k in range(len(boxes)) if bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE]
+    hidden_below = set()
+    if free is not None and raised:
+        under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
+        hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
     scores = []
     for k, index in enumerate(members):
         box = boxes[k]
@@ -124,10 +132,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                                held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
-        if (free is not None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE
-                and seen_under(box, structure.floor_z, free, config.voxel_size / 2) < 0.1):
-            # Above the floor with no frame seeing under it: the visible top of something whose lower part no
-            # frame saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
+        if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
         scores.append(score)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
