@@ -343,6 +343,37 @@ def test_bake_box_unseen_face_takes_fallback_and_atlas_is_filled():
         level = 0.25 * (level[0::2, 0::2] + level[1::2, 0::2] + level[0::2, 1::2] + level[1::2, 1::2])
 
 
+def test_room_shell_views_are_chosen_by_what_they_see():
+    """Cameras inside a room shell: its box ranks no frame, so the views come from what each frame sees.
+    A capture that looks at one wall for 20 frames and then turns to the opposite wall for 4 still gets
+    that wall's texture from those 4, where the first 16 frames (all of the first wall) would not."""
+    from raycast_room import RaycastRoom, intrinsics, room_boxes
+
+    from backend.meshing.uv import box_charts
+
+    boxes = room_boxes(objects=False)
+    room = RaycastRoom(boxes)
+    eye = np.array([0.0, 0.0, 1.4])
+    poses = [look_at(eye, (2.0, 0.3 * np.sin(i), 1.0)) for i in range(20)]
+    poses += [look_at(eye, (-2.0, 0.3 * np.sin(i), 1.0)) for i in range(4)]
+    Kr = intrinsics(W, H)
+    frames = [room.render(T, Kr, W, H) for T in poses]
+    shell = trimesh.util.concatenate([trimesh.creation.box(bounds=np.array(b)) for b in boxes])
+    vmap, faces, uvs, T = box_charts(shell.vertices, shell.faces, 256)
+    vertices = shell.vertices[vmap].astype(np.float32)
+    attrs = np.tile([0.5, 0.5, 0.5, 0.8, 0.0], (len(vertices), 1)).astype(np.float32)
+    (tex,) = fn.bake_textures([(vertices, faces, uvs)], [attrs], np.eye(4)[None], T,
+                              np.stack([f.rgb for f in frames]), np.stack([f.depth for f in frames]),
+                              np.stack([Kr] * len(frames)), np.stack(poses), max_views=16, device="cpu")
+    points = texel_points(vertices, faces, uvs, T)
+    # the far wall's inner face (x = -2), away from its edges and the floor
+    far = (np.abs(points[..., 0] + 2.0) < 1e-3) & (np.abs(points[..., 1]) < 1.0) & (np.abs(points[..., 2] - 1.0) < 0.4)
+    assert far.sum() > 100
+    assert np.mean(tex.source[far] == 2) > 0.95
+    wall = room.box_colors[1]  # room_boxes: floor, then the x = -2 wall
+    assert np.mean(np.abs(tex.base_colour[far].astype(int) - wall).max(axis=-1) <= 3) > 0.95
+
+
 def test_bake_batched_equals_one_at_a_time():
     poses = cameras_above(n=5)
     rgb_a, depth_a = render_plane(poses)

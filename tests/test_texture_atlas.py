@@ -57,3 +57,36 @@ def test_charts_too_many_for_a_small_atlas_get_a_larger_one():
         [0.03 * (i % 20), 0.03 * (i // 20), 0]) for i in range(300)])
     _, _, uvs, size = box_charts(cubes.vertices, cubes.faces, 1024, texel_m=0.05)
     assert size > 128 and uvs.min() >= 0 and uvs.max() <= 1
+
+
+def test_a_room_shell_spends_its_atlas_on_the_inside_at_the_captured_density():
+    from raycast_room import room_boxes
+
+    from backend.meshing.assets import faces_no_camera_sees
+
+    # floor slab and four 10 cm walls, as closed boxes; cameras stand inside
+    shell = trimesh.util.concatenate([trimesh.creation.box(bounds=np.array(b)) for b in room_boxes(objects=False)])
+    cameras = np.array([[0.5, 0.3, 1.4], [-0.8, -0.5, 1.5]])
+    hidden = faces_no_camera_sees(shell.vertices, shell.faces, np.eye(4), cameras)
+    centroid = shell.triangles_center
+    inside = np.all(np.abs(centroid[:, :2]) <= [2.0 + 1e-6, 2.5 + 1e-6], axis=1) & (centroid[:, 2] >= -1e-6)
+    facing_in = np.einsum("ij,ij->i", shell.face_normals, [0.0, 0.0, 1.4] - centroid) > 0
+    np.testing.assert_array_equal(~hidden, inside & facing_in)
+
+    footprint = 0.01
+    vmap, faces, uvs, size = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint, hidden=hidden,
+                                        stretch=False)
+    seen = ~hidden
+    # the inside keeps the capture's density (no finer: fewer texels to bake), the outside next to none
+    assert abs(texel_m(uvs, shell.vertices[vmap], faces[seen], size) / footprint - 1) < 0.02
+    texels = uv_texels(uvs, faces, size)
+    assert texels[hidden].sum() < 0.01 * texels[seen].sum()
+    # unwrapped as an object (every chart stretched to fill its atlas) it has half as many again to bake
+    _, faces_obj, uvs_obj, size_obj = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint)
+    assert uv_texels(uvs_obj, faces_obj, size_obj).sum() > 1.5 * texels.sum()
+
+
+def uv_texels(uvs: np.ndarray, faces: np.ndarray, atlas: int) -> np.ndarray:
+    """Texels each face covers."""
+    a, b, c = (uvs[faces[:, k]] * atlas for k in range(3))
+    return 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))

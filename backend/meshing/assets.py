@@ -93,6 +93,16 @@ def finest_footprints(capture: Capture, meshes: list[tuple[np.ndarray, np.ndarra
     return out
 
 
+def faces_no_camera_sees(vertices: np.ndarray, faces: np.ndarray, pose: np.ndarray,
+                         camera_centres: np.ndarray) -> np.ndarray:
+    """Per face, whether it faces away from every camera centre (a room shell's outside and the
+    underside of its floor slab, seen from cameras inside the room)."""
+    tri = transform_points(pose, np.asarray(vertices, np.float64)[np.asarray(faces)].reshape(-1, 3)).reshape(-1, 3, 3)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    towards = np.einsum("fk,cfk->cf", normal, camera_centres[:, None] - tri.mean(axis=1)[None])
+    return ~np.any(towards > 0, axis=0)
+
+
 def _sample_attributes(fields: ObjectFields, b: int, points: np.ndarray) -> np.ndarray:
     """Attributes of object ``b``'s grid at its nearest sample to each object-frame point."""
     _, attrs = fields.grid(b)
@@ -154,11 +164,18 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     unwrap = box_charts if cfg.uv_method == "box" else xatlas_charts
     texels = (finest_footprints(capture, [(m.vertices, m.faces, m.pose) for m in items]) if cfg.texture_fit == "capture"
               else np.full(len(items), np.nan))
+    centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames if f.T_world_cam is not None])
     for m, texel in zip(items, texels):
         # Normals of the closed mesh, before chart seams split its vertices, so shading stays smooth.
         normals = vertex_normals(m.vertices, m.faces)
+        # An object's unseen sides are textured from its predicted material, its charts stretched to
+        # fill its atlas. The room shell, the largest atlas, keeps the density the capture resolves,
+        # and its outside, which only ever shows the fallback colour, gets next to no texture space.
+        shell = m.kind == "background"
+        hidden = faces_no_camera_sees(m.vertices, m.faces, m.pose, centres) if shell and len(centres) else None
         vmap, faces, uvs, m.texture_size = unwrap(m.vertices, m.faces, m.texture_size, cfg.uv_padding,
-                                                  texel_m=float(texel) if np.isfinite(texel) else None)
+                                                  texel_m=float(texel) if np.isfinite(texel) else None,
+                                                  hidden=hidden, stretch=not shell)
         m.vertices, m.faces, m.attributes, m.normals = m.vertices[vmap], faces, m.attributes[vmap], normals[vmap]
         m.uvs = uvs
     timings["uv"] = time.perf_counter() - t

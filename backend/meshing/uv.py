@@ -56,16 +56,24 @@ def _shelf_pack(sizes: np.ndarray, atlas: int, padding: int) -> np.ndarray | Non
     return np.array(pos, dtype=sizes.dtype).reshape(-1, 2)
 
 
+HIDDEN_DENSITY = 1 / 16
+"""Texel density of charts no camera can see, relative to the others: they only ever hold the
+fallback colour, so they keep a token share of the atlas."""
+
+
 def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
-               texel_m: float | None = None, min_atlas: int = 128
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+               texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None,
+               stretch: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Unwrap a mesh into axis-projected charts.
 
     Returns ``(vertex_map (V',), faces (F, 3), uvs (V', 2), atlas edge)``: new vertex ``i`` is a
     copy of input vertex ``vertex_map[i]`` (vertices on chart borders are split), UVs follow glTF
     (0, 0 top-left, v down). With ``texel_m`` the atlas is the smallest power of two from
     ``min_atlas`` up to ``atlas_size`` whose texels are at most ``texel_m`` metres on the surface;
-    without it, ``atlas_size``.
+    without it, ``atlas_size``. ``hidden``: per face, whether no camera can see it (a room shell's
+    outside); charts of hidden faces only are packed at ``HIDDEN_DENSITY`` and do not size the atlas.
+    ``stretch``: charts fill the atlas, finer than ``texel_m`` asks where the atlas has room; off, they
+    keep ``texel_m``'s density and leave the room empty (fewer texels to bake).
     """
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
@@ -88,20 +96,27 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
     hi = np.full((n_charts, 2), -np.inf)
     np.minimum.at(lo, vertex_chart, coords)
     np.maximum.at(hi, vertex_chart, coords)
-    extent = hi - lo
+    # Charts are packed at scale x the atlas's texel density.
+    scale = np.ones(n_charts)
+    if hidden is not None:
+        chart_hidden = np.ones(n_charts, bool)
+        np.logical_and.at(chart_hidden, chart, np.asarray(hidden, bool))
+        scale[chart_hidden] = HIDDEN_DENSITY
+    extent = (hi - lo) * scale[:, None]
 
     edge = atlas_size
     if texel_m is not None:
         edge = _edge_for(np.sqrt(np.sum((extent + 1e-9).prod(axis=1)) / 0.8) / texel_m, min_atlas, atlas_size)
+    max_density = np.inf if stretch or texel_m is None else 1.0 / texel_m
     while True:
-        packed = _pack_charts(extent, edge, padding)
-        if packed is not None and (edge >= atlas_size or texel_m is None or packed[0] * texel_m >= 1.0):
+        packed = _pack_charts(extent, edge, padding, max_density)
+        if packed is not None and (edge >= atlas_size or texel_m is None or packed[0] * texel_m >= 1.0 - 1e-9):
             break
         # Too coarse at the first guess, or too many charts for their padding: a larger atlas (past
         # atlas_size only when the charts cannot fit in it at all).
         edge *= 2
     density, pos = packed
-    uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * density + 0.5) / edge
+    uv = (pos[vertex_chart] + (coords - lo[vertex_chart]) * (density * scale[vertex_chart, None]) + 0.5) / edge
     return vertex_map.astype(np.int64), new_faces.astype(np.int32), uv.astype(np.float32), int(edge)
 
 
@@ -110,14 +125,16 @@ def _edge_for(texels: float, low: int, high: int) -> int:
     return int(min(high, max(low, 2 ** int(np.ceil(np.log2(max(texels, 1.0)))))))
 
 
-def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[float, np.ndarray] | None:
-    """The largest texel density (texels per metre) at which charts of ``extent`` fit, and their top-left
-    texels; None when they cannot fit at any density (each chart takes a texel and its padding)."""
+def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int,
+                 max_density: float = np.inf) -> tuple[float, np.ndarray] | None:
+    """The largest texel density (texels per metre, at most ``max_density``) at which charts of ``extent``
+    fit, and their top-left texels; None when they cannot fit at any density (each chart takes a texel
+    and its padding)."""
     if len(extent) * (1 + 2 * padding) ** 2 > atlas_size**2:
         return None
     usable = atlas_size - 2 * padding
     density = np.sqrt(0.8 * atlas_size**2 / max(np.sum((extent + 1e-9).prod(axis=1)), 1e-12))
-    density = min(density, usable / max(extent.max(), 1e-9))
+    density = min(density, usable / max(extent.max(), 1e-9), max_density)
     while True:
         sizes = np.ceil(extent * density).astype(np.int64) + 1
         pos = _shelf_pack(sizes, atlas_size, padding)
@@ -129,14 +146,18 @@ def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int) -> tuple[flo
 
 
 def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
-                  texel_m: float | None = None, min_atlas: int = 128
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+                  texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None,
+                  stretch: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams); with
-    ``texel_m`` the atlas edge is estimated from the surface area."""
+    ``texel_m`` the atlas edge is estimated from the surface area. xatlas packs every chart at one
+    density and fills the atlas, so ``hidden`` faces only leave the edge's estimate and ``stretch`` is
+    always on."""
     import xatlas
 
     if texel_m is not None:
         tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
+        if hidden is not None:
+            tri = tri[~np.asarray(hidden, bool)]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
         atlas_size = _edge_for(np.sqrt(area / 0.6) / texel_m, min_atlas, atlas_size)  # its charts fill ~60 %
 

@@ -37,6 +37,109 @@ void prepare_cameras(const FrameBatch& frames, std::vector<float>& cameras) {
     }
 }
 
+namespace {
+
+// Up to `limit` of `candidates` chosen greedily by how well they see the mesh's own surface: each
+// pick adds most to the sum, over area-weighted surface samples, of the best cos / z (pixels per
+// metre, up to the focal length) any chosen frame gives the sample, counting a frame only where it
+// faces the sample and its depth confirms it (so furniture hides the wall behind it). Picks stop
+// when no frame adds anything. For meshes whose box surrounds the cameras (the room shell), where
+// the box's projected size says nothing about what a frame sees.
+std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
+                                             const std::vector<float>& cameras, const BakeParams& params,
+                                             const std::vector<int32_t>& candidates, int limit) {
+    const int64_t f0 = meshes.face_offsets[b], f1 = meshes.face_offsets[b + 1];
+    const float* verts = meshes.vertices + 3 * meshes.vertex_offsets[b];
+    const float* pose = meshes.poses + 16 * b;
+    auto world = [&](int32_t v, double out[3]) {
+        const float* p = verts + 3 * v;
+        for (int r = 0; r < 3; ++r) out[r] = pose[4 * r] * p[0] + pose[4 * r + 1] * p[1] + pose[4 * r + 2] * p[2] + pose[4 * r + 3];
+    };
+    // Samples: centroids of a k x k subdivision of each face, k set by an even spacing over the mesh.
+    constexpr double kTargetSamples = 10000.0;
+    std::vector<double> tri((size_t)(f1 - f0) * 9), area((size_t)(f1 - f0));
+    double total_area = 0;
+    for (int64_t f = f0; f < f1; ++f) {
+        double* t = tri.data() + 9 * (f - f0);
+        for (int k = 0; k < 3; ++k) world(meshes.faces[3 * f + k], t + 3 * k);
+        const double e1[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]}, e2[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
+        const double cr[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
+        area[f - f0] = 0.5 * std::sqrt(cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]);
+        total_area += area[f - f0];
+    }
+    if (!(total_area > 0)) return {};
+    const double spacing = std::sqrt(total_area / kTargetSamples);
+    std::vector<std::array<double, 7>> samples;  // position, unit normal, area
+    for (int64_t f = f0; f < f1; ++f) {
+        const double a = area[f - f0];
+        if (!(a > 0)) continue;
+        const double* t = tri.data() + 9 * (f - f0);
+        const double e1[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]}, e2[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
+        double nrm[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
+        for (double& c : nrm) c /= 2.0 * a;
+        const int k = std::max(1, std::min(64, (int)std::lround(std::sqrt(2.0 * a) / spacing)));
+        const double share = a / (0.5 * k * (k + 1));
+        for (int i = 0; i < k; ++i)
+            for (int j = 0; i + j < k; ++j) {
+                const double u = (i + 1.0 / 3.0) / k, v = (j + 1.0 / 3.0) / k;
+                samples.push_back({t[0] + u * e1[0] + v * e2[0], t[1] + u * e1[1] + v * e2[1], t[2] + u * e1[2] + v * e2[2],
+                                   nrm[0], nrm[1], nrm[2], share});
+            }
+    }
+    const int64_t n_samples = (int64_t)samples.size(), n_cand = (int64_t)candidates.size();
+    const int H = frames.height, W = frames.width;
+    std::vector<float> quality((size_t)(n_samples * n_cand), 0.0f);
+#pragma omp parallel for schedule(static)
+    for (int64_t c = 0; c < n_cand; ++c) {
+        const int32_t n = candidates[c];
+        const float* cam = cameras.data() + (int64_t)n * kCameraFloats;
+        const float* depth = frames.depth + (int64_t)n * H * W;
+        for (int64_t s = 0; s < n_samples; ++s) {
+            const double* p = samples[s].data();
+            const double z = cam[8] * p[0] + cam[9] * p[1] + cam[10] * p[2] + cam[11];
+            if (!(z > 1e-4)) continue;
+            const double vx = cam[16] - p[0], vy = cam[17] - p[1], vz = cam[18] - p[2];
+            const double cosv = (p[3] * vx + p[4] * vy + p[5] * vz) / std::sqrt(vx * vx + vy * vy + vz * vz);
+            if (!(cosv > params.min_cos)) continue;
+            const double u = cam[12] * (cam[0] * p[0] + cam[1] * p[1] + cam[2] * p[2] + cam[3]) / z + cam[14];
+            const double v = cam[13] * (cam[4] * p[0] + cam[5] * p[1] + cam[6] * p[2] + cam[7]) / z + cam[15];
+            if (!(u >= -0.5 && v >= -0.5 && u < W - 0.5 && v < H - 0.5)) continue;
+            const int iu = std::min(W - 1, std::max(0, (int)std::floor(u + 0.5)));
+            const int iv = std::min(H - 1, std::max(0, (int)std::floor(v + 0.5)));
+            const float d = depth[(int64_t)iv * W + iu];
+            if (!(d > 0.0f) || std::fabs(z - d) > params.depth_tol_abs + params.depth_tol_rel * z) continue;
+            quality[(size_t)(s * n_cand + c)] = (float)(cosv / z);
+        }
+    }
+    std::vector<float> best((size_t)n_samples, 0.0f);
+    std::vector<char> taken((size_t)n_cand, 0);
+    std::vector<int32_t> out;
+    while ((int)out.size() < limit) {
+        int64_t pick = -1;
+        double pick_gain = 0;
+        for (int64_t c = 0; c < n_cand; ++c) {
+            if (taken[c]) continue;
+            double gain = 0;
+            for (int64_t s = 0; s < n_samples; ++s) {
+                const float q = quality[(size_t)(s * n_cand + c)];
+                if (q > best[s]) gain += samples[s][6] * (double)(q - best[s]);
+            }
+            if (gain > pick_gain) {  // strict: ties keep the earlier frame
+                pick_gain = gain;
+                pick = c;
+            }
+        }
+        if (pick < 0) break;  // every sample already has its best view
+        taken[pick] = 1;
+        out.push_back(candidates[pick]);
+        for (int64_t s = 0; s < n_samples; ++s) best[s] = std::max(best[s], quality[(size_t)(s * n_cand + pick)]);
+    }
+    std::sort(out.begin(), out.end());
+    return out;
+}
+
+}  // namespace
+
 std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
                                           const std::vector<float>& cameras, const BakeParams& params) {
     std::vector<int32_t> ids;
@@ -56,6 +159,7 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
         centre[r] = pose[4 * r] * po[0] + pose[4 * r + 1] * po[1] + pose[4 * r + 2] * po[2] + pose[4 * r + 3];
     }
     std::vector<double> score;
+    bool surrounds = false;  // some camera stands within the box's depth range: its size ranks nothing
     for (int64_t n = 0; n < frames.count; ++n) {
         const float* cam = cameras.data() + n * kCameraFloats;
         double umin = 1e30, umax = -1e30, vmin = 1e30, vmax = -1e30;
@@ -78,6 +182,7 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
         bool overlaps = umax >= -1 && umin <= frames.width && vmax >= -1 && vmin <= frames.height;
         if (!(behind || overlaps)) continue;
         ids.push_back((int32_t)n);
+        surrounds |= behind;
         // Pixels of the box inside the image: how finely this frame sees the object.
         double w = std::min(umax, (double)frames.width) - std::max(umin, 0.0);
         double h = std::min(vmax, (double)frames.height) - std::max(vmin, 0.0);
@@ -85,6 +190,7 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
     }
     const int limit = params.max_views;
     if (limit <= 0 || (int)ids.size() <= limit) return ids;
+    if (surrounds) return frames_covering_surface(meshes, b, frames, cameras, params, ids, limit);
 
     std::vector<int> order(ids.size());
     for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
