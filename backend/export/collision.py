@@ -40,7 +40,9 @@ def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray
     """Ids of the concave objects whose convex hull, at its settled pose, reaches more than
     ``tolerance_m`` into another object's hull; ``welded``: each object's welded mesh, by id."""
     objects = [a for a in assets if a.kind == "object"]
-    world = [transform_points(a.pose, np.asarray(a.vertices, np.float64)) + offsets[a.id] for a in objects]
+    # hull vertices: the bounds and the convex shape pybullet collides are those of the whole mesh
+    world = [transform_points(a.pose, np.asarray(welded[a.id].convex_hull.vertices, np.float64)) + offsets[a.id]
+             for a in objects]
     bounds = np.array([[w.min(axis=0), w.max(axis=0)] for w in world]).reshape(-1, 2, 3)
     pairs = [(i, j) for i in range(len(objects)) for j in range(i + 1, len(objects))
              if np.all(bounds[i, 0] < bounds[j, 1]) and np.all(bounds[j, 0] < bounds[i, 1])]

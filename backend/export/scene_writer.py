@@ -135,8 +135,9 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
                     pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
     glued: dict[str, list[str]] = {}
     if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
+        # a hull's own vertices: the same convex shape for the solver as all the mesh's, a tenth the points
         resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
-                                                          else [welded[i].vertices] for i in welded})
+                                                          else [welded[i].convex_hull.vertices] for i in welded})
         offsets = resting.offsets
         # glued: overlapping too deeply to push apart, or perched where they would tip off their support
         pairs = [g[:2] for g in resting.glued] + settled.perched if physics.glue else []
