@@ -173,14 +173,15 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                   dtype=np.float64)}
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
+    folder = _existing_folder(out_dir)
+    # The textures are final: they encode while a plan made during baking may still be running.
+    pngs = PngCache()
+    pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
     plan = plan or plan_physics(assets, physics, settle, job=job)
     offsets, welded, pieces, glued = plan.offsets, plan.welded, plan.pieces, plan.glued
 
-    folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
-    pngs = PngCache()
-    pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
     entries, meshes = [], []
     for asset in assets:
         if job is not None:
