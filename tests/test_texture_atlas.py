@@ -40,7 +40,9 @@ def test_an_atlas_is_the_smallest_that_keeps_texels_within_the_footprint():
     sizes = {}
     for footprint in (0.002, 0.004, 0.008, 0.05):
         vmap, faces, uvs, size = box_charts(box.vertices, box.faces, 2048, texel_m=footprint)
-        assert texel_m(uvs, box.vertices[vmap], faces, size) <= footprint * 1.01
+        texel = texel_m(uvs, box.vertices[vmap], faces, size)
+        # the footprint's texel size, not finer: the atlas's spare room holds nothing to bake
+        assert footprint * 0.99 <= texel <= footprint * 1.01 or (size == 128 and texel <= footprint)
         if size > 128:  # the next smaller atlas would have been too coarse
             vmap2, faces2, uvs2, half = box_charts(box.vertices, box.faces, size // 2)
             assert texel_m(uvs2, box.vertices[vmap2], faces2, half) > footprint
@@ -74,16 +76,15 @@ def test_a_room_shell_spends_its_atlas_on_the_inside_at_the_captured_density():
     np.testing.assert_array_equal(~hidden, inside & facing_in)
 
     footprint = 0.01
-    vmap, faces, uvs, size = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint, hidden=hidden,
-                                        stretch=False)
+    vmap, faces, uvs, size = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint, hidden=hidden)
     seen = ~hidden
-    # the inside keeps the capture's density (no finer: fewer texels to bake), the outside next to none
+    # the inside at the capture's density, the outside next to none
     assert abs(texel_m(uvs, shell.vertices[vmap], faces[seen], size) / footprint - 1) < 0.02
     texels = uv_texels(uvs, faces, size)
     assert texels[hidden].sum() < 0.01 * texels[seen].sum()
-    # unwrapped as an object (every chart stretched to fill its atlas) it has half as many again to bake
-    _, faces_obj, uvs_obj, size_obj = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint)
-    assert uv_texels(uvs_obj, faces_obj, size_obj).sum() > 1.5 * texels.sum()
+    # not knowing what is hidden, the outside would double the texels to bake
+    _, faces_all, uvs_all, size_all = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint)
+    assert uv_texels(uvs_all, faces_all, size_all).sum() > 1.8 * texels.sum()
 
 
 def uv_texels(uvs: np.ndarray, faces: np.ndarray, atlas: int) -> np.ndarray:

@@ -168,14 +168,12 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     for m, texel in zip(items, texels):
         # Normals of the closed mesh, before chart seams split its vertices, so shading stays smooth.
         normals = vertex_normals(m.vertices, m.faces)
-        # An object's unseen sides are textured from its predicted material, its charts stretched to
-        # fill its atlas. The room shell, the largest atlas, keeps the density the capture resolves,
-        # and its outside, which only ever shows the fallback colour, gets next to no texture space.
-        shell = m.kind == "background"
-        hidden = faces_no_camera_sees(m.vertices, m.faces, m.pose, centres) if shell and len(centres) else None
+        # An object's unseen sides are textured from its predicted material; the room shell's
+        # outside only ever shows the fallback colour, so it gets next to no texture space.
+        hidden = (faces_no_camera_sees(m.vertices, m.faces, m.pose, centres)
+                  if m.kind == "background" and len(centres) else None)
         vmap, faces, uvs, m.texture_size = unwrap(m.vertices, m.faces, m.texture_size, cfg.uv_padding,
-                                                  texel_m=float(texel) if np.isfinite(texel) else None,
-                                                  hidden=hidden, stretch=not shell)
+                                                  texel_m=float(texel) if np.isfinite(texel) else None, hidden=hidden)
         m.vertices, m.faces, m.attributes, m.normals = m.vertices[vmap], faces, m.attributes[vmap], normals[vmap]
         m.uvs = uvs
     timings["uv"] = time.perf_counter() - t

@@ -22,7 +22,8 @@ class MeshingConfig:
     texture_fit: Literal["capture", "fixed"] = "capture"
     """``capture``: each atlas is the smallest power of two (128 texels or more, up to its
     ``texture_size``) whose texels are no larger than the finest pixel footprint the frames give the
-    object, since finer texels hold no more detail; ``fixed``: every atlas at its ``texture_size``."""
+    object, and its charts keep that texel size, since finer texels hold no more detail (the rest of
+    the atlas is left empty: nothing to bake); ``fixed``: every atlas at its ``texture_size``, filled."""
     uv_method: Literal["box", "xatlas"] = "box"
     """``box`` (our axis-projected charts, milliseconds) or ``xatlas`` (seconds per object)."""
     uv_padding: int = bounded(3, 0, 64)

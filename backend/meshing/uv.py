@@ -62,18 +62,18 @@ fallback colour, so they keep a token share of the atlas."""
 
 
 def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
-               texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None,
-               stretch: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+               texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Unwrap a mesh into axis-projected charts.
 
     Returns ``(vertex_map (V',), faces (F, 3), uvs (V', 2), atlas edge)``: new vertex ``i`` is a
     copy of input vertex ``vertex_map[i]`` (vertices on chart borders are split), UVs follow glTF
     (0, 0 top-left, v down). With ``texel_m`` the atlas is the smallest power of two from
-    ``min_atlas`` up to ``atlas_size`` whose texels are at most ``texel_m`` metres on the surface;
-    without it, ``atlas_size``. ``hidden``: per face, whether no camera can see it (a room shell's
-    outside); charts of hidden faces only are packed at ``HIDDEN_DENSITY`` and do not size the atlas.
-    ``stretch``: charts fill the atlas, finer than ``texel_m`` asks where the atlas has room; off, they
-    keep ``texel_m``'s density and leave the room empty (fewer texels to bake).
+    ``min_atlas`` up to ``atlas_size`` whose texels are at most ``texel_m`` metres on the surface,
+    and the charts keep that density (finer texels would hold no detail the capture has; the rest
+    of the atlas stays empty, with nothing to bake) unless even ``atlas_size`` is too coarse;
+    without it, the charts fill ``atlas_size``. ``hidden``: per face, whether no camera can see it
+    (a room shell's outside); charts of hidden faces only are packed at ``HIDDEN_DENSITY``.
     """
     vertices = np.asarray(vertices, np.float64)
     faces = np.asarray(faces, np.int64)
@@ -107,7 +107,7 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
     edge = atlas_size
     if texel_m is not None:
         edge = _edge_for(np.sqrt(np.sum((extent + 1e-9).prod(axis=1)) / 0.8) / texel_m, min_atlas, atlas_size)
-    max_density = np.inf if stretch or texel_m is None else 1.0 / texel_m
+    max_density = np.inf if texel_m is None else 1.0 / texel_m
     while True:
         packed = _pack_charts(extent, edge, padding, max_density)
         if packed is not None and (edge >= atlas_size or texel_m is None or packed[0] * texel_m >= 1.0 - 1e-9):
@@ -146,12 +146,11 @@ def _pack_charts(extent: np.ndarray, atlas_size: int, padding: int,
 
 
 def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding: int = 3,
-                  texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None,
-                  stretch: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+                  texel_m: float | None = None, min_atlas: int = 128, hidden: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams); with
     ``texel_m`` the atlas edge is estimated from the surface area. xatlas packs every chart at one
-    density and fills the atlas, so ``hidden`` faces only leave the edge's estimate and ``stretch`` is
-    always on."""
+    density and fills the atlas, so ``hidden`` faces only leave the edge's estimate."""
     import xatlas
 
     if texel_m is not None:
