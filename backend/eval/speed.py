@@ -18,6 +18,8 @@ decompositions) are the steadier figure on a shared machine.
 """
 
 import argparse
+import ctypes
+import gc
 import os
 import tempfile
 import threading
@@ -76,6 +78,16 @@ class _PeakRss:
         self._sample()
 
 
+def _release_freed_memory() -> None:
+    """Hand the memory earlier jobs freed back to the system (glibc keeps freed blocks in its heap),
+    so that a job's peak is its own and not what the jobs before it left resident."""
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 def _cpu_s() -> float:
     """CPU seconds of this process and of its children that have ended (``os.times``)."""
     t = os.times()
@@ -105,6 +117,7 @@ def reconstruct_measured(name: str, capture: Path, config, out_dir: Path) -> Run
     from backend.job import Job
     from backend.pipeline import run_reconstruction
 
+    _release_freed_memory()
     clock = _StageClock()
     start_cpu = _cpu_s()
     with _PeakRss() as rss:
