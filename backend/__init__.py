@@ -17,7 +17,6 @@ import sys
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
-
 class _Open3DExtrasOnFirstUse:
     """Open3D's own ``__init__`` imports ``open3d.ml`` (Open3D-ML's datasets, which import
     scikit-learn and SciPy's statistics) and ``open3d.visualization`` (Dash and Plotly): about

@@ -43,8 +43,8 @@ namespace {
 // pick adds most to the sum, over area-weighted surface samples, of the best cos / z (pixels per
 // metre, up to the focal length) any chosen frame gives the sample, counting a frame only where it
 // faces the sample and its depth confirms it (so furniture hides the wall behind it). Picks stop
-// when no frame adds anything. For meshes whose box surrounds the cameras (the room shell), where
-// the box's projected size says nothing about what a frame sees.
+// when no frame adds anything. For boxes partly behind a camera (the room shell around them), whose
+// projected size says nothing about what a frame sees.
 std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
                                              const std::vector<float>& cameras, const BakeParams& params,
                                              const std::vector<int32_t>& candidates, int limit) {
@@ -159,7 +159,7 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
         centre[r] = pose[4 * r] * po[0] + pose[4 * r + 1] * po[1] + pose[4 * r + 2] * po[2] + pose[4 * r + 3];
     }
     std::vector<double> score;
-    bool surrounds = false;  // some camera stands within the box's depth range: its size ranks nothing
+    bool surrounds = false;  // the box lies partly behind some camera: its projected size ranks nothing
     for (int64_t n = 0; n < frames.count; ++n) {
         const float* cam = cameras.data() + n * kCameraFloats;
         double umin = 1e30, umax = -1e30, vmin = 1e30, vmax = -1e30;
