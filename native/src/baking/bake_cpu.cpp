@@ -440,23 +440,31 @@ BakeResult bake_cpu(const MeshBatch& meshes, const FrameBatch& frames, const Bak
     std::vector<float> cameras;
     prepare_cameras(frames, cameras);
     FrameView view{frames.rgb, frames.depth, cameras.data(), frames.height, frames.width};
-    // With at least as many objects as threads, one object per thread, largest atlases first (no
-    // barriers between the short steps of each object); otherwise each object's texels in parallel.
-    // An object's texels do not depend on which thread bakes it, so both give the same atlases.
+    // Largest atlases first. An atlas holding more than a thread's fair share of all the texels (the
+    // room shell of a room with few objects) is baked by every thread, its texels in parallel; the
+    // rest one object per thread (no barriers between the short steps of each object). An object's
+    // texels do not depend on which thread bakes it, so every schedule gives the same atlases.
     std::vector<int64_t> order(meshes.count);
     for (int64_t b = 0; b < meshes.count; ++b) order[b] = b;
     std::stable_sort(order.begin(), order.end(),
                      [&](int64_t i, int64_t j) { return meshes.texture_size[i] > meshes.texture_size[j]; });
-    const bool per_object = meshes.count >= omp_get_max_threads();
-#pragma omp parallel for schedule(dynamic, 1) if (per_object)
-    for (int64_t i = 0; i < meshes.count; ++i) {
-        const int64_t b = order[i];
+    const int threads = omp_get_max_threads();
+    int64_t shared = 0;  // order[0, shared): baked by all threads together
+    while (shared < meshes.count) {
+        const int64_t texels = result.texel_offsets[order[shared] + 1] - result.texel_offsets[order[shared]];
+        if (meshes.count - shared >= threads && texels * threads <= total) break;
+        ++shared;
+    }
+    auto bake = [&](int64_t b, bool parallel) {
         std::vector<int32_t> ids = frames_seeing_object(meshes, b, frames, cameras, params);
         const int64_t o = result.texel_offsets[b];
         bake_one(meshes, b, view, ids, params, result.base_colour.data() + 3 * o, result.metallic_roughness.data() + 3 * o,
-                 result.source.data() + o, !per_object);
+                 result.source.data() + o, parallel);
         if (progress) progress->step();
-    }
+    };
+    for (int64_t i = 0; i < shared; ++i) bake(order[i], true);
+#pragma omp parallel for schedule(dynamic, 1)
+    for (int64_t i = shared; i < meshes.count; ++i) bake(order[i], false);
     return result;
 }
 
