@@ -40,7 +40,9 @@ def test_an_atlas_is_the_smallest_that_keeps_texels_within_the_footprint():
     sizes = {}
     for footprint in (0.002, 0.004, 0.008, 0.05):
         vmap, faces, uvs, size = box_charts(box.vertices, box.faces, 2048, texel_m=footprint)
-        assert texel_m(uvs, box.vertices[vmap], faces, size) <= footprint * 1.01
+        texel = texel_m(uvs, box.vertices[vmap], faces, size)
+        # the footprint's texel size, not finer: the atlas's spare room holds nothing to bake
+        assert footprint * 0.99 <= texel <= footprint * 1.01 or (size == 128 and texel <= footprint)
         if size > 128:  # the next smaller atlas would have been too coarse
             vmap2, faces2, uvs2, half = box_charts(box.vertices, box.faces, size // 2)
             assert texel_m(uvs2, box.vertices[vmap2], faces2, half) > footprint
@@ -57,3 +59,35 @@ def test_charts_too_many_for_a_small_atlas_get_a_larger_one():
         [0.03 * (i % 20), 0.03 * (i // 20), 0]) for i in range(300)])
     _, _, uvs, size = box_charts(cubes.vertices, cubes.faces, 1024, texel_m=0.05)
     assert size > 128 and uvs.min() >= 0 and uvs.max() <= 1
+
+
+def test_a_room_shell_spends_its_atlas_on_the_inside_at_the_captured_density():
+    from raycast_room import room_boxes
+
+    from backend.meshing.assets import faces_no_camera_sees
+
+    # floor slab and four 10 cm walls, as closed boxes; cameras stand inside
+    shell = trimesh.util.concatenate([trimesh.creation.box(bounds=np.array(b)) for b in room_boxes(objects=False)])
+    cameras = np.array([[0.5, 0.3, 1.4], [-0.8, -0.5, 1.5]])
+    hidden = faces_no_camera_sees(shell.vertices, shell.faces, np.eye(4), cameras)
+    centroid = shell.triangles_center
+    inside = np.all(np.abs(centroid[:, :2]) <= [2.0 + 1e-6, 2.5 + 1e-6], axis=1) & (centroid[:, 2] >= -1e-6)
+    facing_in = np.einsum("ij,ij->i", shell.face_normals, [0.0, 0.0, 1.4] - centroid) > 0
+    np.testing.assert_array_equal(~hidden, inside & facing_in)
+
+    footprint = 0.01
+    vmap, faces, uvs, size = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint, hidden=hidden)
+    seen = ~hidden
+    # the inside at the capture's density, the outside next to none
+    assert abs(texel_m(uvs, shell.vertices[vmap], faces[seen], size) / footprint - 1) < 0.02
+    texels = uv_texels(uvs, faces, size)
+    assert texels[hidden].sum() < 0.01 * texels[seen].sum()
+    # not knowing what is hidden, the outside would double the texels to bake
+    _, faces_all, uvs_all, size_all = box_charts(shell.vertices, shell.faces, 4096, texel_m=footprint)
+    assert uv_texels(uvs_all, faces_all, size_all).sum() > 1.8 * texels.sum()
+
+
+def uv_texels(uvs: np.ndarray, faces: np.ndarray, atlas: int) -> np.ndarray:
+    """Texels each face covers."""
+    a, b, c = (uvs[faces[:, k]] * atlas for k in range(3))
+    return 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))

@@ -135,8 +135,9 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
                     pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
     glued: dict[str, list[str]] = {}
     if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
+        # a hull's own vertices: the same convex shape for the solver as all the mesh's, a tenth the points
         resting = rest_collision_shapes(assets, offsets, {i: [p.vertices for p in pieces[i]] if i in pieces
-                                                          else [welded[i].vertices] for i in welded})
+                                                          else [welded[i].convex_hull.vertices] for i in welded})
         offsets = resting.offsets
         # glued: overlapping too deeply to push apart, or perched where they would tip off their support
         pairs = [g[:2] for g in resting.glued] + settled.perched if physics.glue else []
@@ -172,14 +173,15 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                                                   dtype=np.float64)}
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
+    folder = _existing_folder(out_dir)
+    # The textures are final: they encode while a plan made during baking may still be running.
+    pngs = PngCache()
+    pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
     plan = plan or plan_physics(assets, physics, settle, job=job)
     offsets, welded, pieces, glued = plan.offsets, plan.welded, plan.pieces, plan.glued
 
-    folder = _existing_folder(out_dir)
     (folder / "objects").mkdir()
-    pngs = PngCache()
-    pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
     entries, meshes = [], []
     for asset in assets:
         if job is not None:
