@@ -193,7 +193,7 @@ def run(capture: Capture, config: EstimateConfig, job=None, track=None) -> Captu
             grey=torch.from_numpy(grey.astype(np.float32)).to(device),
             K=torch.from_numpy(scale_intrinsics(f.K, sw / w, sh / h)).to(device),
             T_world_cam=torch.from_numpy(f.T_world_cam).to(device),
-            depth_range=_depth_range(result, i)))
+            depth_range=stereo.sweep_range(result.points, result.visible[i], f.K, f.T_world_cam, w, h)))
     centres = np.stack([f.T_world_cam[:3, 3] for f in frames])
     neighbours = stereo.choose_neighbours(centres, result.points, [result.visible[i] for i in result.registered],
                                           config.stereo_views)

@@ -83,6 +83,31 @@ def choose_neighbours(centres: np.ndarray, points: np.ndarray, visible: list[np.
     return out
 
 
+def sweep_range(points: np.ndarray, observed: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, width: int,
+                height: int) -> tuple[float, float]:
+    """Nearest and farthest plane to sweep for one frame: 0.6 × the 2nd and 1.6 × the 98th percentile of the sparse
+    depths in its view.
+
+    The near end counts every sparse point inside the frame's view, not only those it observes: a near object
+    often has few or no features matched in this very frame, while neighbouring frames triangulated points
+    on it (anything in the view is at or behind the nearest surface, so this can only move the near end in).
+    """
+    cam = np.linalg.inv(T_world_cam)
+    z_all = points @ cam[2, :3] + cam[2, 3]
+    z_seen = z_all[observed] if len(observed) else np.zeros(0)
+    z_seen = z_seen[z_seen > 0]
+    if len(z_seen) < 5:
+        return 0.3, 10.0
+    front = z_all > 0.05 * np.median(z_seen)
+    uvw = (points[front] @ cam[:3, :3].T + cam[:3, 3]) @ K.T
+    u, v = uvw[:, 0] / uvw[:, 2], uvw[:, 1] / uvw[:, 2]
+    in_view = uvw[:, 2][(u >= 0) & (u < width) & (v >= 0) & (v < height)]
+    near = np.percentile(z_seen, 2)
+    if len(in_view) >= 5:
+        near = min(near, np.percentile(in_view, 2))
+    return float(near) * 0.6, float(np.percentile(z_seen, 98)) * 1.6
+
+
 def _box(x: torch.Tensor, window: int) -> torch.Tensor:
     """Mean over a window × window neighbourhood of (B, C, H, W), same size (separable; edges averaged
     over the pixels inside the image)."""
