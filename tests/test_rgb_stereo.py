@@ -4,9 +4,12 @@ Each test builds the situation it pins with a handful of cameras looking down +z
 far wall and on a near object, textured planes rendered into grey images.
 """
 
+import cv2
 import numpy as np
+import torch
 
 from backend.capture.rgb import stereo
+from backend.capture.rgb.config import EstimateConfig
 
 K = np.array([[100.0, 0, 79.5], [0, 100.0, 59.5], [0, 0, 1]])
 
@@ -22,3 +25,57 @@ def test_sweep_reaches_a_near_object_this_frame_has_no_features_on():
     near_end, far_end = stereo.sweep_range(points, observed, K, np.eye(4), 160, 120)
     assert 0.3 < near_end < 0.8  # not the 3 m the wall alone gives, nor pulled in by points out of view
     assert 5.0 < far_end < 10.0
+
+
+def texture(h: int, w: int, seed: int = 0) -> np.ndarray:
+    """Blocky random grey texture, like the synthetic rooms' fine noise (uint8)."""
+    rng = np.random.default_rng(seed)
+    small = rng.integers(0, 256, (h // 4 + 1, w // 4 + 1), dtype=np.uint8)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)[:h, :w]
+
+
+def render_plane(tex: np.ndarray, T_world_cam: np.ndarray, depth: float, size=(160, 120)) -> np.ndarray:
+    """Grey image of a fronto-parallel textured plane z = ``depth`` (texture 1 px = 1 cm, centred)."""
+    w, h = size
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    x = (u - K[0, 2]) / K[0, 0] * depth + T_world_cam[0, 3]
+    y = (v - K[1, 2]) / K[1, 1] * depth + T_world_cam[1, 3]
+    return cv2.remap(tex, (x * 100 + tex.shape[1] / 2).astype(np.float32),
+                     (y * 100 + tex.shape[0] / 2).astype(np.float32), cv2.INTER_LINEAR)
+
+
+def at(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def view(grey: np.ndarray, T: np.ndarray) -> stereo.StereoView:
+    return stereo.StereoView(torch.from_numpy(grey.astype(np.float32)), torch.from_numpy(K), torch.from_numpy(T),
+                             (1.0, 5.0))
+
+
+def test_a_surface_hidden_from_most_sources_still_gets_depth():
+    # A wall 2 m away; in two of the three sources something near the camera covers the middle of the
+    # reference's view (its own texture, as a near object would), so only one source sees the wall there.
+    tex, occluder = texture(500, 500), texture(120, 160, seed=7)
+    ref = view(render_plane(tex, at(0.0), 2.0), at(0.0))
+    sources = []
+    for x in (-0.15, 0.15, 0.3):
+        grey = render_plane(tex, at(x), 2.0)
+        if x != 0.3:
+            grey[30:90, 50:110] = occluder[30:90, 50:110]
+        sources.append(view(grey, at(x)))
+    config = EstimateConfig(stereo_depths=48)
+    depth, cost = stereo.sweep(ref, sources, config)
+    hidden = depth[40:80, 60:100].numpy()
+    assert (np.abs(hidden - 2.0) < 0.04).mean() > 0.9
+    # ...as a sure match, which one confirming neighbour keeps, not one averaged with the occluder's cost.
+    assert (cost[40:80, 60:100].numpy() < config.strong_match_cost).mean() > 0.9
+
+
+def test_depth_is_checked_against_the_nearest_frames_beyond_the_stereo_sources():
+    views = [view(np.zeros((120, 160)), at(0.1 * i)) for i in range(6)]
+    checks = stereo.consistency_neighbours(views, [[4], [0], [1], [2], [3], [4]], 3)
+    assert checks[0] == [4, 1, 2]  # the source first, then the nearest others
+    assert checks[5] == [4, 3, 2]

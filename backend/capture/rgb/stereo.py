@@ -2,17 +2,16 @@
 
 For each reference keyframe, its best neighbours (many shared sparse points seen under a useful
 triangulation angle) are warped onto fronto-parallel planes spread uniformly in inverse depth
-over the range of its sparse points. The photometric cost of each plane is 1 − ZNCC over a small
-window (robust to exposure changes), computed with box filters so every pixel and plane costs the
-same; per plane the best half of the source views count (occlusions), the cost volume is
-aggregated over a small neighbourhood, the cheapest plane wins and a parabola through its
-neighbours gives sub-plane depth. Finally each depth must agree with the neighbours' own depth
-maps (forward-backward reprojection) to be kept. The cost volume comes from the native CPU kernel
+over the range of the sparse points in its view. The photometric cost of each plane is 1 − ZNCC over
+a small window (robust to exposure changes), computed with box filters so every pixel and plane
+costs the same; per plane the cheapest source counts (occlusions), the cost volume is aggregated
+over a small neighbourhood, the cheapest plane wins and a parabola through its neighbours gives
+sub-plane depth. Finally each depth must agree with the depth maps of enough nearby frames
+(forward-backward reprojection) to be kept. The cost volume comes from the native CPU kernel
 (``fire3d_native.plane_sweep_cost``, fused, no temporaries) or, on a GPU, from the same arithmetic in
 torch; the rest is torch on either device.
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,9 +22,16 @@ from backend.capture.rgb.config import EstimateConfig
 
 MAX_COST = 0.6
 """A winning plane with a larger cost (1 − ZNCC) than this is no match."""
-CONSISTENT_PIXELS = 1.0
+KEEP_SOURCES = 1
+"""Per plane and pixel, the cost is the mean of this many cheapest sources. One: a source that cannot see the
+pixel (occluded, out of view) never vetoes it; the wrong matches this lets through are what the geometric
+consistency check is for (dev rooms: object pixels with a depth within 5 % 79 -> 85 %, at the same cost)."""
+CONSISTENCY_VIEWS = 8
+"""Each depth is checked against this many neighbour depth maps: the stereo sources, then the nearest other
+frames (a check costs a twentieth of a sweep, and near objects leave the sources' views quickly)."""
+CONSISTENT_PIXELS = 2.0
 """Forward-backward reprojection error (pixels at stereo size) for two depth maps to agree."""
-CONSISTENT_DEPTH = 0.02
+CONSISTENT_DEPTH = 0.03
 """Relative depth difference for two depth maps to agree."""
 
 
@@ -211,8 +217,7 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) ->
     n_planes = config.stereo_depths
     near, far = ref.depth_range
     inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=ref.grey.device)
-    keep = max(1, math.ceil(len(sources) / 2))
-    best = _aggregate(cost_volume(ref, sources, 1.0 / inv, window, keep))
+    best = _aggregate(cost_volume(ref, sources, 1.0 / inv, window, min(KEEP_SOURCES, len(sources))))
 
     I_r = ref.grey[None, None]
     mu_r = _box(I_r, window)
@@ -265,6 +270,17 @@ def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
     return count.reshape(h, w)
 
 
+def consistency_neighbours(views: list[StereoView], neighbours: list[list[int]], count: int) -> list[list[int]]:
+    """Per frame, its stereo sources followed by the nearest other frames (camera centres), ``count`` in all."""
+    centres = np.stack([v.T_world_cam[:3, 3].cpu().numpy() for v in views])
+    out = []
+    for r, chosen in enumerate(neighbours):
+        distance = np.linalg.norm(centres - centres[r], axis=1)
+        others = [int(s) for s in np.argsort(distance, kind="stable") if s != r and s not in chosen]
+        out.append(list(chosen) + others[:max(count - len(chosen), 0)])
+    return out
+
+
 def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config: EstimateConfig,
                    progress=None) -> list[np.ndarray]:
     """Filtered depth maps (stereo size, float32 metres in the views' units, 0 = none) for all views."""
@@ -289,10 +305,11 @@ def _estimate_depth(views, neighbours, config, progress) -> list[np.ndarray]:
             if progress is not None:
                 progress(r + 1, len(views))
         out = []
+        checks = consistency_neighbours(views, neighbours, CONSISTENCY_VIEWS)
         for r in range(len(views)):
             if config.min_consistent_views > 0:
-                agree = consistent_views(r, raw, views, neighbours[r])
-                need = min(config.min_consistent_views, len(neighbours[r]))
+                agree = consistent_views(r, raw, views, checks[r])
+                need = min(config.min_consistent_views, len(checks[r]))
                 # A sure match (low cost) needs one confirming neighbour only: an object seen by few views.
                 keep = (agree >= need) | ((agree >= 1) & (costs[r] < config.strong_match_cost))
                 out.append(torch.where(keep, raw[r], torch.zeros_like(raw[r])).cpu().numpy())
