@@ -41,8 +41,10 @@ class EstimateConfig:
     camera): its poses and intrinsics replace structure from motion, and its scale is kept when it is metric."""
     stereo_views: int = bounded(4, 1, 12)
     """Source frames compared with each keyframe in multi-view stereo (its best neighbours)."""
-    stereo_depths: int = bounded(64, 8, 512)
-    """Depth planes swept per keyframe (uniform in inverse depth over the sparse points' range)."""
+    stereo_depths: int = bounded(48, 8, 512)
+    """Depth planes swept per keyframe (uniform in inverse depth over the sparse points' range; a parabola through
+    the cheapest plane's neighbours gives sub-plane depth, so 48 match 64 on the dev rooms at three quarters of the
+    cost)."""
     stereo_scale: float = bounded(0.5, 0.1, 1.0)
     """Multi-view stereo runs at this fraction of the frame size; depth is upsampled to full size."""
     stereo_window: int = bounded(5, 3, 15)
