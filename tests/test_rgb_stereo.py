@@ -56,14 +56,14 @@ def view(grey: np.ndarray, T: np.ndarray) -> stereo.StereoView:
 
 
 def test_a_surface_hidden_from_most_sources_still_gets_depth():
-    # A wall 2 m away; in two of the three sources something near the camera covers the middle of the
-    # reference's view (its own texture, as a near object would), so only one source sees the wall there.
+    # A wall 2 m away; in three of the five sources something near the camera covers the middle of the
+    # reference's view (its own texture, as a near object would), so only two sources see the wall there.
     tex, occluder = texture(500, 500), texture(120, 160, seed=7)
     ref = view(render_plane(tex, at(0.0), 2.0), at(0.0))
     sources = []
-    for x in (-0.15, 0.15, 0.3):
+    for x in (-0.15, 0.15, -0.3, 0.3, 0.45):
         grey = render_plane(tex, at(x), 2.0)
-        if x != 0.3:
+        if x in (-0.15, 0.15, -0.3):
             grey[30:90, 50:110] = occluder[30:90, 50:110]
         sources.append(view(grey, at(x)))
     config = EstimateConfig(stereo_depths=48)

@@ -39,8 +39,9 @@ class EstimateConfig:
     camera_track: str | None = None
     """A camera solved elsewhere (camera_track.json, as Blender's add-on writes it for a Movie Clip with a solved
     camera): its poses and intrinsics replace structure from motion, and its scale is kept when it is metric."""
-    stereo_views: int = bounded(4, 1, 12)
-    """Source frames compared with each keyframe in multi-view stereo (its best neighbours)."""
+    stereo_views: int = bounded(6, 1, 12)
+    """Source frames compared with each keyframe in multi-view stereo (its best neighbours); per pixel the two that
+    match best count, so more views give near objects, which leave a view quickly, more chances to be seen twice."""
     stereo_depths: int = bounded(48, 8, 512)
     """Depth planes swept per keyframe (uniform in inverse depth over the sparse points' range; a parabola through
     the cheapest plane's neighbours gives sub-plane depth, so 48 match 64 on the dev rooms at three quarters of the

@@ -4,7 +4,7 @@ For each reference keyframe, its best neighbours (many shared sparse points seen
 triangulation angle) are warped onto fronto-parallel planes spread uniformly in inverse depth
 over the range of the sparse points in its view. The photometric cost of each plane is 1 − ZNCC over
 a small window (robust to exposure changes), computed with box filters so every pixel and plane
-costs the same; per plane the cheapest source counts (occlusions), the cost volume is aggregated
+costs the same; per plane the two cheapest sources count (occlusions), the cost volume is aggregated
 over a small neighbourhood, the cheapest plane wins and a parabola through its neighbours gives
 sub-plane depth. Finally each depth must agree with the depth maps of enough nearby frames
 (forward-backward reprojection) to be kept. The cost volume comes from the native CPU kernel
@@ -22,10 +22,10 @@ from backend.capture.rgb.config import EstimateConfig
 
 MAX_COST = 0.6
 """A winning plane with a larger cost (1 − ZNCC) than this is no match."""
-KEEP_SOURCES = 1
-"""Per plane and pixel, the cost is the mean of this many cheapest sources. One: a source that cannot see the
-pixel (occluded, out of view) never vetoes it; the wrong matches this lets through are what the geometric
-consistency check is for (dev rooms: object pixels with a depth within 5 % 79 -> 85 %, at the same cost)."""
+KEEP_SOURCES = 2
+"""Per plane and pixel, the cost is the mean of this many cheapest sources, however many there are: sources that
+cannot see the pixel (occluded, out of view) do not veto it as long as two do. One alone lets through wrong
+matches on weak texture (plain walls: AbsRel 0.05 -> 0.07); half of six would need three to see a near object."""
 CONSISTENCY_VIEWS = 8
 """Each depth is checked against this many neighbour depth maps: the stereo sources, then the nearest other
 frames (a check costs a twentieth of a sweep, and near objects leave the sources' views quickly)."""
