@@ -43,8 +43,9 @@ namespace {
 // pick adds most to the sum, over area-weighted surface samples, of the best cos / z (pixels per
 // metre, up to the focal length) any chosen frame gives the sample, counting a frame only where it
 // faces the sample and its depth confirms it (so furniture hides the wall behind it). Picks stop
-// when no frame adds anything. For boxes partly behind a camera (the room shell around them), whose
-// projected size says nothing about what a frame sees.
+// when the next frame would add under 1 % of that sum: more views cost baking time and sharpen
+// nothing. For boxes partly behind a camera (the room shell around them), whose projected size
+// says nothing about what a frame sees.
 std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
                                              const std::vector<float>& cameras, const BakeParams& params,
                                              const std::vector<int32_t>& candidates, int limit) {
@@ -114,6 +115,7 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
     std::vector<float> best((size_t)n_samples, 0.0f);
     std::vector<char> taken((size_t)n_cand, 0);
     std::vector<int32_t> out;
+    double covered = 0;  // the sum the picks maximise
     while ((int)out.size() < limit) {
         int64_t pick = -1;
         double pick_gain = 0;
@@ -129,7 +131,8 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
                 pick = c;
             }
         }
-        if (pick < 0) break;  // every sample already has its best view
+        if (pick < 0 || pick_gain < 0.01 * covered) break;  // every sample (nearly) has its best view
+        covered += pick_gain;
         taken[pick] = 1;
         out.push_back(candidates[pick]);
         for (int64_t s = 0; s < n_samples; ++s) best[s] = std::max(best[s], quality[(size_t)(s * n_cand + pick)]);
