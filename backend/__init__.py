@@ -25,6 +25,7 @@ class _Open3DExtrasOnFirstUse:
     Open3D is untouched."""
 
     names = frozenset({"open3d.ml", "open3d.visualization"})
+    fire3d_open3d_extras = True  # marks the finder across a reload of this module
 
     def find_spec(self, name, path, target=None):
         if name not in self.names:
@@ -35,5 +36,5 @@ class _Open3DExtrasOnFirstUse:
         return spec
 
 
-if not any(isinstance(finder, _Open3DExtrasOnFirstUse) for finder in sys.meta_path):
+if not any(getattr(finder, "fire3d_open3d_extras", False) for finder in sys.meta_path):
     sys.meta_path.insert(0, _Open3DExtrasOnFirstUse())

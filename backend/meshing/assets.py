@@ -164,7 +164,8 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     unwrap = box_charts if cfg.uv_method == "box" else xatlas_charts
     texels = (finest_footprints(capture, [(m.vertices, m.faces, m.pose) for m in items]) if cfg.texture_fit == "capture"
               else np.full(len(items), np.nan))
-    centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames if f.T_world_cam is not None])
+    posed = [f.T_world_cam[:3, 3] for f in capture.frames if f.T_world_cam is not None]
+    centres = np.array(posed, float).reshape(-1, 3)
     for m, texel in zip(items, texels):
         # Normals of the closed mesh, before chart seams split its vertices, so shading stays smooth.
         normals = vertex_normals(m.vertices, m.faces)

@@ -150,13 +150,11 @@ def xatlas_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padd
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """The same outputs as :func:`box_charts`, unwrapped by xatlas (slower, fewer seams); with
     ``texel_m`` the atlas edge is estimated from the surface area. xatlas packs every chart at one
-    density and fills the atlas, so ``hidden`` faces only leave the edge's estimate."""
+    density and fills the atlas, so ``hidden`` is ignored."""
     import xatlas
 
     if texel_m is not None:
         tri = np.asarray(vertices, np.float64)[np.asarray(faces)]
-        if hidden is not None:
-            tri = tri[~np.asarray(hidden, bool)]
         area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()
         atlas_size = _edge_for(np.sqrt(area / 0.6) / texel_m, min_atlas, atlas_size)  # its charts fill ~60 %
 

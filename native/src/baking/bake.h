@@ -79,10 +79,9 @@ void prepare_cameras(const FrameBatch& frames, std::vector<float>& cameras);
 // Frames whose image may contain the object (conservative box test), in frame order. With
 // params.max_views > 0, at most that many: greedily the frames where the object's box covers most
 // pixels, skipping ones whose viewing direction is within min_view_angle of a chosen one until
-// no other frames are left, so the object is seen from all sides at the best resolution. When the
-// box lies partly behind some camera (one stands within it, as in the room shell), its projected
-// size ranks nothing: then the frames that together see the mesh's own surface samples best
-// (facing them, depth-confirmed), greedily.
+// no other frames are left, so the object is seen from all sides at the best resolution. When a
+// camera stands within the box (the room shell), its projected size ranks nothing: then the frames
+// that together see the mesh's own surface samples best (facing them, depth-confirmed), greedily.
 std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
                                           const std::vector<float>& cameras, const BakeParams& params);
 

@@ -44,8 +44,8 @@ namespace {
 // metre, up to the focal length) any chosen frame gives the sample, counting a frame only where it
 // faces the sample and its depth confirms it (so furniture hides the wall behind it). Picks stop
 // when the next frame would add under 1 % of that sum: more views cost baking time and sharpen
-// nothing. For boxes partly behind a camera (the room shell around them), whose projected size
-// says nothing about what a frame sees.
+// nothing. For boxes with a camera inside (the room shell), whose projected size says nothing
+// about what a frame sees.
 std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b, const FrameBatch& frames,
                                              const std::vector<float>& cameras, const BakeParams& params,
                                              const std::vector<int32_t>& candidates, int limit) {
@@ -56,7 +56,8 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
         const float* p = verts + 3 * v;
         for (int r = 0; r < 3; ++r) out[r] = pose[4 * r] * p[0] + pose[4 * r + 1] * p[1] + pose[4 * r + 2] * p[2] + pose[4 * r + 3];
     };
-    // Samples: centroids of a k x k subdivision of each face, k set by an even spacing over the mesh.
+    // Samples about `spacing` apart: on a face k rows of the k(k+1)/2 upward sub-triangles' centroids;
+    // faces smaller than a sample's share carry their area on until it adds up to one (their centroid).
     constexpr double kTargetSamples = 10000.0;
     std::vector<double> tri((size_t)(f1 - f0) * 9), area((size_t)(f1 - f0));
     double total_area = 0;
@@ -70,7 +71,9 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
     }
     if (!(total_area > 0)) return {};
     const double spacing = std::sqrt(total_area / kTargetSamples);
+    const double sample_area = spacing * spacing;
     std::vector<std::array<double, 7>> samples;  // position, unit normal, area
+    double carried = 0;
     for (int64_t f = f0; f < f1; ++f) {
         const double a = area[f - f0];
         if (!(a > 0)) continue;
@@ -78,8 +81,15 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
         const double e1[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]}, e2[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
         double nrm[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
         for (double& c : nrm) c /= 2.0 * a;
-        const int k = std::max(1, std::min(64, (int)std::lround(std::sqrt(2.0 * a) / spacing)));
-        const double share = a / (0.5 * k * (k + 1));
+        int k = std::min(64, (int)std::lround(std::sqrt(2.0 * a) / spacing));
+        double share = k > 0 ? a / (0.5 * k * (k + 1)) : 0.0;
+        if (k == 0) {
+            carried += a;
+            if (carried < sample_area) continue;
+            k = 1;
+            share = carried;
+            carried = 0;
+        }
         for (int i = 0; i < k; ++i)
             for (int j = 0; i + j < k; ++j) {
                 const double u = (i + 1.0 / 3.0) / k, v = (j + 1.0 / 3.0) / k;
@@ -89,8 +99,8 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
     }
     const int64_t n_samples = (int64_t)samples.size(), n_cand = (int64_t)candidates.size();
     const int H = frames.height, W = frames.width;
-    std::vector<float> quality((size_t)(n_samples * n_cand), 0.0f);
-#pragma omp parallel for schedule(static)
+    std::vector<float> quality((size_t)(n_samples * n_cand), 0.0f);  // candidate-major
+#pragma omp parallel for schedule(static) if (!omp_in_parallel())
     for (int64_t c = 0; c < n_cand; ++c) {
         const int32_t n = candidates[c];
         const float* cam = cameras.data() + (int64_t)n * kCameraFloats;
@@ -109,7 +119,7 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
             const int iv = std::min(H - 1, std::max(0, (int)std::floor(v + 0.5)));
             const float d = depth[(int64_t)iv * W + iu];
             if (!(d > 0.0f) || std::fabs(z - d) > params.depth_tol_abs + params.depth_tol_rel * z) continue;
-            quality[(size_t)(s * n_cand + c)] = (float)(cosv / z);
+            quality[(size_t)(c * n_samples + s)] = (float)(cosv / z);
         }
     }
     std::vector<float> best((size_t)n_samples, 0.0f);
@@ -123,7 +133,7 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
             if (taken[c]) continue;
             double gain = 0;
             for (int64_t s = 0; s < n_samples; ++s) {
-                const float q = quality[(size_t)(s * n_cand + c)];
+                const float q = quality[(size_t)(c * n_samples + s)];
                 if (q > best[s]) gain += samples[s][6] * (double)(q - best[s]);
             }
             if (gain > pick_gain) {  // strict: ties keep the earlier frame
@@ -135,7 +145,7 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
         covered += pick_gain;
         taken[pick] = 1;
         out.push_back(candidates[pick]);
-        for (int64_t s = 0; s < n_samples; ++s) best[s] = std::max(best[s], quality[(size_t)(s * n_cand + pick)]);
+        for (int64_t s = 0; s < n_samples; ++s) best[s] = std::max(best[s], quality[(size_t)(pick * n_samples + s)]);
     }
     std::sort(out.begin(), out.end());
     return out;
@@ -162,7 +172,7 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
         centre[r] = pose[4 * r] * po[0] + pose[4 * r + 1] * po[1] + pose[4 * r + 2] * po[2] + pose[4 * r + 3];
     }
     std::vector<double> score;
-    bool surrounds = false;  // the box lies partly behind some camera: its projected size ranks nothing
+    bool surrounds = false;  // a camera stands within the box: its projected size ranks nothing
     for (int64_t n = 0; n < frames.count; ++n) {
         const float* cam = cameras.data() + n * kCameraFloats;
         double umin = 1e30, umax = -1e30, vmin = 1e30, vmax = -1e30;
@@ -185,7 +195,11 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
         bool overlaps = umax >= -1 && umin <= frames.width && vmax >= -1 && vmin <= frames.height;
         if (!(behind || overlaps)) continue;
         ids.push_back((int32_t)n);
-        surrounds |= behind;
+        if (behind && !surrounds) {  // is the camera within the box (object frame, pose rigid)?
+            double d[3] = {cam[16] - pose[3], cam[17] - pose[7], cam[18] - pose[11]}, po[3];
+            for (int c = 0; c < 3; ++c) po[c] = pose[c] * d[0] + pose[4 + c] * d[1] + pose[8 + c] * d[2];
+            surrounds = po[0] >= lo[0] && po[0] <= hi[0] && po[1] >= lo[1] && po[1] <= hi[1] && po[2] >= lo[2] && po[2] <= hi[2];
+        }
         // Pixels of the box inside the image: how finely this frame sees the object.
         double w = std::min(umax, (double)frames.width) - std::max(umin, 0.0);
         double h = std::min(vmax, (double)frames.height) - std::max(vmin, 0.0);
@@ -193,7 +207,10 @@ std::vector<int32_t> frames_seeing_object(const MeshBatch& meshes, int64_t b, co
     }
     const int limit = params.max_views;
     if (limit <= 0 || (int)ids.size() <= limit) return ids;
-    if (surrounds) return frames_covering_surface(meshes, b, frames, cameras, params, ids, limit);
+    if (surrounds) {
+        std::vector<int32_t> covering = frames_covering_surface(meshes, b, frames, cameras, params, ids, limit);
+        if (!covering.empty()) return covering;  // else (no sample confirmed by any depth) rank the box as below
+    }
 
     std::vector<int> order(ids.size());
     for (size_t i = 0; i < order.size(); ++i) order[i] = (int)i;
