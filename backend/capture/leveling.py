@@ -17,6 +17,9 @@ import numpy as np
 from backend.capture.observations import fuse_point_cloud
 from backend.capture.types import Capture
 
+TABLE_HEIGHT = 0.74
+"""Metres from the floor to a table or desk top (EN 527 / ISO 5970 desks 0.72–0.76; dining tables 0.72–0.78)."""
+
 
 @dataclass
 class LevelingOptions:
@@ -42,7 +45,7 @@ class LevelingOptions:
     below_fraction: float = 0.005
     """When at least this share of the cloud lies below the lowest candidate, it is a support surface (a table
     top), not the floor (measured: 1.3 % for photos aimed down at a kitchen table, under 0.1 % in rooms)."""
-    support_height: float = 0.74
+    support_height: float = TABLE_HEIGHT
     """Metres from the floor to a support surface taken for the lowest plane when the floor is out of sight
     (a table or desk top, 0.70–0.78 m). An RGB-only estimate is levelled at its working scale first, where the
     median depth is a room's 2 m, so the metre thresholds hold roughly there too."""

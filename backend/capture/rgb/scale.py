@@ -16,13 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from backend.capture.leveling import TABLE_HEIGHT, LevelingOptions, estimate_floor
 from backend.capture.rgb.config import EstimateConfig
 from backend.errors import Fire3DError
 
 log = logging.getLogger("backend.capture")
 
-TABLE_HEIGHT = 0.74
-"""Metres from the floor to a table or desk top (EN 527 / ISO 5970 desks 0.72–0.76; dining tables 0.72–0.78)."""
 TABLE_SIGMA = 0.05
 """Relative spread of table heights, as the standard deviation of the log scale it gives."""
 CAMERA_SIGMA = 0.15
@@ -94,8 +93,6 @@ def find_table_top(capture, up: np.ndarray, floor_height: float, units_per_metre
 def camera_height_scale(capture, camera_height: float) -> tuple[float, dict]:
     """(metres per capture unit, the ``estimated["scale"]`` details) from the cameras' median floor height,
     refined by a table top's height when one is seen (see the module docstring)."""
-    from backend.capture.leveling import LevelingOptions, estimate_floor
-
     floor = estimate_floor(capture)
     centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
     info = {"camera_height_m": camera_height, "floor_plane_found": floor.from_floor_plane, "floor": floor.surface}
