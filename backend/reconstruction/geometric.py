@@ -77,9 +77,7 @@ def _box_offsets(g: _Grid, extents: np.ndarray) -> list[np.ndarray]:
 
 def _in_box(g: _Grid, extents: np.ndarray) -> np.ndarray:
     """(X·Y·Z,) the samples inside the box (faces included, within a micrometre), from the axes."""
-    x, y, z = (axis.astype(np.float64) for axis in _axes(g))
-    inside = [np.abs(x) <= extents[0] / 2 + 1e-6, np.abs(y) <= extents[1] / 2 + 1e-6,
-              (z >= -1e-6) & (z <= extents[2] + 1e-6)]
+    inside = [q <= 1e-6 for q in _box_offsets(g, extents)]
     return (inside[0][:, None, None] & inside[1][None, :, None] & inside[2][None, None, :]).reshape(-1)
 
 
