@@ -1,5 +1,7 @@
 """Fused clouds, voxel downsampling, visibility and TSDF against a raycast box room."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from raycast_room import circle_poses, intrinsics, room_capture
@@ -15,6 +17,7 @@ from backend.capture.observations import (
     voxel_downsample,
 )
 from backend.capture.types import Capture, Frame
+from backend.reconstruction.geometric import _brick_order
 
 
 @pytest.fixture(scope="module")
@@ -118,8 +121,17 @@ def test_native_visibility_counts_equal_the_per_frame_classes(room):
     for frame in capture.frames[:3]:
         surface, _, _ = backproject(frame, stride=4)
         points.append(surface + rng.normal(0.0, 0.02, surface.shape))
+    # Grid samples brick by brick, as carving passes them: runs of neighbours the native count may
+    # take whole (all free or all hidden), also across a hole in one frame's depth.
+    axes = [np.arange(-2.9, 2.9, 0.08), np.arange(-3.4, 3.4, 0.08), np.arange(-0.2, 2.7, 0.08)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    points.append(grid[_brick_order(np.array([len(a) for a in axes]))])
     points = np.concatenate(points).astype(np.float32)
-    for margin, frames in [(DepthMargin(), None), (DepthMargin(base=0.01, per_m=0.003, per_m2=0.004), [0, 2, 5])]:
+    holed = capture.frames[1].depth.copy()
+    holed[30:70, 40:100] = 0.0
+    capture = Capture(frames=[capture.frames[0], dataclasses.replace(capture.frames[1], depth=holed),
+                              *capture.frames[2:]])
+    for margin, frames in [(DepthMargin(), None), (DepthMargin(base=0.01, per_m=0.003, per_m2=0.004), [0, 1, 2, 5])]:
         counts = count_visibility(capture, points, margin, frames=frames)
         want = np.zeros((3, len(points)), np.int32)
         for i in range(len(capture.frames)) if frames is None else frames:

@@ -68,6 +68,17 @@ def _positions(g: _Grid) -> np.ndarray:
     return np.stack(np.meshgrid(*_axes(g), indexing="ij"), axis=-1).reshape(-1, 3)
 
 
+def _brick_order(dims: np.ndarray, brick: int = 4) -> np.ndarray:
+    """The grid's flat sample indices brick by brick (brick³ neighbours in a row): consecutive
+    samples then form compact boxes, which the native visibility count tests whole."""
+    full = [-(-int(d) // brick) * brick for d in dims]
+    idx = np.full(full, -1, np.int64)
+    idx[: dims[0], : dims[1], : dims[2]] = np.arange(int(np.prod(dims))).reshape(tuple(dims))
+    idx = idx.reshape(full[0] // brick, brick, full[1] // brick, brick, full[2] // brick, brick)
+    idx = idx.transpose(0, 2, 4, 1, 3, 5).reshape(-1)
+    return idx[idx >= 0]
+
+
 def _box_offsets(g: _Grid, extents: np.ndarray) -> list[np.ndarray]:
     """Per axis, each sample's (float64) distance beyond the object-frame box
     [−x/2, x/2] × [−y/2, y/2] × [0, z] along that axis (negative inside)."""
@@ -164,7 +175,9 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     # 1. Carving evidence from every frame, for every object's samples in one pass.
     if job is not None:
         job.report("reconstruction", 0.05, f"carving {len(objects)} objects")
-    candidates = np.flatnonzero(in_box)
+    candidates = (np.concatenate([offsets[b] + order[in_box[offsets[b] + order]]
+                                  for b, order in enumerate(_brick_order(g.dims) for g in grids)])
+                  if grids else np.zeros(0, np.int64))
     frames = list(range(0, len(capture.frames), max(cfg.frame_stride, 1)))
     margin = DepthMargin(base=cfg.depth_margin, per_m2=cfg.depth_margin_per_m2)
     vis = count_visibility(capture, world[candidates], margin, frames=frames)

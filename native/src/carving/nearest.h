@@ -11,7 +11,9 @@
 // Queries run in chunks of consecutive queries, one chunk per thread at a time; each query starts
 // from the tighter of its bound and the previous query's answer (neighbouring grid samples have
 // nearby nearest points), which prunes most of the tree. A tight bound makes a query that finds
-// nothing cheap: the tree is searched only within it.
+// nothing cheap: the tree is searched only within it, and not at all when a bit grid of the cells
+// that hold points (cells the size of the bound, or the next power of two of the smallest bound)
+// has none within it.
 #pragma once
 
 #include <cstdint>

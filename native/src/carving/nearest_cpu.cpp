@@ -110,6 +110,65 @@ void search(const Tree& t, const double* q, double& best2, int64_t& best, std::v
     }
 }
 
+// Which cells of a uniform grid over the points hold any point (one bit per cell): a query whose
+// bound box [q − r, q + r] covers only empty cells has no point within r, without a tree search.
+// Most bounded queries of carving (grid samples in empty space) end here.
+class OccupiedCells {
+  public:
+    OccupiedCells(const double* p, int64_t n, double cell) {
+        for (int a = 0; a < 3; ++a) {
+            lo_[a] = std::numeric_limits<double>::infinity();
+            double hi = -lo_[a];
+            for (int64_t i = 0; i < n; ++i) {
+                lo_[a] = std::min(lo_[a], p[3 * i + a]);
+                hi = std::max(hi, p[3 * i + a]);
+            }
+            extent_[a] = hi - lo_[a];
+        }
+        // Coarser cells where the points spread so far that the bits would pass 2^27 (16 MB).
+        for (;; cell *= 1.25) {
+            double cells = 1.0;
+            for (int a = 0; a < 3; ++a) cells *= std::floor(extent_[a] / cell) + 1.0;
+            if (cells <= double(int64_t(1) << 27)) break;
+        }
+        cell_ = cell;
+        for (int a = 0; a < 3; ++a) dims_[a] = (int64_t)std::floor(extent_[a] / cell_) + 1;
+        bits_.assign((dims_[0] * dims_[1] * dims_[2] + 63) / 64, 0);
+        for (int64_t i = 0; i < n; ++i) {
+            int64_t c[3];
+            for (int a = 0; a < 3; ++a)
+                c[a] = std::min(dims_[a] - 1, (int64_t)std::floor((p[3 * i + a] - lo_[a]) / cell_));
+            const int64_t flat = (c[0] * dims_[1] + c[1]) * dims_[2] + c[2];
+            bits_[flat >> 6] |= uint64_t(1) << (flat & 63);
+        }
+    }
+
+    double cell() const { return cell_; }
+
+    // Whether no point lies within the axis box q ± r (r at most a few cells: callers check).
+    bool empty_around(const double* q, double r) const {
+        int64_t c0[3], c1[3];
+        for (int a = 0; a < 3; ++a) {
+            const double from = (q[a] - r - lo_[a]) / cell_, to = (q[a] + r - lo_[a]) / cell_;
+            if (to < 0.0 || from >= (double)dims_[a]) return true;  // the box misses every point's cell
+            c0[a] = std::max<int64_t>(0, (int64_t)std::floor(from));
+            c1[a] = std::min<int64_t>(dims_[a] - 1, (int64_t)std::floor(to));
+        }
+        for (int64_t x = c0[0]; x <= c1[0]; ++x)
+            for (int64_t y = c0[1]; y <= c1[1]; ++y)
+                for (int64_t z = c0[2]; z <= c1[2]; ++z) {
+                    const int64_t flat = (x * dims_[1] + y) * dims_[2] + z;
+                    if (bits_[flat >> 6] >> (flat & 63) & 1) return false;
+                }
+        return true;
+    }
+
+  private:
+    double lo_[3], extent_[3], cell_;
+    int64_t dims_[3];
+    std::vector<uint64_t> bits_;
+};
+
 }  // namespace
 
 void nearest_cpu(const double* points, int64_t n_points, const float* queries, int64_t n_queries,
@@ -129,6 +188,26 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
     for (int64_t i = 0; i < n_points; ++i)
         for (int a = 0; a < 3; ++a) t.xyz[3 * i + a] = points[3 * t.order[i] + a];
 
+    // Occupancy grids with cells from the smallest finite bound up, doubling until the largest is
+    // covered: a bounded query looks at the finest grid whose cells are at least its bound (2-3 cells
+    // per axis).
+    double smallest_bound = inf, largest_bound = 0.0;
+    for (int64_t i = 0; i < n_bounds; ++i)
+        if (std::isfinite(max_distance[i]) && max_distance[i] > 0.0) {
+            smallest_bound = std::min(smallest_bound, max_distance[i]);
+            largest_bound = std::max(largest_bound, max_distance[i]);
+        }
+    std::vector<OccupiedCells> grids;
+    for (double cell = smallest_bound; largest_bound > 0.0 && grids.size() < 8; cell *= 2.0) {
+        grids.emplace_back(points, n_points, cell);
+        if (grids.back().cell() >= largest_bound) break;
+    }
+    auto nothing_within = [&](const double* q, double bound) {
+        for (const OccupiedCells& g : grids)
+            if (g.cell() >= bound) return g.empty_around(q, bound * (1.0 + 1e-9) + 1e-12);
+        return false;
+    };
+
     constexpr int64_t kChunk = 1024;
     const int64_t chunks = (n_queries + kChunk - 1) / kChunk;
 #pragma omp parallel
@@ -142,6 +221,12 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
                 const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1], (double)queries[3 * i + 2]};
                 const double bound = max_distance[n_bounds == 1 ? 0 : i];
                 const double limit2 = std::isinf(bound) ? inf : bound * bound;
+                // A point within the bound (in double arithmetic) lies within the slightly widened axis box.
+                if (bound > 0.0 && std::isfinite(bound) && nothing_within(q, bound)) {
+                    distance[i] = inf;
+                    index[i] = n_points;
+                    continue;
+                }
                 // Start from the bound: a point at exactly the bound may be taken, and is then rejected
                 // below, while anything strictly closer still replaces it.
                 double best2 = limit2;

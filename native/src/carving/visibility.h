@@ -12,6 +12,10 @@
 // faces it: cos(normal, point → camera) > min_facing_cos, in double (backend.meshing.observed).
 // Points run in parallel (chunks of points, every frame per chunk, so a chunk's counters stay in cache);
 // a frame that cannot see any point of a chunk (judged from the chunk's bounding box) is skipped for it.
+// Without normals, runs of 32 consecutive points are judged whole first: when the depth under the
+// pixels of a run's box (min / max pyramids of each image) puts every point of it in front of the
+// surface, or every point behind it, by more than the float32 slack, the run is counted at once.
+// Compact runs (grid samples brick by brick) make this the common case; the counts stay identical.
 #pragma once
 
 #include <cstdint>
