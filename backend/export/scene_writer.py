@@ -115,9 +115,9 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     while their textures are baked (then with ``report`` off: ``job`` only for cancellation, the
     progress shown stays the baking's)."""
     physics = physics or PhysicsConfig()
-    settled = settle_scene(assets) if settle else None
-    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
+    settled = settle_scene(assets, welded=welded) if settle else None
+    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     pieces = {}
     if physics.decompose_overlapping:
         concave = overlapping_concave(assets, offsets, welded)

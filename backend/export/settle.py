@@ -31,6 +31,7 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
+from backend.export.physics import welded_mesh
 from backend.geometry import transform_points
 from backend.meshing.types import ObjectAsset
 
@@ -83,13 +84,15 @@ class _Body:
         return self._scene
 
 
-def _body(asset: ObjectAsset) -> _Body:
-    mesh = trimesh.Trimesh(transform_points(asset.pose, asset.vertices.astype(np.float64)), asset.faces, process=True)
-    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+def _body(asset: ObjectAsset, mesh: trimesh.Trimesh | None = None) -> _Body:
+    """The asset as a body at its pose; ``mesh``: its welded mesh (``welded_mesh``), when already made."""
+    mesh = mesh if mesh is not None else welded_mesh(asset.vertices, asset.faces)
     samples, _ = trimesh.sample.sample_surface(mesh, SURFACE_SAMPLES, seed=0)
-    return _Body(asset.id, np.asarray(mesh.vertices), np.asarray(mesh.faces), np.vstack([mesh.vertices, samples]),
-                 float(abs(mesh.volume)), np.zeros(3),
-                 np.asarray(mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass))
+    centre = mesh.center_mass if mesh.is_watertight else mesh.convex_hull.center_mass
+    vertices = transform_points(asset.pose, np.asarray(mesh.vertices))
+    samples = np.vstack([vertices, transform_points(asset.pose, samples)])
+    return _Body(asset.id, vertices, np.asarray(mesh.faces), samples, float(abs(mesh.volume)), np.zeros(3),
+                 transform_points(asset.pose, np.asarray(centre)[None])[0])
 
 
 def _tensor(points: np.ndarray) -> o3d.core.Tensor:
@@ -211,10 +214,13 @@ class Settled:
     over what it touches (a chair's back cut from its seat, standing on the seat's rear edge)."""
 
 
-def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4) -> Settled:
-    """Put every object on its support without overlaps beyond ``tolerance_m``; see the module's doc."""
+def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4,
+                 welded: dict[str, trimesh.Trimesh] | None = None) -> Settled:
+    """Put every object on its support without overlaps beyond ``tolerance_m``; see the module's doc.
+    ``welded``: the assets' welded meshes by id where already made (the physics plan's)."""
+    welded = welded or {}
     background = _body(next(a for a in assets if a.kind == "background"))
-    bodies = [_body(a) for a in assets if a.kind != "background"]
+    bodies = [_body(a, welded.get(a.id)) for a in assets if a.kind != "background"]
 
     def drop_all():
         placed = [background]
