@@ -4,7 +4,6 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
-#include <queue>
 #include <vector>
 
 #include "meshing/decimate.h"
@@ -47,11 +46,66 @@ struct Candidate {
     int32_t a, b;
     uint32_t version_a, version_b;
     Vec3 target;
-    bool operator>(const Candidate& o) const {
-        if (cost != o.cost) return cost > o.cost;
-        if (a != o.a) return a > o.a;
-        return b > o.b;
+};
+
+// Min-heap of candidates by (cost, a, b), 4-ary over small keys (the candidates themselves stay
+// where they were pushed): most of decimation's time went to the binary heap's sift-downs.
+// At most one candidate per edge is current (its endpoints' versions), so any heap pops the
+// current ones in the same order: results do not depend on how ties among stale ones fall.
+class CandidateHeap {
+  public:
+    void push(const Candidate& c) {
+        const uint32_t slot = (uint32_t)store_.size();
+        store_.push_back(c);
+        keys_.push_back({c.cost, c.a, c.b, slot});
+        size_t i = keys_.size() - 1;
+        const Key k = keys_[i];
+        while (i > 0) {
+            const size_t parent = (i - 1) / 4;
+            if (!less(k, keys_[parent])) break;
+            keys_[i] = keys_[parent];
+            i = parent;
+        }
+        keys_[i] = k;
     }
+    bool empty() const { return keys_.empty(); }
+    const Candidate& top() const { return store_[keys_[0].slot]; }
+    void pop() {
+        const Key last = keys_.back();
+        keys_.pop_back();
+        if (keys_.empty()) return;
+        size_t i = 0;
+        const size_t n = keys_.size();
+        for (;;) {
+            const size_t first = 4 * i + 1;
+            if (first >= n) break;
+            size_t best = first;
+            for (size_t c = first + 1; c < std::min(first + 4, n); ++c)
+                if (less(keys_[c], keys_[best])) best = c;
+            if (!less(keys_[best], last)) break;
+            keys_[i] = keys_[best];
+            i = best;
+        }
+        keys_[i] = last;
+    }
+    void clear() {
+        keys_.clear();
+        store_.clear();
+    }
+
+  private:
+    struct Key {
+        double cost;
+        int32_t a, b;
+        uint32_t slot;
+    };
+    static bool less(const Key& x, const Key& y) {
+        if (x.cost != y.cost) return x.cost < y.cost;
+        if (x.a != y.a) return x.a < y.a;
+        return x.b < y.b;
+    }
+    std::vector<Key> keys_;
+    std::vector<Candidate> store_;
 };
 
 class Decimator {
@@ -87,12 +141,12 @@ public:
             push_all_edges();
             const int64_t before = alive_faces_;
             while (!heap_.empty() && alive_faces_ > max_faces) {
-                Candidate c = heap_.top();
+                const Candidate c = heap_.top();
                 heap_.pop();
                 if (version_[c.a] != c.version_a || version_[c.b] != c.version_b) continue;
                 collapse(c);
             }
-            heap_ = decltype(heap_)();
+            heap_.clear();
             if (alive_faces_ == before) break;
         }
     }
@@ -227,7 +281,8 @@ private:
         for (int32_t f : faces_b_)
             if (!has(faces_[f], a) && !keeps_orientation(f, b, c.target)) return;
 
-        std::vector<int32_t> merged;
+        std::vector<int32_t>& merged = merged_;
+        merged.clear();
         for (int32_t f : faces_a_) {
             if (has(faces_[f], b)) {
                 face_alive_[f] = 0;
@@ -243,7 +298,7 @@ private:
             merged.push_back(f);
         }
         std::sort(merged.begin(), merged.end());
-        vertex_faces_[a] = std::move(merged);
+        vertex_faces_[a].assign(merged.begin(), merged.end());
         vertex_faces_[b].clear();
         pos_[a] = c.target;
         for (int i = 0; i < 10; ++i) quadric_[a][i] += quadric_[b][i];
@@ -261,8 +316,8 @@ private:
     std::vector<std::vector<int32_t>> vertex_faces_;
     std::vector<uint32_t> version_;
     int64_t alive_faces_;
-    std::priority_queue<Candidate, std::vector<Candidate>, std::greater<Candidate>> heap_;
-    std::vector<int32_t> faces_a_, faces_b_, ring_a_, ring_b_;  // scratch
+    CandidateHeap heap_;
+    std::vector<int32_t> faces_a_, faces_b_, ring_a_, ring_b_, merged_;  // scratch
     std::vector<int64_t> edges_a_, edges_b_;
 };
 
