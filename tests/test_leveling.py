@@ -1,5 +1,10 @@
 """Levelling turns a capture in an arbitrary world frame back to +Z up with the floor at z = 0."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from raycast_room import RaycastRoom, intrinsics, room_capture
@@ -8,6 +13,8 @@ from scipy.spatial.transform import Rotation
 from backend.capture.leveling import estimate_floor, level_capture, rotation_between
 from backend.capture.types import Capture
 from backend.geometry import look_at
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def _disturbed(capture: Capture, seed: int) -> tuple[Capture, np.ndarray]:
@@ -81,9 +88,9 @@ def test_floor_below_a_large_table_top_is_chosen():
     assert abs(_to_level(levelled, G, np.array([[1.8, 2.2, 0.0]]))[0, 2]) < 0.02
 
 
-def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floor():
-    # Photos aimed down at a table (as the kitchen photo set): the floor is out of sight, but chair seats and a
-    # cupboard stand lower than the table top, which no floor allows.
+def _table_seen_from_above() -> tuple[Capture, np.ndarray]:
+    """Photos aimed down at a table (as the kitchen photo set): the floor is out of sight, but chair seats and a
+    cupboard stand lower than the table top, which no floor allows. In a disturbed world frame."""
     boxes = [((-0.8, -0.5, 0.70), (0.8, 0.5, 0.75)),  # the table top
              ((-1.3, -0.25, 0.40), (-0.9, 0.25, 0.45)), ((0.9, -0.25, 0.40), (1.3, 0.25, 0.45)),  # chair seats
              ((-1.0, 1.4, 0.0), (1.0, 1.8, 0.6))]  # a low cupboard behind the table
@@ -92,7 +99,11 @@ def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floo
     poses = [look_at((1.3 * np.cos(a), 1.1 * np.sin(a), 1.3), (0, 0, 0.7))
              for a in np.linspace(0, 2 * np.pi, 10, endpoint=False)]
     capture = Capture(frames=[scene.render(T, K, 128, 96) for T in poses])
-    capture, G = _disturbed(capture, 4)
+    return _disturbed(capture, 4)
+
+
+def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floor():
+    capture, G = _table_seen_from_above()
     floor = estimate_floor(capture)
     assert not floor.from_floor_plane and floor.surface == "table_top"
     levelled = level_capture(capture)
@@ -100,6 +111,20 @@ def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floo
     # The table top stands one table height (0.74 m) above the assumed floor, not at z = 0.
     top = _to_level(levelled, G, np.array([[0.0, 0.0, 0.75], [0.7, 0.4, 0.75]]))[:, 2]
     np.testing.assert_allclose(top, 0.74, atol=0.02)
+
+
+def test_the_floor_found_does_not_depend_on_the_thread_count():
+    # Open3D's plane RANSAC gave another plane with 4 threads than with 2 on this scene; ours is seeded NumPy.
+    script = ("import sys; sys.path.insert(0, 'tests'); import test_leveling as t; "
+              "from backend.capture.leveling import estimate_floor; "
+              "f = estimate_floor(t._table_seen_from_above()[0]); print(repr((f.up.tolist(), f.height, f.surface)))")
+    found = set()
+    for threads in ("1", "4"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
+        run = subprocess.run([sys.executable, "-c", script], cwd=REPO, env=env, capture_output=True, text=True,
+                             check=True)
+        found.add(run.stdout.strip().splitlines()[-1])
+    assert len(found) == 1, found
 
 
 def test_without_a_floor_the_mean_camera_up_is_used():

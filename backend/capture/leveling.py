@@ -103,10 +103,35 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(normal @ centre)
 
 
+def ransac_plane(points: np.ndarray, distance: float, rng: np.random.Generator, hypotheses: int = 500,
+                 sample: int = 4000) -> np.ndarray:
+    """Indices of the points within ``distance`` of the best-supported plane: ``hypotheses`` planes through
+    three random points, each scored on the same ``sample`` random points, the best refitted to its inliers.
+
+    Seeded and in NumPy, so the result does not depend on the machine's thread count (Open3D's
+    ``segment_plane`` does)."""
+    n = len(points)
+    triples = points[rng.integers(0, n, (hypotheses, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    length = np.linalg.norm(normals, axis=1)
+    valid = length > 1e-12
+    normals = normals[valid] / length[valid, None]
+    offsets = np.einsum("ij,ij->i", normals, triples[valid, 0])
+    if len(normals) == 0:
+        return np.zeros(0, np.int64)
+    test = points[rng.integers(0, n, min(sample, n))]
+    # Element-wise products rather than a BLAS product, whose rounding may follow its thread split.
+    dist = sum(test[:, k, None] * normals[None, :, k] for k in range(3)) - offsets
+    best = int(np.argmax(np.count_nonzero(np.abs(dist) < distance, axis=0)))  # the first of equals
+    inliers = np.flatnonzero(np.abs((points * normals[best]).sum(axis=1) - offsets[best]) < distance)
+    if len(inliers) >= 3:  # refit on all inliers and collect them again
+        normal, offset = _fit_plane(points[inliers])
+        inliers = np.flatnonzero(np.abs((points * normal).sum(axis=1) - offset) < distance)
+    return inliers
+
+
 def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> FloorEstimate:
     """Find the floor plane of a posed RGB-D capture (see the module docstring)."""
-    import open3d as o3d
-
     options = options or LevelingOptions()
     camera_up = mean_camera_up(capture)
     centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
@@ -116,14 +141,11 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
 
     candidates = []
     remaining = cloud
-    rng_seed = 0
+    rng = np.random.default_rng(0)
     for _ in range(options.max_planes):
         if len(remaining) < max(min_points, 3):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(remaining))
-        o3d.utility.random.seed(rng_seed)
-        _, inliers = pcd.segment_plane(options.plane_distance, 3, 500)
-        inliers = np.asarray(inliers)
+        inliers = ransac_plane(remaining, options.plane_distance, rng)
         if len(inliers) < min_points:
             break
         plane_points = remaining[inliers]
