@@ -63,3 +63,25 @@ def test_photos_aimed_down_at_a_table_take_the_cameras_a_table_height_less_above
                                 EstimateConfig())
     assert info["floor"] == "table_top" and not info["floor_plane_found"]
     assert _error(factor) < 0.03
+
+
+def test_one_floor_estimate_scales_and_levels_a_table_seen_from_above():
+    # The estimate finds the floor once, at its working scale, for both the scale and the levelling: once in
+    # metres, the table top stands one table height (0.74 m, not 0.74 working units) above the levelled floor.
+    from backend.capture.leveling import estimate_floor, level_capture
+
+    boxes = [((-0.8, -0.5, 0.70), (0.8, 0.5, 0.74)),
+             ((-1.3, -0.25, 0.40), (-0.9, 0.25, 0.45)), ((0.9, -0.25, 0.40), (1.3, 0.25, 0.45)),
+             ((-1.0, 1.4, 0.0), (1.0, 1.8, 0.6))]
+    capture = _shrunk_capture(boxes, 0.74 + 0.71, target=(0, 0, 0.7), radius=1.3)
+    floor = estimate_floor(capture)
+    factor, info = metric_scale(capture, EstimateConfig(), floor=floor)
+    assert info["floor"] == floor.surface == "table_top"
+    for f in capture.frames:
+        f.T_world_cam[:3, 3] *= factor
+        f.depth = f.depth * factor
+    levelled = level_capture(capture, floor=floor.in_metres(factor))
+    top = levelled.leveling_rotation @ np.array([0.3, 0.2, 0.74]) * factor * SFM_UNITS + levelled.leveling_translation
+    assert abs(top[2] - 0.74) < 0.03
+    heights = [f.T_world_cam[2, 3] for f in levelled.frames]
+    assert abs(np.median(heights) - 1.45) < 0.05

@@ -33,7 +33,7 @@ def read_capture(path: str | Path, options: CaptureConfig | None = None, job=Non
     if options.estimate.enabled and rgb_only:
         from backend.capture.rgb import estimate_capture
 
-        capture = estimate_capture(capture, options.estimate, job, track)
+        capture = estimate_capture(capture, options.estimate, job, track, options.level)  # levelled too
     validate.validate_capture(capture, options)
     if options.level and capture.up is None and capture.has_depth and capture.has_poses:
         from backend.capture import leveling

@@ -68,6 +68,14 @@ class FloorEstimate:
     surface_height: float | None = None
     """With ``table_top``: the support surface's offset along ``up`` (its points satisfy ``up · p == it``)."""
 
+    def in_metres(self, factor: float) -> "FloorEstimate":
+        """This floor of a capture in arbitrary units once ``factor`` has scaled it to metres: the planes' offsets
+        scale, but the floor stays one table height (a length in metres already) below a ``table_top``."""
+        if self.surface_height is None:
+            return replace(self, height=self.height * factor)
+        surface = self.surface_height * factor
+        return replace(self, height=surface - (self.surface_height - self.height), surface_height=surface)
+
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation taking unit vector ``a`` to unit vector ``b`` (Rodrigues)."""
@@ -172,13 +180,15 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
     return FloorEstimate(camera_up, float(np.percentile(heights, 1)), False, "lowest_points")
 
 
-def level_capture(capture: Capture, options: LevelingOptions | None = None) -> Capture:
+def level_capture(capture: Capture, options: LevelingOptions | None = None,
+                  floor: FloorEstimate | None = None) -> Capture:
     """A copy of ``capture`` rotated so +Z is up and translated so the floor is at z = 0.
 
-    ``leveling_rotation`` and ``leveling_translation`` record the applied map from the source
-    world (composed with any earlier one): ``p_level = R @ p_source + t``.
+    ``floor``: the capture's floor when it is already known (the RGB-only estimate finds it once, for its scale
+    too); else it is estimated here. ``leveling_rotation`` and ``leveling_translation`` record the applied map
+    from the source world (composed with any earlier one): ``p_level = R @ p_source + t``.
     """
-    floor = estimate_floor(capture, options)
+    floor = floor or estimate_floor(capture, options)
     R = rotation_between(floor.up, np.array([0.0, 0.0, 1.0]))
     t = np.array([0.0, 0.0, -floor.height])
     T = np.eye(4)

@@ -145,7 +145,7 @@ def _from_track(capture: Capture, track, job) -> tuple[Capture, sfm.SfmResult]:
     return replace(capture, frames=frames), result
 
 
-def run(capture: Capture, config: EstimateConfig, job=None, track=None) -> Capture:
+def run(capture: Capture, config: EstimateConfig, job=None, track=None, level: bool = True) -> Capture:
     """See :func:`backend.capture.rgb.estimate_capture`."""
     timings: dict[str, float] = {}
     is_video = capture.source_format == "video"
@@ -228,9 +228,12 @@ def run(capture: Capture, config: EstimateConfig, job=None, track=None) -> Captu
         timings["planes"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    from backend.capture.leveling import estimate_floor, level_capture
     from backend.capture.rgb.scale import metric_scale
 
-    factor, scale_info = metric_scale(estimated_capture, config, from_tracking=metric_track)
+    # One floor for both the scale and the levelling, found at the working scale (its metre thresholds hold there).
+    floor = estimate_floor(estimated_capture)
+    factor, scale_info = metric_scale(estimated_capture, config, from_tracking=metric_track, floor=floor)
     scaled = []
     for f in estimated_capture.frames:
         T = f.T_world_cam.copy()
@@ -244,4 +247,5 @@ def run(capture: Capture, config: EstimateConfig, job=None, track=None) -> Captu
                                **timings}}
     if track is not None:
         estimated["camera_track"] = str(track.path)
-    return replace(estimated_capture, frames=scaled, estimated=estimated)
+    estimated_capture = replace(estimated_capture, frames=scaled, estimated=estimated)
+    return level_capture(estimated_capture, floor=floor.in_metres(factor)) if level else estimated_capture

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backend.capture.leveling import TABLE_HEIGHT, LevelingOptions, estimate_floor
+from backend.capture.leveling import TABLE_HEIGHT, FloorEstimate, LevelingOptions, estimate_floor
 from backend.capture.rgb.config import EstimateConfig
 from backend.errors import Fire3DError
 
@@ -90,10 +90,10 @@ def find_table_top(capture, up: np.ndarray, floor_height: float, units_per_metre
     return top
 
 
-def camera_height_scale(capture, camera_height: float) -> tuple[float, dict]:
-    """(metres per capture unit, the ``estimated["scale"]`` details) from the cameras' median floor height,
-    refined by a table top's height when one is seen (see the module docstring)."""
-    floor = estimate_floor(capture)
+def camera_height_scale(capture, camera_height: float, floor: FloorEstimate) -> tuple[float, dict]:
+    """(metres per capture unit, the ``estimated["scale"]`` details) from the cameras' median height above
+    ``floor`` (the capture's, :func:`~backend.capture.leveling.estimate_floor`), refined by a table top's height
+    when one is seen (see the module docstring)."""
     centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
     info = {"camera_height_m": camera_height, "floor_plane_found": floor.from_floor_plane, "floor": floor.surface}
     if floor.surface == "table_top":
@@ -126,15 +126,16 @@ def camera_height_scale(capture, camera_height: float) -> tuple[float, dict]:
                     "camera_height_estimated_m": round(median * factor, 3)}
 
 
-def metric_scale(capture, config: EstimateConfig, from_tracking: bool = False) -> tuple[float, dict]:
+def metric_scale(capture, config: EstimateConfig, from_tracking: bool = False,
+                 floor: FloorEstimate | None = None) -> tuple[float, dict]:
     """(factor to multiply every length of ``capture`` by, DESIGN.md ``estimated["scale"]`` block).
 
     ``from_tracking``: the poses came from a camera track whose scale the user set in metres (Blender's Set
-    Scale), which is kept as it is."""
+    Scale), which is kept as it is. ``floor``: the capture's floor when already estimated (else it is here)."""
     if from_tracking:
         factor, info = 1.0, {"source": "tracking"}
     else:
-        factor, info = camera_height_scale(capture, config.camera_height)
+        factor, info = camera_height_scale(capture, config.camera_height, floor or estimate_floor(capture))
     if config.known_distance:
         a, b, metres = parse_known_distance(config.known_distance)
         factor *= metres / float(np.linalg.norm(a - b))
