@@ -13,7 +13,14 @@ from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.freespace import FreeSpace, grow_into_unseen, seen_under
 from backend.perception.segmentation import drop_small, segment_objects
-from backend.perception.structure import against_wall, find_structure, on_structure, tall_and_narrow, wall_like
+from backend.perception.structure import (
+    against_wall,
+    find_structure,
+    levelled_floor,
+    on_structure,
+    tall_and_narrow,
+    wall_like,
+)
 from backend.perception.support import (
     HIDDEN_UNDERSIDE,
     find_supports,
@@ -77,14 +84,16 @@ def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, s
 
 
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
-                   timings: dict[str, float] | None = None, free: FreeSpace | None = None) -> Instances:
+                   timings: dict[str, float] | None = None, free: FreeSpace | None = None,
+                   floor_z: float | None = None) -> Instances:
     """Instances of an already fused cloud (see :func:`perceive`); with ``free`` (the capture's
-    observed free space) boxes grow into the unseen space behind what was seen from one side."""
+    observed free space) boxes grow into the unseen space behind what was seen from one side;
+    ``floor_z``: the floor height the capture gives (:func:`~backend.perception.structure.levelled_floor`)."""
     config = config or PerceptionConfig()
     timings = {} if timings is None else timings
     t = time.perf_counter()
     points, colors = cloud.points, cloud.colors
-    structure = find_structure(points, cloud.normals, config)
+    structure = find_structure(points, cloud.normals, config, floor_z)
     timings["structure"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -105,7 +114,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     # Structure is taken out before the fragment merge (so a picture does not join the cabinet under
     # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
     seg = _take_out_structure(points, rest, seg, structure, config)
-    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.ground_z, clearance, config)
     seg = _take_out_structure(points, rest, seg, structure, config, whole=True)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
@@ -119,7 +128,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     # saw (an armchair's arm behind its body). On the dev split 7 pieces scored so, no object.
     raised = [k for k in range(len(boxes)) if bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE]
     hidden_below = set()
-    if free is not None and raised:
+    if free is not None and raised and not structure.floor_unseen:  # where no frame saw the floor, none saw under
         under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
         hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
     scores = []
@@ -175,7 +184,7 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
     cloud = fuse(capture, config)
     free = FreeSpace(capture)
     timings["fusion"] = time.perf_counter() - t
-    instances = perceive_cloud(cloud, config, timings, free)
+    instances = perceive_cloud(cloud, config, timings, free, levelled_floor(capture))
     instances.timings_s["total"] = sum(v for k, v in timings.items() if k != "total")
     return instances
 

@@ -11,6 +11,9 @@ import numpy as np
 
 from backend.perception.config import PerceptionConfig
 
+LEVELLED_FLOOR_TOLERANCE = 0.3
+"""Metres: with the capture's own levelled floor given, a floor plane lies this close to it; a table top (0.74 m
+up) seen from above, which an RGB-only photo set aimed at a table shows with nothing below it, is no floor."""
 MIN_CEILING_HEIGHT = 2.0
 """A downward-facing bounding plane lower than this above the lowest points is no ceiling: rooms
 are higher, and a sideways sweep that never looks up sees the top of a cabinet as the highest
@@ -29,6 +32,30 @@ class Structure:
     """Per plane: the half-thickness (m) of the slab of points assigned to it."""
     noise: float = 0.0
     """Robust spread (m) of the floor's points about its plane: the capture's depth + pose noise."""
+    floor_unseen: bool = False
+    """The floor is the capture's levelled one and no floor plane was found near it: no frame saw the floor,
+    so none saw under anything either."""
+    support_z: float | None = None
+    """With ``floor_unseen``: the height of the bounding horizontal plane seen instead (a table top seen from
+    above), which what lies on it stands on."""
+
+    @property
+    def ground_z(self) -> float:
+        """What the pieces seen stand on, for telling stable pieces from fragments: the floor, or the table top
+        seen instead of it (a table top whose legs no frame saw is no fragment of the things on it)."""
+        return self.floor_z if self.support_z is None else self.support_z
+
+
+def levelled_floor(capture) -> float | None:
+    """The floor height an RGB-only estimate was levelled to (z = 0), or None for other captures.
+
+    Its levelling already told the floor from a table top by what lies below each (it sees the single-view
+    points under a table that fusion drops as noise), and put the floor one table height below the table
+    when the floor was out of sight (``estimated.scale.floor == "table_top"``)."""
+    estimated = getattr(capture, "estimated", None) or {}
+    if "floor" not in estimated.get("scale", {}) or capture.up is None:
+        return None
+    return 0.0
 
 
 def best_plane(points: np.ndarray, normals: np.ndarray, distance: float, rng: np.random.Generator,
@@ -68,7 +95,17 @@ def covered_area(points: np.ndarray, normal: np.ndarray, cell: float = 0.1) -> f
     return float(occupied.sum()) * cell * cell
 
 
-def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionConfig) -> Structure:
+def _spread(dist: np.ndarray, normals: np.ndarray, plane: np.ndarray) -> float:
+    """Robust spread (m) about ``plane`` of the points facing it within 15 cm (``dist``: every point's signed
+    distance to it)."""
+    near = dist[(np.abs(normals @ plane[:3]) > 0.7) & (np.abs(dist) < 0.15)]
+    return 1.4826 * float(np.median(np.abs(near - np.median(near)))) if len(near) else 0.0
+
+
+def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionConfig,
+                   floor_z: float | None = None) -> Structure:
+    """``floor_z``: the floor height the capture gives (:func:`levelled_floor`); floor planes are then looked for
+    only near it, and without one it is the floor. Without it the lowest bounding horizontal plane is."""
     n_points = len(points)
     mask = np.zeros(n_points, bool)
     if n_points < 3:
@@ -82,6 +119,7 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
     planes: list[tuple[str, np.ndarray]] = []
     spreads: list[float] = []
     widths: list[float] = []
+    support = None  # (height, spread) of a bounding horizontal plane far from the capture's floor
     for _ in range(config.plane_max_planes):
         if len(pool) < min_inliers:
             break
@@ -95,8 +133,12 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
         kind = None
         if np.count_nonzero(dist < -2 * thr) <= outside_tol:
             nz = plane[2]
-            if nz > 0.95:
+            if nz > 0.95 and (floor_z is None or abs(-plane[3] - floor_z) < LEVELLED_FLOOR_TOLERANCE):
                 kind = "floor"
+            elif nz > 0.95 and support is None:
+                # Far above the capture's floor: a table top with its underside out of sight. Its spread
+                # still measures the capture's depth noise, which a floor would have measured.
+                support = (-plane[3], _spread(dist, normals, plane))
             elif nz < -0.95 and plane[3] - z_lo > MIN_CEILING_HEIGHT:
                 kind = "ceiling"  # lower, it is a cabinet's top seen by cameras that never looked up
             elif abs(nz) < 0.2:
@@ -112,8 +154,7 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
             continue
         facing = np.abs(normals @ plane[:3]) > 0.7
         # Noisy depth and poses thicken a wall by several centimetres: widen its slab to match.
-        near = dist[facing & (np.abs(dist) < 0.15)]
-        spread = 1.4826 * float(np.median(np.abs(near - np.median(near)))) if len(near) else 0.0
+        spread = _spread(dist, normals, plane)
         width = float(np.clip(3 * spread, thr, 4 * thr))
         on_plane = (np.abs(dist) < width) & (facing | (np.abs(dist) < width / 2))
         if kind == "floor":
@@ -124,9 +165,14 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
         widths.append(width)
         pool = pool[~mask[pool]]
     floors = [(-p[3], w) for (k, p), w in zip(planes, spreads, strict=True) if k == "floor"]
-    floor_z = float(min(floors)[0]) if floors else float(np.quantile(points[:, 2], 0.005))
     noise = float(min(floors)[1]) if floors else 0.0
-    return Structure(mask, floor_z, planes, widths, noise)
+    if floors:
+        return Structure(mask, float(min(floors)[0]), planes, widths, noise)
+    if floor_z is not None:
+        height, spread = support or (None, 0.0)
+        return Structure(mask, float(floor_z), planes, widths, spread, floor_unseen=True,
+                         support_z=None if height is None else float(height))
+    return Structure(mask, float(np.quantile(points[:, 2], 0.005)), planes, widths, noise)
 
 
 def on_structure(points: np.ndarray, structure: Structure, fraction: float = 0.9) -> bool:
