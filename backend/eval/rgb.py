@@ -71,13 +71,18 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, 
 
 
 def pose_scores(estimated: list[np.ndarray], truth: list[np.ndarray]) -> dict:
-    """ATE (cm, after Sim(3) alignment) and the scale error (%) of estimated camera-to-world poses."""
+    """ATE (cm, after Sim(3) alignment) and the scale error (%) of estimated camera-to-world poses, and the
+    levelling: the tilt (degrees) of the estimate's +Z in the true world, and the true height (cm) of its floor
+    (z = 0) under the cameras."""
     A = np.stack([T[:3, 3] for T in estimated])
     B = np.stack([T[:3, 3] for T in truth])
     s, R, t = umeyama(A, B)
     err = np.linalg.norm((s * (R @ A.T)).T + t - B, axis=1)
+    under = np.c_[A[:, :2], np.zeros(len(A))]
+    floor = (s * (R @ under.T)).T + t
     return {"ate_cm": float(np.sqrt((err ** 2).mean()) * 100), "scale_error_pct": float(abs(1.0 / s - 1.0) * 100),
-            "alignment_scale": s}
+            "alignment_scale": s, "tilt_deg": float(np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))),
+            "floor_cm": float(np.mean(floor[:, 2]) * 100)}
 
 
 def depth_scores(estimated: list[np.ndarray], truth: list[np.ndarray], objects: list[np.ndarray] | None = None,
@@ -240,7 +245,8 @@ def _row(name: str, r: dict) -> str:
     obj = r.get("completeness_objects")
     return (f"{name:<28} {r['registered'] * 100:5.1f} % {r['ate_cm']:7.2f} {r['scale_error_pct']:7.1f} "
             f"{r['abs_rel']:7.3f} {r['abs_rel_scale_aligned']:7.3f} {r['delta1']:6.3f} {r['completeness'] * 100:6.1f} "
-            f"{'' if obj is None else f'{obj * 100:6.1f}':>6} {r['seconds_wall']:7.1f} {r['seconds_cpu']:7.1f}")
+            f"{'' if obj is None else f'{obj * 100:6.1f}':>6} {r['tilt_deg']:6.2f} {r['floor_cm']:7.1f} "
+            f"{r['seconds_wall']:7.1f} {r['seconds_cpu']:7.1f}")
 
 
 def kitchen_job(photos: Path, settings, scene_dir: Path, preview: Path) -> str:
@@ -273,7 +279,7 @@ def kitchen_job(photos: Path, settings, scene_dir: Path, preview: Path) -> str:
 
 
 HEADER = (f"{'capture':<28} {'reg':>7} {'ATEcm':>7} {'scale%':>7} {'AbsRel':>7} {'AR(s)':>7} {'d1':>6} "
-          f"{'comp%':>6} {'obj%':>6} {'wall s':>7} {'cpu s':>7}")
+          f"{'comp%':>6} {'obj%':>6} {'tilt°':>6} {'floorcm':>7} {'wall s':>7} {'cpu s':>7}")
 
 
 def run(args: argparse.Namespace) -> int:
