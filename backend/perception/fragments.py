@@ -112,7 +112,8 @@ def _holds_up(lower, upper, gap: float) -> bool:
     return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
-def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[np.ndarray, np.ndarray]:
+def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
+            floor_unseen: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """One pass over the graph: per segment the segment it joins (itself when it stays) and whether
     it rests inside its holder's box. ``labels`` must be 0..n-1."""
     radius = config.neighbour_radius_voxels * config.voxel_size
@@ -129,6 +130,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
         bottom = box.center[2] - box.extents[2] / 2
         height, width = box.extents[2], float(box.extents[:2].min())
         grounded = bottom - floor_z < 2 * config.support_tolerance
+        if floor_unseen and height < 0.2 * float(box.extents[:2].max()) and width > 0.3 and bottom - floor_z < 1.0:
+            grounded = True  # a table top whose legs no frame saw (support._unseen_legs): it holds, not hangs
         touching = np.nonzero(contact[a] > 0)[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
@@ -162,12 +165,14 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
 
 
 def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
-                    clearance: float, config: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
+                    clearance: float, config: PerceptionConfig,
+                    floor_unseen: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Labels (0..n-1, −1 none) with unstable pieces joined to their neighbours, and per point a
     fragment flag: True on segments resting inside the box of what holds them (a cushion on a
     sofa's base, an item on a shelf board: either may be part of its holder), which scoring turns
     into a low confidence. ``clearance`` is how far above its holder's surface an item's segment
-    may start (:func:`backend.perception.support.split_items_off_surfaces` leaves the foot below it)."""
+    may start (:func:`backend.perception.support.split_items_off_surfaces` leaves the foot below it).
+    ``floor_unseen``: no frame saw the floor (:attr:`backend.perception.structure.Structure.floor_unseen`)."""
     drop = clearance + 1.5 * config.voxel_size
     labels = labels.copy()
     edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
@@ -176,7 +181,7 @@ def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray,
     for _ in range(5):
         kept = labels >= 0
         _, labels[kept] = np.unique(labels[kept], return_inverse=True)
-        target, inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config)
+        target, inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config, floor_unseen)
         if np.all(target == np.arange(len(target))):
             break
         for k in range(len(target)):  # follow chains (a slat joins a frame that joins the seat)
@@ -189,7 +194,7 @@ def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray,
     else:
         kept = labels >= 0
         _, labels[kept] = np.unique(labels[kept], return_inverse=True)
-        inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config)[1]
+        inside_holder = _decide(points, labels, edges, up, up_tree, floor_z, drop, config, floor_unseen)[1]
     fragment = np.zeros(len(labels), bool)
     fragment[kept] = inside_holder[labels[kept]]
     return labels, fragment

@@ -114,7 +114,8 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     # Structure is taken out before the fragment merge (so a picture does not join the cabinet under
     # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
     seg = _take_out_structure(points, rest, seg, structure, config)
-    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.ground_z, clearance, config)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config,
+                                     structure.floor_unseen)
     seg = _take_out_structure(points, rest, seg, structure, config, whole=True)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)

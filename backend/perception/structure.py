@@ -35,15 +35,6 @@ class Structure:
     floor_unseen: bool = False
     """The floor is the capture's levelled one and no floor plane was found near it: no frame saw the floor,
     so none saw under anything either."""
-    support_z: float | None = None
-    """With ``floor_unseen``: the height of the bounding horizontal plane seen instead (a table top seen from
-    above), which what lies on it stands on."""
-
-    @property
-    def ground_z(self) -> float:
-        """What the pieces seen stand on, for telling stable pieces from fragments: the floor, or the table top
-        seen instead of it (a table top whose legs no frame saw is no fragment of the things on it)."""
-        return self.floor_z if self.support_z is None else self.support_z
 
 
 def levelled_floor(capture) -> float | None:
@@ -119,7 +110,7 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
     planes: list[tuple[str, np.ndarray]] = []
     spreads: list[float] = []
     widths: list[float] = []
-    support = None  # (height, spread) of a bounding horizontal plane far from the capture's floor
+    support_spread = None  # of a bounding horizontal plane far from the capture's floor
     for _ in range(config.plane_max_planes):
         if len(pool) < min_inliers:
             break
@@ -135,10 +126,10 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
             nz = plane[2]
             if nz > 0.95 and (floor_z is None or abs(-plane[3] - floor_z) < LEVELLED_FLOOR_TOLERANCE):
                 kind = "floor"
-            elif nz > 0.95 and support is None:
+            elif nz > 0.95 and support_spread is None:
                 # Far above the capture's floor: a table top with its underside out of sight. Its spread
                 # still measures the capture's depth noise, which a floor would have measured.
-                support = (-plane[3], _spread(dist, normals, plane))
+                support_spread = _spread(dist, normals, plane)
             elif nz < -0.95 and plane[3] - z_lo > MIN_CEILING_HEIGHT:
                 kind = "ceiling"  # lower, it is a cabinet's top seen by cameras that never looked up
             elif abs(nz) < 0.2:
@@ -169,9 +160,7 @@ def find_structure(points: np.ndarray, normals: np.ndarray, config: PerceptionCo
     if floors:
         return Structure(mask, float(min(floors)[0]), planes, widths, noise)
     if floor_z is not None:
-        height, spread = support or (None, 0.0)
-        return Structure(mask, float(floor_z), planes, widths, spread, floor_unseen=True,
-                         support_z=None if height is None else float(height))
+        return Structure(mask, float(floor_z), planes, widths, support_spread or 0.0, floor_unseen=True)
     return Structure(mask, float(np.quantile(points[:, 2], 0.005)), planes, widths, noise)
 
 
