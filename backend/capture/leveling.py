@@ -68,6 +68,14 @@ class FloorEstimate:
     surface_height: float | None = None
     """With ``table_top``: the support surface's offset along ``up`` (its points satisfy ``up · p == it``)."""
 
+    def in_metres(self, factor: float) -> "FloorEstimate":
+        """This floor of a capture in arbitrary units once ``factor`` has scaled it to metres: the planes' offsets
+        scale, but the floor stays one table height (a length in metres already) below a ``table_top``."""
+        if self.surface_height is None:
+            return replace(self, height=self.height * factor)
+        surface = self.surface_height * factor
+        return replace(self, height=surface - (self.surface_height - self.height), surface_height=surface)
+
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Smallest rotation taking unit vector ``a`` to unit vector ``b`` (Rodrigues)."""
@@ -103,10 +111,35 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(normal @ centre)
 
 
+def ransac_plane(points: np.ndarray, distance: float, rng: np.random.Generator, hypotheses: int = 500,
+                 sample: int = 4000) -> np.ndarray:
+    """Indices of the points within ``distance`` of the best-supported plane: ``hypotheses`` planes through
+    three random points, each scored on the same ``sample`` random points, the best refitted to its inliers.
+
+    Seeded and in NumPy, so the result does not depend on the machine's thread count (Open3D's
+    ``segment_plane`` does)."""
+    n = len(points)
+    triples = points[rng.integers(0, n, (hypotheses, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    length = np.linalg.norm(normals, axis=1)
+    valid = length > 1e-12
+    normals = normals[valid] / length[valid, None]
+    offsets = np.einsum("ij,ij->i", normals, triples[valid, 0])
+    if len(normals) == 0:
+        return np.zeros(0, np.int64)
+    test = points[rng.integers(0, n, min(sample, n))]
+    # Element-wise products rather than a BLAS product, whose rounding may follow its thread split.
+    dist = sum(test[:, k, None] * normals[None, :, k] for k in range(3)) - offsets
+    best = int(np.argmax(np.count_nonzero(np.abs(dist) < distance, axis=0)))  # the first of equals
+    inliers = np.flatnonzero(np.abs((points * normals[best]).sum(axis=1) - offsets[best]) < distance)
+    if len(inliers) >= 3:  # refit on all inliers and collect them again
+        normal, offset = _fit_plane(points[inliers])
+        inliers = np.flatnonzero(np.abs((points * normal).sum(axis=1) - offset) < distance)
+    return inliers
+
+
 def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> FloorEstimate:
     """Find the floor plane of a posed RGB-D capture (see the module docstring)."""
-    import open3d as o3d
-
     options = options or LevelingOptions()
     camera_up = mean_camera_up(capture)
     centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
@@ -116,14 +149,11 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
 
     candidates = []
     remaining = cloud
-    rng_seed = 0
+    rng = np.random.default_rng(0)
     for _ in range(options.max_planes):
         if len(remaining) < max(min_points, 3):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(remaining))
-        o3d.utility.random.seed(rng_seed)
-        _, inliers = pcd.segment_plane(options.plane_distance, 3, 500)
-        inliers = np.asarray(inliers)
+        inliers = ransac_plane(remaining, options.plane_distance, rng)
         if len(inliers) < min_points:
             break
         plane_points = remaining[inliers]
@@ -150,13 +180,15 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
     return FloorEstimate(camera_up, float(np.percentile(heights, 1)), False, "lowest_points")
 
 
-def level_capture(capture: Capture, options: LevelingOptions | None = None) -> Capture:
+def level_capture(capture: Capture, options: LevelingOptions | None = None,
+                  floor: FloorEstimate | None = None) -> Capture:
     """A copy of ``capture`` rotated so +Z is up and translated so the floor is at z = 0.
 
-    ``leveling_rotation`` and ``leveling_translation`` record the applied map from the source
-    world (composed with any earlier one): ``p_level = R @ p_source + t``.
+    ``floor``: the capture's floor when it is already known (the RGB-only estimate finds it once, for its scale
+    too); else it is estimated here. ``leveling_rotation`` and ``leveling_translation`` record the applied map
+    from the source world (composed with any earlier one): ``p_level = R @ p_source + t``.
     """
-    floor = estimate_floor(capture, options)
+    floor = floor or estimate_floor(capture, options)
     R = rotation_between(floor.up, np.array([0.0, 0.0, 1.0]))
     t = np.array([0.0, 0.0, -floor.height])
     T = np.eye(4)
