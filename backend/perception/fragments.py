@@ -162,15 +162,18 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config) -> tuple[
 
 
 def merge_fragments(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
-                    clearance: float, config: PerceptionConfig) -> tuple[np.ndarray, np.ndarray]:
+                    clearance: float, config: PerceptionConfig,
+                    edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Labels (0..n-1, −1 none) with unstable pieces joined to their neighbours, and per point a
     fragment flag: True on segments resting inside the box of what holds them (a cushion on a
     sofa's base, an item on a shelf board: either may be part of its holder), which scoring turns
     into a low confidence. ``clearance`` is how far above its holder's surface an item's segment
-    may start (:func:`backend.perception.support.split_items_off_surfaces` leaves the foot below it)."""
+    may start (:func:`backend.perception.support.split_items_off_surfaces` leaves the foot below it).
+    ``edges``: the points' neighbour graph, when the caller has it (the segmentation's)."""
     drop = clearance + 1.5 * config.voxel_size
     labels = labels.copy()
-    edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
+    if edges is None:
+        edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
     up = np.nonzero(normals[:, 2] > 0.8)[0]
     up_tree = cKDTree(points[up, :2])
     for _ in range(5):

@@ -12,7 +12,7 @@ from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.freespace import FreeSpace, grow_into_unseen, seen_under
-from backend.perception.segmentation import drop_small, segment_objects
+from backend.perception.segmentation import drop_small, neighbour_edges, segment_objects
 from backend.perception.structure import against_wall, find_structure, on_structure, tall_and_narrow, wall_like
 from backend.perception.support import (
     HIDDEN_UNDERSIDE,
@@ -27,17 +27,31 @@ HIDDEN_BELOW_SCORE = 0.75
 """Score factor for an object above the floor under which no frame saw (see :func:`perceive_cloud`)."""
 
 
-def fuse(capture: Capture, config: PerceptionConfig) -> FusedCloud:
-    """The capture's fused cloud, with floating noise (rarely observed voxels) removed."""
+def _fuse_all(capture: Capture, config: PerceptionConfig) -> FusedCloud:
+    """The capture's fused cloud, every voxel however few frames saw it."""
     if not capture.has_depth or not capture.has_poses:
         raise Fire3DError(f"{capture.source or 'capture'}: perception needs depth, intrinsics and a pose "
                           "for every frame; estimate them first (python -m backend capture ...)")
     stride = config.pixel_stride or max(1, round(capture.frames[0].width / config.fused_columns))
-    cloud = fuse_point_cloud(capture, config.voxel_size, stride)
-    # Multi-view consistency: a voxel only one frame saw is noise unless there is only one frame.
-    keep = np.flatnonzero(cloud.view_count >= min(config.min_views, len(capture.frames)))
+    return fuse_point_cloud(capture, config.voxel_size, stride)
+
+
+def _subset(cloud: FusedCloud, keep: np.ndarray) -> FusedCloud:
+    keep = np.flatnonzero(keep)
     return FusedCloud(cloud.points[keep], cloud.colors[keep], cloud.normals[keep], cloud.frame[keep],
                       cloud.pixel[keep], cloud.view_count[keep], cloud.voxel_size)
+
+
+def _split_by_views(cloud: FusedCloud, config: PerceptionConfig, n_frames: int) -> tuple[FusedCloud, FusedCloud]:
+    """The voxels enough frames saw (multi-view consistency: a voxel only one frame saw is noise
+    unless there is only one frame), and the rest."""
+    enough = cloud.view_count >= min(config.min_views, n_frames)
+    return _subset(cloud, enough), _subset(cloud, ~enough)
+
+
+def fuse(capture: Capture, config: PerceptionConfig) -> FusedCloud:
+    """The capture's fused cloud, with floating noise (rarely observed voxels) removed."""
+    return _split_by_views(_fuse_all(capture, config), config, len(capture.frames))[0]
 
 
 def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: int = 12) -> np.ndarray:
@@ -61,14 +75,19 @@ def surface_normals(points: np.ndarray, view_normals: np.ndarray, neighbours: in
 
 
 def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, structure,
-                        config: PerceptionConfig, whole: bool = False) -> np.ndarray:
+                        config: PerceptionConfig, whole: bool = False,
+                        multi_view: np.ndarray | None = None) -> np.ndarray:
     """Segments that are leftover wall, floor or wall fixtures move to the background (label −1).
     ``whole``: the segments are whole objects now, so tall narrow ones (curtains, posts) are
-    structure too (before the fragment merge a floor lamp's pole is one)."""
+    structure too (before the fragment merge a floor lamp's pole is one). ``multi_view``: per point,
+    whether several frames saw it; a segment with such points is judged on them alone (a curtain's
+    few single-view specks in front of it do not make it stand out from the wall)."""
     seg = seg.copy()
     for k in range(int(seg.max(initial=-1)) + 1):
         members = seg == k
         part = points[rest[members]]
+        if multi_view is not None and multi_view[rest[members]].any():
+            part = points[rest[members][multi_view[rest[members]]]]
         if len(part) and (on_structure(part, structure) or against_wall(part, structure, config.wall_fixture_depth)
                 or wall_like(part, config.wall_fixture_depth) or (whole and tall_and_narrow(part))):
             structure.mask[rest[members]] = True
@@ -76,10 +95,61 @@ def _take_out_structure(points: np.ndarray, rest: np.ndarray, seg: np.ndarray, s
     return seg
 
 
+def _add_single_view(points, colors, normals, view_count, rest, seg, structure, single: FusedCloud,
+                     config: PerceptionConfig):
+    """The cloud with the voxels too few frames saw (``single``) added where they extend a segment or
+    form one of their own: a mug deep in a shelf that one frame saw, the lower boards of a shelf.
+
+    On clean depth such a voxel is a real surface, seen once. The multi-view segments keep their
+    labels: the new voxels are segmented together with them; where a segment holds labelled
+    multi-view points its new voxels take their label, where it holds only new voxels it is a new
+    segment, and where its multi-view points are all unlabelled (noise) its new voxels are dropped.
+    Voxels in a structural plane's slab are left out. Returns the extended arrays."""
+    extra = single.points
+    keep = np.ones(len(extra), bool)
+    for (kind, plane), width in zip(structure.planes, structure.widths, strict=True):
+        dist = extra @ plane[:3] + plane[3]
+        keep &= np.abs(dist) >= 1.5 * width
+        if kind == "floor":
+            keep &= dist > 0
+    new = np.flatnonzero(keep)
+    if len(new) == 0:
+        return points, colors, normals, view_count, rest, seg, structure
+    n0 = len(points)
+    points = np.vstack([points, extra[new]])
+    colors = np.vstack([colors, single.colors[new]])
+    normals = np.vstack([normals, single.normals[new].astype(np.float64)])
+    view_count = np.r_[view_count, single.view_count[new]]
+    joint_rest = np.r_[rest, n0 + np.arange(len(new))]
+    # Normals for the new voxels only, fitted over both kinds: the multi-view ones keep theirs.
+    normals[n0:] = surface_normals(points[joint_rest], normals[joint_rest], config.normal_neighbours)[len(rest):]
+    joint = segment_objects(points[joint_rest], normals[joint_rest], colors[joint_rest], config)
+    old, mine = joint[:len(rest)], joint[len(rest):]
+    label = np.full(len(new), -1)
+    next_label = int(seg.max(initial=-1)) + 1
+    for j in np.unique(mine[mine >= 0]):
+        held = seg[(old == j) & (seg >= 0)]
+        if len(held):
+            label[mine == j] = np.bincount(held).argmax()
+        elif not np.any(old == j):
+            label[mine == j] = next_label
+            next_label += 1
+    kept = label >= 0
+    take = np.r_[np.arange(n0), n0 + np.flatnonzero(kept)]
+    points, colors, normals, view_count = points[take], colors[take], normals[take], view_count[take]
+    rest = np.r_[rest, n0 + np.arange(int(kept.sum()))]
+    seg = np.r_[seg, label[kept]]
+    structure = replace(structure, mask=np.r_[structure.mask, np.zeros(int(kept.sum()), bool)])
+    return points, colors, normals, view_count, rest, seg, structure
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
-                   timings: dict[str, float] | None = None, free: FreeSpace | None = None) -> Instances:
+                   timings: dict[str, float] | None = None, free: FreeSpace | None = None,
+                   single_view: FusedCloud | None = None) -> Instances:
     """Instances of an already fused cloud (see :func:`perceive`); with ``free`` (the capture's
-    observed free space) boxes grow into the unseen space behind what was seen from one side."""
+    observed free space) boxes grow into the unseen space behind what was seen from one side; with
+    ``single_view`` (the voxels the fusion left out as seen by too few frames) on clean depth those
+    are added where they form surfaces of their own (:func:`_add_single_view`)."""
     config = config or PerceptionConfig()
     timings = {} if timings is None else timings
     t = time.perf_counter()
@@ -95,7 +165,15 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                          concavity_cut=config.noisy_concavity_cut)
     normals = cloud.normals.astype(np.float64)
     normals[rest] = surface_normals(points[rest], normals[rest], config.normal_neighbours)
-    seg = segment_objects(points[rest], normals[rest], colors[rest], config)
+    # One neighbour graph for the segmentation and the fragment merge (the same points and radius).
+    edges = neighbour_edges(points[rest], config.neighbour_radius_voxels * config.voxel_size)
+    seg = segment_objects(points[rest], normals[rest], colors[rest], config, edges)
+    view_count, multi_view = cloud.view_count, None
+    if single_view is not None and len(single_view) and structure.noise <= config.noisy_above:
+        points, colors, normals, view_count, rest, seg, structure = _add_single_view(
+            points, colors, normals, view_count, rest, seg, structure, single_view, config)
+        edges = None  # new points: the fragment merge builds its own graph
+        multi_view = np.arange(len(points)) < len(cloud)
     timings["segmentation"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -104,9 +182,10 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     seg = merge_parts(points[rest], normals[rest], seg, structure.floor_z, config)
     # Structure is taken out before the fragment merge (so a picture does not join the cabinet under
     # it) and again after it (a whiteboard cut into pieces is only wall-like once rejoined).
-    seg = _take_out_structure(points, rest, seg, structure, config)
-    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config)
-    seg = _take_out_structure(points, rest, seg, structure, config, whole=True)
+    seg = _take_out_structure(points, rest, seg, structure, config, multi_view=multi_view)
+    seg, fragment = merge_fragments(points[rest], normals[rest], seg, structure.floor_z, clearance, config,
+                                     edges)
+    seg = _take_out_structure(points, rest, seg, structure, config, whole=True, multi_view=multi_view)
     seg = drop_small(seg, config.min_object_points)
     supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
@@ -128,7 +207,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
         held = supports[k] is not None or (bottoms[k] == structure.floor_z
                                            and on_bottom_board(box, len(index), boxes, k, config.voxel_size))
-        score = score_instance(len(index), box, float(cloud.view_count[index].mean()), typical_views,
+        score = score_instance(len(index), box, float(view_count[index].mean()), typical_views,
                                held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
@@ -172,10 +251,10 @@ def perceive(capture: Capture, config: PerceptionConfig | None = None) -> Instan
     config = config or PerceptionConfig()
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    cloud = fuse(capture, config)
+    cloud, single_view = _split_by_views(_fuse_all(capture, config), config, len(capture.frames))
     free = FreeSpace(capture)
     timings["fusion"] = time.perf_counter() - t
-    instances = perceive_cloud(cloud, config, timings, free)
+    instances = perceive_cloud(cloud, config, timings, free, single_view)
     instances.timings_s["total"] = sum(v for k, v in timings.items() if k != "total")
     return instances
 

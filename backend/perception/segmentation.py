@@ -60,12 +60,14 @@ def absorb_fragments(labels: np.ndarray, edges: np.ndarray, min_points: int) -> 
 
 
 def segment_objects(points: np.ndarray, normals: np.ndarray, colors: np.ndarray,
-                    config: PerceptionConfig) -> np.ndarray:
-    """Segment label per point (−1 = noise)."""
+                    config: PerceptionConfig, edges: np.ndarray | None = None) -> np.ndarray:
+    """Segment label per point (−1 = noise). ``edges``: the points' :func:`neighbour_edges` at
+    ``config.neighbour_radius_voxels`` voxels, when the caller has them already."""
     n = len(points)
     if n == 0:
         return np.zeros(0, int)
-    edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
+    if edges is None:
+        edges = neighbour_edges(points, config.neighbour_radius_voxels * config.voxel_size)
     convexity = concavity(points, normals, edges)
     colour_step = np.linalg.norm(colors[edges[:, 0]] - colors[edges[:, 1]], axis=1)
     cut = (convexity < -config.concavity_cut) | (colour_step > config.color_cut)

@@ -159,13 +159,15 @@ def wall_like(points: np.ndarray, thickness: float, min_area: float = 1.0) -> bo
     return bool(extents[:2].min() < thickness and extents[2] > 1.0 and extents[:2].max() * extents[2] >= min_area)
 
 
-def tall_and_narrow(points: np.ndarray, height: float = 1.2, depth: float = 0.2, post: float = 0.2) -> bool:
-    """True for a whole piece taller than ``height`` that is either a slab thinner than ``depth`` (a
-    curtain hanging in front of a window, where no wall plane is found) or narrower than ``post``
+def tall_and_narrow(points: np.ndarray, height: float = 1.2, depth: float = 0.2, post: float = 0.2,
+                    area: float = 0.6) -> bool:
+    """True for a whole piece taller than ``height`` that is either a slab thinner than ``depth`` and
+    of at least ``area`` m² (a curtain hanging in front of a window, where no wall plane is found;
+    ICL's is 0.5 m wide) or narrower than ``post``
     each way (a window or door frame's post, a pillar): structure. Furniture that tall is deeper
     (shelves, wardrobes) or wider at its foot (a floor lamp, a coat stand)."""
     from backend.perception.boxes import fit_yaw_box
 
     extents = fit_yaw_box(points).extents
-    return bool(extents[2] > height and (extents[:2].min() < depth and extents[:2].max() * extents[2] >= 1.0
+    return bool(extents[2] > height and (extents[:2].min() < depth and extents[:2].max() * extents[2] >= area
                                          or extents[:2].max() < post))
