@@ -52,3 +52,58 @@ def test_table_top_with_unseen_legs_stands_on_the_floor():
     obb = instances.objects[0].obb
     assert obb.center[2] - obb.extents[2] / 2 < 0.03 and obb.extents[2] > 0.55
     assert instances.objects[0].support == "background"
+
+
+def _surface(lo, hi, faces, step=0.02):
+    """Points every ``step`` on the named faces ("+x -y +z ...") of the box ``lo``–``hi``, with outward normals."""
+    import numpy as np
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    points, normals = [], []
+    for face in faces.split():
+        side, axis = (1 if face[0] == "+" else -1), "xyz".index(face[1])
+        u, v = [a for a in range(3) if a != axis]
+        gu, gv = np.meshgrid(np.arange(lo[u], hi[u] + 1e-9, step), np.arange(lo[v], hi[v] + 1e-9, step))
+        grid = np.zeros((gu.size, 3))
+        grid[:, u], grid[:, v], grid[:, axis] = gu.ravel(), gv.ravel(), hi[axis] if side > 0 else lo[axis]
+        normal = np.zeros(3)
+        normal[axis] = side
+        points.append(grid)
+        normals.append(np.tile(normal, (len(grid), 1)))
+    return np.concatenate(points), np.concatenate(normals)
+
+
+def test_shelf_item_one_frame_saw_is_an_object():
+    """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
+    filter left nothing of it. On clean depth those voxels come back: the box is an object of its
+    own, not a piece of the shelf, while single-view specks floating in the room make nothing."""
+    import numpy as np
+
+    from backend.capture.observations import FusedCloud
+    from backend.geometry import OBB
+    from backend.perception.pipeline import perceive_cloud
+
+    def cloud(parts, views):
+        points = np.concatenate([p for p, _ in parts])
+        normals = np.concatenate([n for _, n in parts]).astype(np.float32)
+        n = len(points)
+        return FusedCloud(points, np.full((n, 3), 0.6, np.float32), normals, np.zeros(n, np.int32),
+                          np.zeros((n, 2), np.int32), np.full(n, views, np.int32), 0.02)
+
+    shelf = [_surface([-2, -2, 0], [2, 2, 0], "+z")]  # the floor
+    shelf += [_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
+    shelf += [_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
+    shelf += [_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
+    item_lo, item_hi = np.array([-0.1, 0.05, 0.47]), np.array([0.06, 0.18, 0.66])
+    item = [_surface(item_lo, item_hi, "-y +z -x")]
+    specks = np.random.default_rng(0).uniform([-1.5, -1.5, 0.3], [1.5, -0.5, 2.0], (40, 3))
+    single = cloud(item + [(specks, np.tile([0.0, 0.0, 1.0], (40, 1)))], 1)
+    truth = OBB.from_yaw((item_lo + item_hi) / 2 - [0, 0, 0.005], 0.0, item_hi - item_lo + [0, 0, 0.01])
+
+    without = perceive_cloud(cloud(shelf, 4))
+    assert max((box_iou_3d(o.obb, truth) for o in without.objects), default=0) < 0.1
+    found = perceive_cloud(cloud(shelf, 4), single_view=single)
+    assert len(found.objects) == 2, [o.obb.extents.round(2) for o in found.objects]
+    item_box = _owner(found, truth).obb
+    assert box_iou_3d(item_box, truth) > 0.5
+    assert np.allclose(item_box.center, truth.center, atol=0.05)
