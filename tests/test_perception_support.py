@@ -76,7 +76,8 @@ def _surface(lo, hi, faces, step=0.02):
 def test_shelf_item_one_frame_saw_is_an_object():
     """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
     filter left nothing of it. On clean depth those voxels come back: the box is an object of its
-    own, not a piece of the shelf, while single-view specks floating in the room make nothing."""
+    own, not a piece of the shelf, while single-view specks and a stray surface one frame saw
+    hanging in mid-air (dev cluttered s2: a 2.9 m sheet at 1.2 m) make nothing."""
     import numpy as np
 
     from backend.capture.observations import FusedCloud
@@ -97,12 +98,13 @@ def test_shelf_item_one_frame_saw_is_an_object():
     item_lo, item_hi = np.array([-0.1, 0.05, 0.47]), np.array([0.06, 0.18, 0.66])
     item = [_surface(item_lo, item_hi, "-y +z -x")]
     specks = np.random.default_rng(0).uniform([-1.5, -1.5, 0.3], [1.5, -0.5, 2.0], (40, 3))
-    single = cloud(item + [(specks, np.tile([0.0, 0.0, 1.0], (40, 1)))], 1)
+    stray = _surface([-1.6, -1.6, 1.4], [-0.6, -1.0, 2.0], "+y -z +x")
+    single = cloud(item + [(specks, np.tile([0.0, 0.0, 1.0], (40, 1))), stray], 1)
     truth = OBB.from_yaw((item_lo + item_hi) / 2 - [0, 0, 0.005], 0.0, item_hi - item_lo + [0, 0, 0.01])
 
-    without = perceive_cloud(cloud(shelf, 4))
+    without = perceive_cloud(cloud(shelf, 2))
     assert max((box_iou_3d(o.obb, truth) for o in without.objects), default=0) < 0.1
-    found = perceive_cloud(cloud(shelf, 4), single_view=single)
+    found = perceive_cloud(cloud(shelf, 2), single_view=single)
     assert len(found.objects) == 2, [o.obb.extents.round(2) for o in found.objects]
     item_box = _owner(found, truth).obb
     assert box_iou_3d(item_box, truth) > 0.5

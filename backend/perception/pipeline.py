@@ -25,6 +25,9 @@ from backend.perception.types import Instance, Instances
 
 HIDDEN_BELOW_SCORE = 0.75
 """Score factor for an object above the floor under which no frame saw (see :func:`perceive_cloud`)."""
+SEEN_ONCE_FLOATING_SCORE = 0.5
+"""Score factor for an object larger than an item that hangs in mid-air and that mostly one frame saw:
+on the dev split the one such piece was a stray surface (a 2.9 m sheet at 1.2 m), no object."""
 
 
 def _fuse_all(capture: Capture, config: PerceptionConfig) -> FusedCloud:
@@ -213,6 +216,9 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
             score *= config.fragment_score  # may be a piece of what holds it
         if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
+        if (floating and box.extents.max() > 0.25 and multi_view is not None
+                and np.mean(~multi_view[index]) > 0.5):
+            score *= SEEN_ONCE_FLOATING_SCORE
         scores.append(score)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
