@@ -194,3 +194,25 @@ def test_box_quantiles_are_numpys_bit_for_bit():
         for qs in ([0.01, 0.99], [0.995], [0.0, 0.5, 1.0]):
             assert np.array_equal(quantiles(values, qs), np.quantile(values, qs, axis=0))
             assert np.array_equal(quantiles(values[:, 0], qs), np.quantile(values[:, 0], qs))
+
+
+def test_a_tall_thin_slab_is_structure_whatever_its_width_and_furniture_is_not():
+    """A curtain panel however narrow it comes out (ICL's was 0.36-0.5 m wide as the levelling moved
+    by 0.1°) hangs: structure. A floor lamp, a bookshelf and a low screen are not."""
+    from backend.perception.structure import tall_and_narrow
+
+    rng = np.random.default_rng(0)
+
+    def box(lo, hi, n=3000):
+        return rng.uniform(lo, hi, (n, 3))
+
+    for width in (0.36, 0.5, 1.2):
+        assert tall_and_narrow(box((0, 0, 0), (width, 0.09, 1.42)))
+    assert tall_and_narrow(box((0, 0, 0), (0.08, 0.08, 2.0)))  # a window post
+    angle = rng.uniform(0, 2 * np.pi, 2000)
+    radius = 0.15 * np.sqrt(rng.uniform(0, 1, 2000))
+    base = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), rng.uniform(0, 0.02, 2000)])
+    lamp = np.vstack([base, box((-0.01, -0.01, 0), (0.01, 0.01, 1.6), 500), box((-0.2, -0.2, 1.4), (0.2, 0.2, 1.7))])
+    assert not tall_and_narrow(lamp)
+    assert not tall_and_narrow(box((0, 0, 0), (0.8, 0.3, 1.8)))  # a bookshelf
+    assert not tall_and_narrow(box((0, 0, 0), (1.0, 0.05, 1.0)))  # a screen, not that tall

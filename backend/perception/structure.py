@@ -194,15 +194,14 @@ def wall_like(points: np.ndarray, thickness: float, min_area: float = 1.0) -> bo
     return bool(extents[:2].min() < thickness and extents[2] > 1.0 and extents[:2].max() * extents[2] >= min_area)
 
 
-def tall_and_narrow(points: np.ndarray, height: float = 1.2, depth: float = 0.2, post: float = 0.2,
-                    area: float = 0.6) -> bool:
-    """True for a whole piece taller than ``height`` that is either a slab thinner than ``depth`` and
-    of at least ``area`` m² (a curtain hanging in front of a window, where no wall plane is found;
-    ICL's is 0.5 m wide) or narrower than ``post``
-    each way (a window or door frame's post, a pillar): structure. Furniture that tall is deeper
-    (shelves, wardrobes) or wider at its foot (a floor lamp, a coat stand)."""
+def tall_and_narrow(points: np.ndarray, height: float = 1.2, depth: float = 0.2) -> bool:
+    """True for a whole piece taller than ``height`` and thinner than ``depth`` one way: a curtain
+    hanging in front of a window where no wall plane is found, a window or door frame's post, a
+    pillar. Such a slab cannot stand on its own: it hangs or is built in, so it is structure.
+    Furniture that tall is deeper (shelves, wardrobes) or wider at its foot (a floor lamp, a coat
+    stand). (An area floor for slabs, 1.0 then 0.6 m², kept nothing on the dev split and let ICL's
+    curtain through whenever it came out narrower.)"""
     from backend.perception.boxes import fit_yaw_box
 
     extents = fit_yaw_box(points).extents
-    return bool(extents[2] > height and (extents[:2].min() < depth and extents[:2].max() * extents[2] >= area
-                                         or extents[:2].max() < post))
+    return bool(extents[2] > height and extents[:2].min() < depth)
