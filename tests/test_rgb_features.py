@@ -51,3 +51,19 @@ def test_large_frames_start_sift_at_their_own_size():
     distance, _ = cKDTree(big_keypoints[:, :2] / 4).query(small_keypoints[:, :2])
     assert np.median(distance) < 0.5
 
+
+
+def test_one_loop_candidate_per_frame_finds_where_the_walk_comes_back():
+    """The default of one look-alike per frame (the cheaper matching) still pairs the frames where a walk
+    returns to its start, and adds at most one far pair per frame."""
+    from backend.capture.rgb.config import EstimateConfig
+    from backend.capture.rgb.sfm import loop_pairs
+
+    config = EstimateConfig()
+    assert config.loop_candidates == 1
+    views = [textured_frame(seed) for seed in range(30)]
+    views[27] = np.roll(views[2], 3, axis=1)  # frame 27 sees again what frame 2 saw, slightly shifted
+    pairs = loop_pairs(views, config.sequential_overlap, config.loop_candidates)
+    assert (2, 27) in pairs
+    assert len(pairs) <= len(views)
+    assert all(j - i > config.sequential_overlap for i, j in pairs)

@@ -23,8 +23,9 @@ class EstimateConfig:
     """With matching auto: photo sets up to this size match every pair."""
     sequential_overlap: int = bounded(8, 1)
     """Sequential matching: each frame is matched with this many following frames."""
-    loop_candidates: int = bounded(3, 0)
-    """Sequential matching: each frame is also matched with this many most similar far-away frames."""
+    loop_candidates: int = bounded(1, 0)
+    """Sequential matching: each frame is also matched with this many most similar far-away frames (one closes
+    the dev rooms' loops as well as three, at a quarter of the CPU time: mostly wrong pairs otherwise)."""
     max_features: int = bounded(2048, 256, 32768)
     """SIFT features per frame."""
     min_registered: float = bounded(0.6, 0.0, 1.0)

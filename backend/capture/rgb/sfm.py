@@ -89,11 +89,10 @@ def _camera_params(frames, shared: bool, names: list[str]) -> tuple[str, str]:
     if not shared:
         return "PER_IMAGE", ""
     focal = None
-    for name in names:
-        if name and Path(name).is_file():
-            focal = exif_focal_px(name, w, h)
-            if focal:
-                break
+    for name in [n for n in names if n and Path(n).is_file()][:EXIF_PROBES]:
+        focal = exif_focal_px(name, w, h)
+        if focal:
+            break
     params = f"{focal},{(w - 1) / 2},{(h - 1) / 2},0" if focal else ""
     return "SINGLE", params
 
@@ -125,7 +124,8 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         image_dir.mkdir()
         names = [f"{i:06d}.png" for i in range(n)]
         for name, frame in zip(names, frames):
-            cv2.imwrite(str(image_dir / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
+            # Only their sizes are read back (no point colours): the fastest PNG compression will do.
+            cv2.imwrite(str(image_dir / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
         db = tmp / "database.db"
 
         t = time.perf_counter()
@@ -147,6 +147,10 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         matcher.num_threads = -1
         verification = pycolmap.TwoViewGeometryOptions()
         verification.ransac.random_seed = 0
+        # A pair of far-apart frames with few, mostly wrong matches runs RANSAC to its trial limit (10000 by
+        # default, the larger share of the verification time); a true pair of keyframes has half or more
+        # inliers and is settled within a few hundred trials.
+        verification.ransac.max_num_trials = VERIFY_MAX_TRIALS
         if matching == "exhaustive":
             pycolmap.match_exhaustive(db, matching_options=matcher, verification_options=verification,
                                       device=pycolmap.Device.cpu)
@@ -182,12 +186,15 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         options.mapper.init_min_tri_angle = 8.0
         options.mapper.abs_pose_min_num_inliers = 15
         options.mapper.abs_pose_min_inlier_ratio = 0.2
-        # A video's keyframes are few and overlap well: global bundle adjustment less often and with fewer
-        # iterations (the local adjustments after each frame keep the path right), and no point colours (unused).
-        options.ba_global_frames_ratio = 1.4
-        options.ba_global_points_ratio = 1.4
-        options.ba_global_max_num_iterations = 20
-        options.ba_local_max_num_iterations = 10
+        # Keyframes are few and overlap well: global bundle adjustment only when the model has doubled, with fewer
+        # iterations and one refinement pass (the local adjustments after each frame keep the path right; this
+        # halves the mapping time at the same ATE on the dev rooms), and no point colours (unused).
+        options.ba_global_frames_ratio = 2.0
+        options.ba_global_points_ratio = 2.0
+        options.ba_global_max_num_iterations = 10
+        options.ba_local_max_num_iterations = 5
+        options.ba_global_max_refinements = 1
+        options.ba_local_max_refinements = 1
         options.extract_colors = False
         (tmp / "sparse").mkdir()
         models = pycolmap.incremental_mapping(db, image_dir, tmp / "sparse", options)
@@ -203,6 +210,13 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
     result.rotation_only_pairs = rotation_only
     return result
 
+
+VERIFY_MAX_TRIALS = 1000
+"""RANSAC trials at most per pair in two-view verification (see :func:`solve`)."""
+
+EXIF_PROBES = 3
+"""The EXIF focal length prior is looked for in this many photos at most: a set's photos share a camera, so when
+the first few carry none the rest do not either (and opening every file costs a second on 60 frames)."""
 
 UPSAMPLE_MAX_SIZE = 800
 """SIFT starts from the image doubled (first octave −1) only for frames up to this size (small frames have
