@@ -125,7 +125,8 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         names = [f"{i:06d}.png" for i in range(n)]
         for name, frame in zip(names, frames):
             # Only their sizes are read back (no point colours): the fastest PNG compression will do.
-            cv2.imwrite(str(image_dir / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            cv2.imwrite(str(image_dir / name), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
         db = tmp / "database.db"
 
         t = time.perf_counter()
