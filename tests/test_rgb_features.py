@@ -67,3 +67,18 @@ def test_one_loop_candidate_per_frame_finds_where_the_walk_comes_back():
     assert (2, 27) in pairs
     assert len(pairs) <= len(views)
     assert all(j - i > config.sequential_overlap for i, j in pairs)
+
+
+def test_plain_walls_get_features_from_their_faint_structure_but_noise_gets_none():
+    """A frame of plain walls (faint shading and edges) is detected again at a lower contrast threshold, so
+    structure from motion has something to track; a blank wall's sensor noise still gives no features."""
+    from backend.capture.rgb import sfm
+
+    faint = (128 + (textured_frame(3).astype(np.float32) - 128) * 0.1).astype(np.uint8)
+    strict = cv2.SIFT_create(contrastThreshold=0.02, enable_precise_upscale=True)
+    before = len(strict.detect(cv2.cvtColor(faint, cv2.COLOR_RGB2GRAY), None))
+    assert before < sfm.LOW_TEXTURE_FEATURES
+    assert len(sfm.sift_features(faint, 2048)[0]) >= max(2 * before, 100)
+    rng = np.random.default_rng(1)
+    blank = np.clip(180 + rng.normal(0, 0.5, (240, 320, 3)), 0, 255).astype(np.uint8)
+    assert len(sfm.sift_features(blank, 2048)[0]) == 0

@@ -53,9 +53,10 @@ def _check_input(capture: Capture, is_video: bool) -> None:
         raise Fire3DError(
             f"{capture.source}: the {what} only {n} usable keyframes (sharp and distinct), at least {MIN_FRAMES} are "
             f"needed: record a longer clip or more photos and {WALK_ADVICE}.", code="bad_input")
-    sift = cv2.SIFT_create(nfeatures=2000)
+    # Counted as structure from motion extracts them (its thresholds and image size): the gate refuses what it
+    # could not track, not what a stricter detector misses.
     sample = capture.frames[:: max(1, n // 6)]
-    counts = [len(sift.detect(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), None)) for f in sample]
+    counts = [len(sfm.sift_features(f.rgb, 2000)[0]) for f in sample]
     if np.median(counts) < MIN_FEATURES:
         raise Fire3DError(
             f"{capture.source}: the frames show almost no texture (median {int(np.median(counts))} features per "

@@ -219,6 +219,13 @@ EXIF_PROBES = 3
 """The EXIF focal length prior is looked for in this many photos at most: a set's photos share a camera, so when
 the first few carry none the rest do not either (and opening every file costs a second on 60 frames)."""
 
+LOW_TEXTURE_FEATURES = 500
+"""A frame with fewer SIFT features than this at the normal contrast threshold is detected again at
+:data:`LOW_TEXTURE_CONTRAST` (textured dev rooms have 780 or more per frame, so they are unchanged)."""
+LOW_TEXTURE_CONTRAST = 0.005
+"""A quarter of the normal threshold: plain-walled dev rooms 1 and 2 register (97 %, 100 %) with ATE 4.5 and
+2.0 cm instead of being refused and 30 cm; noise on a blank wall still gives none."""
+
 UPSAMPLE_MAX_SIZE = 800
 """SIFT starts from the image doubled (first octave −1) only for frames up to this size (small frames have
 too few features otherwise); larger frames start at their own resolution."""
@@ -237,6 +244,10 @@ def sift_features(rgb: np.ndarray, max_features: int) -> tuple[np.ndarray, np.nd
     # default; the precise upscale maps pixel x to 2x (the default shifts keypoints, which cost 0.3 cm of ATE).
     sift = cv2.SIFT_create(contrastThreshold=0.02, enable_precise_upscale=True)
     keypoints = sift.detect(grey, None)
+    if len(keypoints) < LOW_TEXTURE_FEATURES:
+        # A frame of plain walls: the faint structure there is (edges, shading) is all SfM can track.
+        sift = cv2.SIFT_create(contrastThreshold=LOW_TEXTURE_CONTRAST, enable_precise_upscale=True)
+        keypoints = sift.detect(grey, None)
     if len(keypoints) > max_features:
         # Like COLMAP, keep the coarsest scales (OpenCV would keep the strongest responses, mostly fine-scale
         # features that do not survive the change of viewpoint between photos: 13 of 25 kitchen photos registered).
