@@ -79,3 +79,32 @@ def test_depth_is_checked_against_the_nearest_frames_beyond_the_stereo_sources()
     checks = stereo.consistency_neighbours(views, [[4], [0], [1], [2], [3], [4]], 3)
     assert checks[0] == [4, 1, 2]  # the source first, then the nearest others
     assert checks[5] == [4, 3, 2]
+
+
+def test_the_native_cost_volume_runs_on_every_thread_while_the_rest_of_stereo_holds_one(monkeypatch):
+    """The native kernel shares torch's OpenMP runtime: while estimate_depth holds torch at one thread (its small
+    tensor operations), the kernel must get the caller's threads back, or it runs on one core of two."""
+    import pytest
+
+    native = stereo._native()
+    if native is None:
+        pytest.skip("native module not built")
+    seen = []
+
+    class Spy:
+        def plane_sweep_cost(self, *args):
+            seen.append(torch.get_num_threads())
+            return native.plane_sweep_cost(*args)
+
+    monkeypatch.setattr(stereo, "_native", lambda: Spy())
+    tex = texture(500, 500)
+    views = [view(render_plane(tex, at(x), 2.0), at(x)) for x in (0.0, 0.15, 0.3)]
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        depth = stereo.estimate_depth(views, [[1, 2], [0, 2], [0, 1]], EstimateConfig(stereo_views=2))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [2, 2, 2]
+    assert (np.abs(depth[0][40:80, 60:100] - 2.0) < 0.04).mean() > 0.9

@@ -186,13 +186,22 @@ def _native():
 
 
 def cost_volume(ref: StereoView, sources: list[StereoView], depths: torch.Tensor, window: int,
-                keep: int) -> torch.Tensor:
-    """The matching cost volume: the native CPU kernel for CPU tensors (when built), torch otherwise."""
+                keep: int, threads: int | None = None) -> torch.Tensor:
+    """The matching cost volume: the native CPU kernel for CPU tensors (when built), torch otherwise.
+
+    ``threads``: OpenMP threads for the native kernel. It shares torch's OpenMP runtime, so while
+    :func:`estimate_depth` holds torch at one thread the kernel would run on one core too (half the speed on two).
+    """
     native = _native()
     if ref.grey.device.type == "cpu" and native is not None:
         H = homographies(ref, sources, depths).numpy()
         grey = torch.stack([s.grey for s in sources]).numpy()
-        return torch.from_numpy(native.plane_sweep_cost(ref.grey.numpy(), grey, H, window, keep))
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads or before)
+        try:
+            return torch.from_numpy(native.plane_sweep_cost(ref.grey.numpy(), grey, H, window, keep))
+        finally:
+            torch.set_num_threads(before)
     return _cost_volume_torch(ref, sources, depths, window, keep)
 
 
@@ -211,13 +220,15 @@ def _aggregate(volume: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(total / count)
 
 
-def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched."""
+def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
+          threads: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched (``threads``: see
+    :func:`cost_volume`)."""
     window = config.stereo_window | 1
     n_planes = config.stereo_depths
     near, far = ref.depth_range
     inv = torch.linspace(1.0 / near, 1.0 / far, n_planes, dtype=torch.float64, device=ref.grey.device)
-    best = _aggregate(cost_volume(ref, sources, 1.0 / inv, window, min(KEEP_SOURCES, len(sources))))
+    best = _aggregate(cost_volume(ref, sources, 1.0 / inv, window, min(KEEP_SOURCES, len(sources)), threads))
 
     I_r = ref.grey[None, None]
     mu_r = _box(I_r, window)
@@ -286,20 +297,20 @@ def estimate_depth(views: list[StereoView], neighbours: list[list[int]], config:
     """Filtered depth maps (stereo size, float32 metres in the views' units, 0 = none) for all views."""
     threads = torch.get_num_threads()
     if views and views[0].grey.device.type == "cpu":
-        # The cost volume is the native kernel's (its own threads); the rest are small tensor operations that
-        # threads do not speed up and that spin-wait for minutes on a busy machine.
+        # The cost volume is the native kernel's (given back all threads while it runs); the rest are small tensor
+        # operations that threads do not speed up and that spin-wait for minutes on a busy machine.
         torch.set_num_threads(1)
     try:
-        return _estimate_depth(views, neighbours, config, progress)
+        return _estimate_depth(views, neighbours, config, progress, threads)
     finally:
         torch.set_num_threads(threads)
 
 
-def _estimate_depth(views, neighbours, config, progress) -> list[np.ndarray]:
+def _estimate_depth(views, neighbours, config, progress, threads: int) -> list[np.ndarray]:
     raw, costs = [], []
     with torch.no_grad():
         for r, view in enumerate(views):
-            depth, cost = sweep(view, [views[s] for s in neighbours[r]], config)
+            depth, cost = sweep(view, [views[s] for s in neighbours[r]], config, threads)
             raw.append(depth)
             costs.append(cost)
             if progress is not None:
