@@ -12,8 +12,8 @@
 // from the tighter of its bound and the previous query's answer (neighbouring grid samples have
 // nearby nearest points), which prunes most of the tree. A tight bound makes a query that finds
 // nothing cheap: the tree is searched only within it, and not at all when a bit grid of the cells
-// that hold points (cells the size of the bound, or the next power of two of the smallest bound)
-// has none within it.
+// that hold points has none within it (grids of cells 1, 2, 4, … times the smallest bound; a query
+// reads the finest whose cells are at least its bound, so it looks at 2-3 cells per axis).
 #pragma once
 
 #include <cstdint>
