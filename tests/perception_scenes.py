@@ -119,3 +119,21 @@ def model_meshes(model, center_xy=(0.0, 0.0), yaw=0.0):
         mesh.translate([center_xy[0], center_xy[1], 0.0])
         out.append(mesh)
     return out
+
+
+def box_surface(lo, hi, faces="+x -x +y -y +z -z", step=0.02):
+    """Points every ``step`` on the named faces ("+x -y +z ...", default all six) of the box
+    ``lo``–``hi``, face by face in that order, with outward normals."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    points, normals = [], []
+    for face in faces.split():
+        side, axis = (1 if face[0] == "+" else -1), "xyz".index(face[1])
+        u, v = [a for a in range(3) if a != axis]
+        gu, gv = np.meshgrid(np.arange(lo[u], hi[u] + 1e-9, step), np.arange(lo[v], hi[v] + 1e-9, step))
+        grid = np.zeros((gu.size, 3))
+        grid[:, u], grid[:, v], grid[:, axis] = gu.ravel(), gv.ravel(), hi[axis] if side > 0 else lo[axis]
+        normal = np.zeros(3)
+        normal[axis] = side
+        points.append(grid)
+        normals.append(np.tile(normal, (len(grid), 1)))
+    return np.concatenate(points), np.concatenate(normals)

@@ -7,7 +7,7 @@ table; two touching boxes and a box on a box stay two. Rooms are 160×120 with 2
 
 import numpy as np
 import pytest
-from perception_scenes import box_mesh, iou_best, model_meshes, render_room, table_meshes
+from perception_scenes import box_mesh, box_surface, iou_best, model_meshes, render_room, table_meshes
 
 from backend.box_iou import box_iou_3d
 from backend.eval.synth import furniture
@@ -65,28 +65,6 @@ def test_touching_and_stacked_boxes_stay_two():
         assert iou_best([o.obb for o in instances.objects], g) > 0.6
 
 
-def _box_surface(lo, hi, step=0.02, faces="all"):
-    """Points on the faces of the axis-aligned box ``lo``–``hi`` (every ``step``) with outward
-    normals; ``faces`` a subset of "+x -x +y -y +z -z", or "all"."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    points, normals = [], []
-    for axis in range(3):
-        for side, value in ((1, hi[axis]), (-1, lo[axis])):
-            if faces != "all" and f"{'+' if side > 0 else '-'}{'xyz'[axis]}" not in faces.split():
-                continue
-            u, v = [a for a in range(3) if a != axis]
-            gu = np.arange(lo[u], hi[u] + 1e-9, step)
-            gv = np.arange(lo[v], hi[v] + 1e-9, step)
-            grid = np.zeros((len(gu) * len(gv), 3))
-            grid[:, u], grid[:, v] = np.repeat(gu, len(gv)), np.tile(gv, len(gu))
-            grid[:, axis] = value
-            normal = np.zeros(3)
-            normal[axis] = side
-            points.append(grid)
-            normals.append(np.tile(normal, (len(grid), 1)))
-    return np.concatenate(points), np.concatenate(normals)
-
-
 def test_seat_corner_on_one_leg_joins_its_chair():
     """Dev sparse s0: a chair's seat was seen only in part, so the crease cut left a corner of the seat
     on one front leg apart from the back, the rear legs and the seat's rear strip. The corner touches
@@ -95,12 +73,12 @@ def test_seat_corner_on_one_leg_joins_its_chair():
     from backend.perception.fragments import merge_fragments
 
     parts = [  # label 0: back, rear legs, seat's rear strip; label 1: a seat corner on its leg
-        (0, _box_surface([-0.24, -0.2, 0.42], [0.24, -0.16, 0.84])),
-        (0, _box_surface([-0.22, -0.2, 0.03], [-0.18, -0.16, 0.42], faces="+x -x +y -y")),
-        (0, _box_surface([0.18, -0.2, 0.03], [0.22, -0.16, 0.42], faces="+x -x +y -y")),
-        (0, _box_surface([-0.24, -0.16, 0.42], [0.24, -0.1, 0.45], faces="+z")),
-        (1, _box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")),
-        (1, _box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")),
+        (0, box_surface([-0.24, -0.2, 0.42], [0.24, -0.16, 0.84])),
+        (0, box_surface([-0.22, -0.2, 0.03], [-0.18, -0.16, 0.42], faces="+x -x +y -y")),
+        (0, box_surface([0.18, -0.2, 0.03], [0.22, -0.16, 0.42], faces="+x -x +y -y")),
+        (0, box_surface([-0.24, -0.16, 0.42], [0.24, -0.1, 0.45], faces="+z")),
+        (1, box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")),
+        (1, box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")),
     ]
     points = np.concatenate([p for _, (p, _) in parts])
     normals = np.concatenate([n for _, (_, n) in parts])
@@ -115,9 +93,9 @@ def test_box_seen_from_the_front_stands_alone():
     from backend.perception.boxes import fit_yaw_box
     from backend.perception.fragments import stands_alone
 
-    box_points, _ = _box_surface([0.0, 0.0, 0.03], [0.4, 0.3, 0.35], faces="-y +z")
+    box_points, _ = box_surface([0.0, 0.0, 0.03], [0.4, 0.3, 0.35], faces="-y +z")
     assert stands_alone(box_points, fit_yaw_box(box_points, 0.0), 0.04)
-    seat, _ = _box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")
-    leg, _ = _box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")
+    seat, _ = box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")
+    leg, _ = box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")
     corner = np.concatenate([seat, leg])
     assert not stands_alone(corner, fit_yaw_box(corner, 0.0), 0.04)

@@ -7,7 +7,7 @@ Rooms are 160×120 with 16-24 frames.
 """
 
 import pytest
-from perception_scenes import box_mesh, iou_best, render_room, table_meshes
+from perception_scenes import box_mesh, box_surface, iou_best, render_room, table_meshes
 
 from backend.box_iou import box_iou_3d
 from backend.perception import perceive
@@ -54,25 +54,6 @@ def test_table_top_with_unseen_legs_stands_on_the_floor():
     assert instances.objects[0].support == "background"
 
 
-def _surface(lo, hi, faces, step=0.02):
-    """Points every ``step`` on the named faces ("+x -y +z ...") of the box ``lo``–``hi``, with outward normals."""
-    import numpy as np
-
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    points, normals = [], []
-    for face in faces.split():
-        side, axis = (1 if face[0] == "+" else -1), "xyz".index(face[1])
-        u, v = [a for a in range(3) if a != axis]
-        gu, gv = np.meshgrid(np.arange(lo[u], hi[u] + 1e-9, step), np.arange(lo[v], hi[v] + 1e-9, step))
-        grid = np.zeros((gu.size, 3))
-        grid[:, u], grid[:, v], grid[:, axis] = gu.ravel(), gv.ravel(), hi[axis] if side > 0 else lo[axis]
-        normal = np.zeros(3)
-        normal[axis] = side
-        points.append(grid)
-        normals.append(np.tile(normal, (len(grid), 1)))
-    return np.concatenate(points), np.concatenate(normals)
-
-
 def test_shelf_item_one_frame_saw_is_an_object():
     """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
     filter left nothing of it. On clean depth those voxels come back: the box is an object of its
@@ -91,14 +72,14 @@ def test_shelf_item_one_frame_saw_is_an_object():
         return FusedCloud(points, np.full((n, 3), 0.6, np.float32), normals, np.zeros(n, np.int32),
                           np.zeros((n, 2), np.int32), np.full(n, views, np.int32), 0.02)
 
-    shelf = [_surface([-2, -2, 0], [2, 2, 0], "+z")]  # the floor
-    shelf += [_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
-    shelf += [_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
-    shelf += [_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
+    shelf = [box_surface([-2, -2, 0], [2, 2, 0], "+z")]  # the floor
+    shelf += [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
+    shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
+    shelf += [box_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
     item_lo, item_hi = np.array([-0.1, 0.05, 0.47]), np.array([0.06, 0.18, 0.66])
-    item = [_surface(item_lo, item_hi, "-y +z -x")]
+    item = [box_surface(item_lo, item_hi, "-y +z -x")]
     specks = np.random.default_rng(0).uniform([-1.5, -1.5, 0.3], [1.5, -0.5, 2.0], (40, 3))
-    stray = _surface([-1.6, -1.6, 1.4], [-0.6, -1.0, 2.0], "+y -z +x")
+    stray = box_surface([-1.6, -1.6, 1.4], [-0.6, -1.0, 2.0], "+y -z +x")
     single = cloud(item + [(specks, np.tile([0.0, 0.0, 1.0], (40, 1))), stray], 1)
     truth = OBB.from_yaw((item_lo + item_hi) / 2 - [0, 0, 0.005], 0.0, item_hi - item_lo + [0, 0, 0.01])
 
