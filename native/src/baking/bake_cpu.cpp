@@ -59,13 +59,16 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
     // Samples about `spacing` apart: on a face k rows of the k(k+1)/2 upward sub-triangles' centroids;
     // faces smaller than a sample's share carry their area on until it adds up to one (their centroid).
     constexpr double kTargetSamples = 10000.0;
-    std::vector<double> tri((size_t)(f1 - f0) * 9), area((size_t)(f1 - f0));
+    std::vector<double> tri((size_t)(f1 - f0) * 9), cross((size_t)(f1 - f0) * 3), area((size_t)(f1 - f0));
     double total_area = 0;
     for (int64_t f = f0; f < f1; ++f) {
         double* t = tri.data() + 9 * (f - f0);
         for (int k = 0; k < 3; ++k) world(meshes.faces[3 * f + k], t + 3 * k);
         const double e1[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]}, e2[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
-        const double cr[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
+        double* cr = cross.data() + 3 * (f - f0);
+        cr[0] = e1[1] * e2[2] - e1[2] * e2[1];
+        cr[1] = e1[2] * e2[0] - e1[0] * e2[2];
+        cr[2] = e1[0] * e2[1] - e1[1] * e2[0];
         area[f - f0] = 0.5 * std::sqrt(cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]);
         total_area += area[f - f0];
     }
@@ -79,8 +82,8 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
         if (!(a > 0)) continue;
         const double* t = tri.data() + 9 * (f - f0);
         const double e1[3] = {t[3] - t[0], t[4] - t[1], t[5] - t[2]}, e2[3] = {t[6] - t[0], t[7] - t[1], t[8] - t[2]};
-        double nrm[3] = {e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]};
-        for (double& c : nrm) c /= 2.0 * a;
+        const double* cr = cross.data() + 3 * (f - f0);
+        const double nrm[3] = {cr[0] / (2.0 * a), cr[1] / (2.0 * a), cr[2] / (2.0 * a)};
         int k = std::min(64, (int)std::lround(std::sqrt(2.0 * a) / spacing));
         double share = k > 0 ? a / (0.5 * k * (k + 1)) : 0.0;
         if (k == 0) {
