@@ -175,9 +175,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     # 1. Carving evidence from every frame, for every object's samples in one pass.
     if job is not None:
         job.report("reconstruction", 0.05, f"carving {len(objects)} objects")
-    candidates = (np.concatenate([offsets[b] + order[in_box[offsets[b] + order]]
-                                  for b, order in enumerate(_brick_order(g.dims) for g in grids)])
-                  if grids else np.zeros(0, np.int64))
+    bricked = [offsets[b] + _brick_order(g.dims) for b, g in enumerate(grids)]
+    candidates = np.concatenate([order[in_box[order]] for order in bricked]) if grids else np.zeros(0, np.int64)
     frames = list(range(0, len(capture.frames), max(cfg.frame_stride, 1)))
     margin = DepthMargin(base=cfg.depth_margin, per_m2=cfg.depth_margin_per_m2)
     vis = count_visibility(capture, world[candidates], margin, frames=frames)
