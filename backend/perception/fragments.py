@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 from backend.perception.segmentation import neighbour_edges
-from backend.perception.support import covered, solid_item
+from backend.perception.support import board_on_unseen_legs, covered, solid_item
 
 
 def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
@@ -130,8 +130,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         bottom = box.center[2] - box.extents[2] / 2
         height, width = box.extents[2], float(box.extents[:2].min())
         grounded = bottom - floor_z < 2 * config.support_tolerance
-        if floor_unseen and height < 0.2 * float(box.extents[:2].max()) and width > 0.3 and bottom - floor_z < 1.0:
-            grounded = True  # a table top whose legs no frame saw (support._unseen_legs): it holds, not hangs
+        if floor_unseen and board_on_unseen_legs(height, width, bottom - floor_z):
+            grounded = True  # a table top whose legs no frame saw: it holds, not hangs
         touching = np.nonzero(contact[a] > 0)[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen

@@ -210,12 +210,16 @@ def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, flo
     return labels
 
 
+def board_on_unseen_legs(thickness: float, width: float, height_above_floor: float) -> bool:
+    """True for a horizontal board (``width``: its footprint's narrower side) at table height: with
+    nothing under it, a table top whose legs no camera saw (or the floor plane took), so it stands
+    on the floor. A board on a wall is wall structure, and a shelf board is a piece of its shelf,
+    before this is asked."""
+    return bool(thickness < 0.2 * width and width > 0.3 and height_above_floor < 1.0)
+
+
 def _unseen_legs(part: Part, floor_z: float) -> bool:
-    """True for a horizontal board floating at table height with nothing under it: a table top
-    whose legs no camera saw (or the floor plane took), so it stands on the floor. A board on a
-    wall is wall structure, and a shelf board is a piece of its shelf, before this is asked."""
-    width = part.width
-    return bool(part.top - part.bottom < 0.2 * width and width > 0.3 and part.bottom - floor_z < 1.0)
+    return board_on_unseen_legs(part.top - part.bottom, part.width, part.bottom - floor_z)
 
 
 def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
