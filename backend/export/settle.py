@@ -65,6 +65,8 @@ class _Body:
     """(K, 2) world xy of its points that touch that support."""
     _scene: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False)
     _bounds: np.ndarray | None = field(default=None, repr=False)
+    _drops: dict = field(default_factory=dict, repr=False)
+    """Drop results by what they depend on (see ``_drop``): rounds repeat most drops unchanged."""
 
     @property
     def bounds(self) -> np.ndarray:
@@ -111,18 +113,23 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
     rise accepted round after round would otherwise ratchet an object that overlaps a neighbour up
     onto it (a shelf's fragment ended 57 cm above where the cameras saw it, and fell)."""
     body.offset[2] = 0.0
-    points = body.samples[np.linspace(0, len(body.samples) - 1, min(len(body.samples), MAX_RAYS)).astype(int)]
-    points = points + body.offset
     lo, hi = body.bounds
     mid_z = 0.5 * (lo[2] + hi[2])
+    # every ray starts inside the body's footprint at mid-height and goes down
+    below = [support for support in supports if not (
+        np.any(support.bounds[0, :2] > hi[:2] + 1e-6) or np.any(support.bounds[1, :2] < lo[:2] - 1e-6)
+        or support.bounds[0, 2] > mid_z)]
+    # the outcome is a function of the body's horizontal place and where the supports under it stand
+    key = (*body.offset[:2], *((id(s), *s.offset) for s in below))
+    if key in body._drops:
+        body.offset[2], body.support, body.contact = body._drops[key]
+        return
+    points = body.samples[np.linspace(0, len(body.samples) - 1, min(len(body.samples), MAX_RAYS)).astype(int)]
+    points = points + body.offset
     rays = np.column_stack([points[:, :2], np.full(len(points), mid_z), np.tile([0.0, 0.0, -1.0], (len(points), 1))])
     t_hit = np.full(len(points), np.inf)
     hit_by = np.full(len(points), -1)
-    for k, support in enumerate(supports):
-        s_lo, s_hi = support.bounds
-        # every ray starts inside the body's footprint at mid-height and goes down
-        if np.any(s_lo[:2] > hi[:2] + 1e-6) or np.any(s_hi[:2] < lo[:2] - 1e-6) or s_lo[2] > mid_z:
-            continue
+    for k, support in enumerate(below):
         shifted = rays.copy()
         shifted[:, :3] -= support.offset
         t = support.scene.cast_rays(_tensor(shifted))["t_hit"].numpy().astype(np.float64)
@@ -136,7 +143,7 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
     if np.any(usable):
         body.offset[2] = float(rise[usable].max())
         touching = usable & (rise >= body.offset[2] - CONTACT_M)
-        support = supports[int(hit_by[np.flatnonzero(touching)[np.argmax(rise[touching])]])]
+        support = below[int(hit_by[np.flatnonzero(touching)[np.argmax(rise[touching])]])]
         body.support, body.contact = support.id, points[touching, :2]
         if body.offset[2] > 0 and support is not supports[0] and not _over_contact(
                 body.centre_of_mass + body.offset, body.contact):
@@ -147,6 +154,7 @@ def _drop(body: _Body, supports: list[_Body]) -> None:
             _drop(body, supports[:1])
             if body.support is None or abs(body.offset[2]) > MAX_SINK_M:
                 body.offset[2], body.support, body.contact = raised
+    body._drops[key] = body.offset[2], body.support, body.contact
 
 
 def _push_out_of_object(points: np.ndarray, other: _Body, tolerance: float) -> np.ndarray | None:
@@ -182,25 +190,27 @@ def _horizontal_push(directions: np.ndarray, depth: float) -> np.ndarray | None:
     return push / length * (depth + 5e-4)
 
 
-def _separate(bodies: list[_Body], background: _Body, tolerance: float) -> bool:
-    """One sweep of horizontal push-outs; True when anything moved."""
+def _separate(bodies: list[_Body], background: _Body, tolerance: float, pushes: dict) -> bool:
+    """One sweep of horizontal push-outs; True when anything moved. ``pushes``: the push-outs worked
+    out so far, by the two bodies and their offsets (most bodies stand where they stood last round)."""
     moved = False
     for i, body in enumerate(bodies):
         for other in [background, *bodies[i + 1:]]:
             if not _boxes_overlap(body.bounds, other.bounds, tolerance):
                 continue
-            if other is background:
-                mover = body
-                push = _push_out_of_background(body.samples + body.offset, background.scene, tolerance)
-            else:
-                # the smaller object moves: it is the one a person would nudge
-                mover, fixed = (body, other) if body.volume <= other.volume else (other, body)
-                lo, hi = fixed.bounds
-                points = mover.samples + mover.offset
-                points = points[np.all((points > lo - tolerance) & (points < hi + tolerance), axis=1)]
-                push = _push_out_of_object(points, fixed, tolerance) if len(points) else None
-            if push is not None:
-                mover.offset += push
+            # the smaller object moves: it is the one a person would nudge
+            mover, fixed = (body, other) if other is background or body.volume <= other.volume else (other, body)
+            key = (id(mover), id(fixed), *mover.offset, *fixed.offset)
+            if key not in pushes:
+                if fixed is background:
+                    pushes[key] = _push_out_of_background(mover.samples + mover.offset, background.scene, tolerance)
+                else:
+                    lo, hi = fixed.bounds
+                    points = mover.samples + mover.offset
+                    points = points[np.all((points > lo - tolerance) & (points < hi + tolerance), axis=1)]
+                    pushes[key] = _push_out_of_object(points, fixed, tolerance) if len(points) else None
+            if pushes[key] is not None:
+                mover.offset += pushes[key]
                 moved = True
     return moved
 
@@ -228,9 +238,10 @@ def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: 
             _drop(body, placed)
             placed.append(body)
 
+    pushes: dict = {}
     for _ in range(rounds):
         drop_all()
-        if not _separate(bodies, background, tolerance_m):
+        if not _separate(bodies, background, tolerance_m, pushes):
             break
     else:
         drop_all()
