@@ -7,21 +7,21 @@ the first frame. Those objects, and only those, get a convex decomposition inste
 written as its own GLB.
 
 ``convex_pieces`` (the default) runs V-HACD through pybullet in child processes
-(``backend.export.vhacd_child``), one per core: it holds the interpreter while it works, and a
-child can be killed at once when the job is cancelled. ``voxel_pieces`` is our own decomposition
-(``physics.decomposition: voxel``): the solid is voxelised, cut along its box axes where its
-cross-section changes most, and each piece is the hull of the object's own surface points in it,
-so no piece reaches beyond the surface. On the demo room's four objects that need pieces it took
-0.16-0.37 s each against V-HACD's 0.75-1.2 s, with pieces of 1.1-1.35 times the object's volume
-against 1.3-2.2; but in Blender it kept 74 of 100 rigid bodies of 9 benchmark rooms still against
-V-HACD's 78, so V-HACD stays the default until it does as well.
+(``backend.export.vhacd_child``), one per core, each taking the next object when it is done: V-HACD
+holds the interpreter while it works, and a child can be killed at once when the job is cancelled.
+``voxel_pieces`` is our own decomposition (``physics.decomposition: voxel``): the solid is
+voxelised, cut along its box axes where its cross-section changes most, and each piece is the hull
+of the object's own surface points in it, so no piece reaches beyond the surface. On the demo room's
+four objects that need pieces it took 0.16-0.37 s each against V-HACD's 0.75-1.2 s, with pieces of
+1.1-1.35 times the object's volume against 1.3-2.2; but in Blender it kept 74 of 100 rigid bodies of
+9 benchmark rooms still against V-HACD's 78, so V-HACD stays the default until it does as well.
 """
 
 import os
+import selectors
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -263,36 +263,50 @@ def _read_pieces(path: Path) -> list[np.ndarray]:
 def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None) -> list[list[trimesh.Trimesh]]:
     """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
     mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
-    results: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
-    with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp:
+    results: list[list[trimesh.Trimesh]] = [[mesh.convex_hull] for mesh in meshes]
+    with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp, selectors.DefaultSelector() as ready:
         waiting = list(range(len(meshes)))
-        running: dict[int, subprocess.Popen] = {}
+        workers: list[subprocess.Popen] = []
+        busy: dict[subprocess.Popen, int] = {}
+
+        def give(worker: subprocess.Popen) -> None:
+            k = waiting.pop(0)
+            meshes[k].export(Path(tmp, f"{k}.obj"))
+            worker.stdin.write(f"{Path(tmp, f'{k}.obj')}\t{Path(tmp, f'{k}_pieces.obj')}\t{resolution}\n")
+            worker.stdin.flush()
+            busy[worker] = k
+
         try:
-            while waiting or running:
-                while waiting and len(running) < max(os.cpu_count() or 1, 1):
-                    k = waiting.pop(0)
-                    meshes[k].export(Path(tmp, f"{k}.obj"))
-                    running[k] = subprocess.Popen(
-                        [sys.executable, "-m", "backend.export.vhacd_child", str(Path(tmp, f"{k}.obj")),
-                         str(Path(tmp, f"{k}_pieces.obj")), str(resolution)],
-                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=Path(__file__).resolve().parents[2])
-                for k, process in list(running.items()):
-                    if process.poll() is None:
-                        continue
-                    del running[k]
+            for _ in range(min(max(os.cpu_count() or 1, 1), len(meshes))):
+                worker = subprocess.Popen([sys.executable, "-m", "backend.export.vhacd_child"], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                          cwd=Path(__file__).resolve().parents[2])
+                workers.append(worker)
+                ready.register(worker.stdout, selectors.EVENT_READ, worker)
+                give(worker)
+            while busy:
+                for key, _ in ready.select(timeout=0.05):
+                    worker = key.data
+                    answer, k = worker.stdout.readline(), busy.pop(worker)
                     out = Path(tmp, f"{k}_pieces.obj")
-                    pieces = _read_pieces(out) if process.returncode == 0 and out.is_file() else []
-                    # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
-                    # or a desk would stand on pieces poking through the floor
-                    low, high = meshes[k].bounds
-                    results[k] = ([trimesh.convex.convex_hull(np.clip(p, low, high)) for p in pieces]
-                                  or [meshes[k].convex_hull])
+                    if answer == "done\n" and out.is_file():
+                        # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
+                        # or a desk would stand on pieces poking through the floor
+                        low, high = meshes[k].bounds
+                        results[k] = ([trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
+                                      or results[k])
+                    if not answer:  # the child died: its object keeps its hull, the others go on without it
+                        ready.unregister(worker.stdout)
+                    elif waiting:
+                        give(worker)
+                if waiting and not busy:  # every child died
+                    break
                 if job is not None:
                     job.check()
-                time.sleep(0.01)
         finally:
-            for process in running.values():  # cancelled: leave no child behind
-                process.kill()
-                process.wait()
+            for worker in workers:  # done or cancelled: leave no child behind
+                worker.kill()
+                worker.wait()
+                worker.stdin.close()
+                worker.stdout.close()
     return results
-

@@ -1,8 +1,10 @@
-"""One V-HACD decomposition in a child process: ``python -m backend.export.vhacd_child IN.obj OUT.obj RESOLUTION``.
+"""V-HACD decompositions in a child process: ``python -m backend.export.vhacd_child``.
 
-It imports nothing but pybullet: a child that imported trimesh and SciPy spent about 1.5 s of CPU
-starting, more than the decomposition of a small object itself (backend.export.collision runs one
-child per decomposed object).
+It reads one job per line on standard input, ``IN.obj<TAB>OUT.obj<TAB>RESOLUTION``, and answers
+each with a line on standard output, ``done`` or ``failed``, until its input closes. One child
+works through several objects: starting one (Python and pybullet) costs about 0.15 s of CPU, as
+much as a small object's decomposition. It imports nothing but pybullet: a child that imported
+trimesh and SciPy spent about 1.5 s of CPU starting.
 """
 
 import sys
@@ -14,5 +16,22 @@ def decompose_file(source: str, target: str, resolution: int) -> None:
     pybullet.vhacd(source, target, target + ".log", resolution=resolution, concavity=0.001, maxNumVerticesPerCH=64)
 
 
+def serve() -> None:
+    import os
+
+    # pybullet prints its progress on standard output: it goes to the null device, the answers to the
+    # original descriptor
+    answers = os.fdopen(os.dup(1), "w", buffering=1)
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    for line in sys.stdin:
+        source, target, resolution = line.rstrip("\n").split("\t")
+        try:
+            decompose_file(source, target, int(resolution))
+            answers.write("done\n")
+        except Exception:  # noqa: BLE001 - the parent falls back to the object's hull
+            answers.write("failed\n")
+
+
 if __name__ == "__main__":
-    decompose_file(sys.argv[1], sys.argv[2], int(sys.argv[3]))
+    serve()
