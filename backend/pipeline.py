@@ -78,8 +78,8 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
                    and len(bg.point_indices) else np.full(3, 0.6))
     room_attrs = np.tile(np.r_[room_colour, 0.8, 0.0].astype(np.float32), (len(room.vertices), 1))
     job.report("meshing", 0.0, f"meshing {len(object_fields)} objects")
-    # Settling and collision shapes need only the geometry: they are worked out while the textures
-    # bake, and export waits for them (the wait counts as export).
+    # Settling and collision shapes need only the geometry: they are worked out while the meshes are
+    # unwrapped and baked, and export waits for them (the wait counts as export).
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as background:
         planned = []
 

@@ -111,8 +111,8 @@ class PhysicsPlan:
 
 def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None, settle: bool = True,
                  job=None, report: bool = True) -> PhysicsPlan:
-    """Settle the assets and choose their collision shapes. Reads only their geometry, so it can run
-    while their textures are baked (then with ``report`` off: ``job`` only for cancellation, the
+    """Settle the assets and choose their collision shapes. Reads only their closed surfaces, so it can
+    run while they are unwrapped and baked (then with ``report`` off: ``job`` only for cancellation, the
     progress shown stays the baking's)."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
@@ -130,9 +130,9 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
         for asset in assets:
             if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents):
                 if asset.id in pieces:  # a table over a stool whose far legs no camera saw
-                    pieces[asset.id] += corner_pads(asset.vertices, asset.obb.extents)
+                    pieces[asset.id] += corner_pads(welded[asset.id].vertices, asset.obb.extents)
                 else:
-                    pieces[asset.id] = [standing_hull(asset.vertices, asset.obb.extents)]
+                    pieces[asset.id] = [standing_hull(welded[asset.id].vertices, asset.obb.extents)]
     glued: dict[str, list[str]] = {}
     if settled:  # what the solver collides is the hulls and pieces, not the meshes the settle pass separated
         # a hull's own vertices: the same convex shape for the solver as all the mesh's, a tenth the points

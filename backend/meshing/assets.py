@@ -133,8 +133,9 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     """Textured assets for every object of ``fields`` (plus the room shell) and stage timings.
 
     ``device``: ``auto``, ``cpu`` or ``cuda`` for the native kernels.
-    ``geometry_ready``: called with the assets once their geometry is final (meshed and unwrapped),
-    before their textures are baked into them; work on the geometry can run while baking does.
+    ``geometry_ready``: called with the assets' closed surfaces once they are meshed (no UVs or
+    textures yet: unwrapping only splits vertices along chart seams), so work on the geometry can run
+    while they are unwrapped and baked.
     """
     cfg = config or MeshingConfig()
     native = _native()
@@ -157,6 +158,11 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
         items.append(_Mesh("background", "background", "background", room.obb.pose, room.obb, 1.0,
                            room.vertices, room.faces, attrs, cfg.background_texture_size))
     timings["meshing"] = time.perf_counter() - t
+    if geometry_ready is not None:
+        geometry_ready([ObjectAsset(id=m.id, kind=m.kind, vertices=m.vertices.astype(np.float32),
+                                    faces=m.faces.astype(np.int32), uvs=None, base_color=None, metallic_roughness=None,
+                                    pose=np.asarray(m.pose, np.float64), obb=m.obb, confidence=m.confidence,
+                                    name=m.name) for m in items])
     if job is not None:
         job.report("uv", 0.0, f"unwrapping {len(items)} meshes")
 
@@ -187,8 +193,6 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
                     obb=m.obb, normals=m.normals, confidence=m.confidence, name=m.name)
         for m in items
     ]
-    if geometry_ready is not None:
-        geometry_ready(assets)
 
     t = time.perf_counter()
     if items:
