@@ -514,6 +514,31 @@ def test_nearest_points_equal_scipy_ckdtree():
         fn.nearest_points(points, queries, bounds[:-1])
 
 
+def test_nearest_points_of_brick_ordered_samples_equal_one_query_at_a_time():
+    """Carving passes its samples brick by brick; a brick's unbounded queries are answered from one
+    shared candidate list, which must give each query's own answer, ties included."""
+    from scipy.spatial import cKDTree
+
+    from backend.reconstruction.geometric import _brick_order
+
+    rng = np.random.default_rng(7)
+    points = np.concatenate([rng.uniform(lo, np.add(lo, size), (3000, 3))
+                             for lo, size in [((0, 0, 0), (1, 0.02, 1)), ((0.2, 0.3, 0), (0.5, 0.5, 0.01))]])
+    points = np.concatenate([points, points[::7]])  # duplicates: ties between two indices
+    dims = np.array([41, 38, 45])
+    axes = [np.linspace(-0.3, 1.3, n, dtype=np.float32) for n in dims]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)[_brick_order(dims)]
+    bounds = np.where(rng.uniform(size=len(grid)) < 0.8, np.inf, 0.02)
+    got_d, got_i = fn.nearest_points(points, grid, bounds)
+    shuffled = rng.permutation(len(grid))  # scattered: every query searched on its own
+    alone_d, alone_i = fn.nearest_points(points, grid[shuffled], bounds[shuffled])
+    np.testing.assert_array_equal(got_d[shuffled], alone_d)
+    np.testing.assert_array_equal(got_i[shuffled], alone_i)
+    unbounded = np.isinf(bounds)
+    want_d, _ = cKDTree(points).query(grid[unbounded], k=1)
+    np.testing.assert_array_equal(got_d[unbounded], want_d)
+
+
 def test_nearest_points_ties_go_to_the_lowest_index_in_any_order_and_thread_count():
     rng = np.random.default_rng(6)
     base = rng.uniform(0, 1, (500, 3))

@@ -194,10 +194,13 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     # carving keeps its nearest point however far: whose point it is decides whether it stays solid
     # (deep insides). Every other sample only within its grid's surface band, for the field's
     # plane distance. Colours are looked up afterwards, only where meshing reads them.
+    # Asked brick by brick: a brick's unbounded queries share one candidate search.
     voxels = np.array([g.voxel for g in grids], np.float64)
     band = np.minimum(cfg.surface_band_voxels * voxels, cfg.attribute_radius)
-    dist_all, nn_all = fire3d_native.nearest_points(instances.points, world,
-                                                    np.where(not_free, np.inf, band[owner]))
+    bricks = np.concatenate(bricked) if grids else np.zeros(0, np.int64)
+    dist_all, nn_all = np.empty(total), np.empty(total, np.int64)
+    dist_all[bricks], nn_all[bricks] = fire3d_native.nearest_points(
+        instances.points, world[bricks], np.where(not_free, np.inf, band[owner])[bricks])
     labels = np.append(labels, -1)  # index len(points) = no point within the bound
 
     # Own observed surface is always solid (thin parts: legs, shelf boards).

@@ -110,6 +110,111 @@ void search(const Tree& t, const double* q, double& best2, int64_t& best, std::v
     }
 }
 
+struct Candidate {
+    double d;
+    int64_t at;  // position in the tree's point order
+};
+
+// Every point within sqrt(r2) of q into `out` as (distance to q, tree position); false, with `out`
+// incomplete, as soon as there are more than `at_most`.
+bool gather(const Tree& t, const double* q, double r2, size_t at_most, std::vector<Candidate>& out,
+            std::vector<Pending>& stack) {
+    out.clear();
+    stack.clear();
+    stack.push_back({0, box_d2(q, t.nodes[0])});
+    while (!stack.empty()) {
+        const Pending top = stack.back();
+        stack.pop_back();
+        if (top.d2 > r2) continue;
+        const Node& n = t.nodes[top.node];
+        if (n.left < 0) {
+            for (int64_t i = n.begin; i < n.end; ++i) {
+                const double d2 = point_d2(q, &t.xyz[3 * i]);
+                if (d2 <= r2) out.push_back({std::sqrt(d2), i});
+            }
+            if (out.size() > at_most) return false;
+            continue;
+        }
+        stack.push_back({n.left, box_d2(q, t.nodes[n.left])});
+        stack.push_back({n.right, box_d2(q, t.nodes[n.right])});
+    }
+    return true;
+}
+
+// Exact nearest points of a compact group of unbounded queries (`members`: their indices), from one
+// shared candidate list instead of a tree search each. With c the centre of their box, d_c the
+// distance from c to its nearest point and h the farthest query from c, each query's nearest point,
+// and every point as near (ties), lies within d_c + 2h of c (triangle inequality). Candidates sorted
+// by distance to c let a query stop once d(c, p) − d(c, q) exceeds its best: no later point can be
+// as near. Distances are computed exactly as the tree search computes them (same point_d2 on the same
+// coordinates), so the answers, ties to the lowest index included, are the tree search's.
+// False when the candidates would be too many to pay off (a spread-out group); the caller then
+// searches each query alone.
+bool nearest_of_group(const Tree& t, const float* queries, const std::vector<int64_t>& members, double* distance,
+                      int64_t* index, std::vector<Candidate>& candidates, std::vector<int64_t>& sorted,
+                      std::vector<Pending>& stack) {
+    constexpr size_t kCandidatesPerQuery = 24;  // more: a spread-out group, cheaper searched query by query
+    double lo[3], hi[3];
+    for (int a = 0; a < 3; ++a) lo[a] = hi[a] = (double)queries[3 * members[0] + a];
+    for (int64_t i : members)
+        for (int a = 0; a < 3; ++a) {
+            lo[a] = std::min(lo[a], (double)queries[3 * i + a]);
+            hi[a] = std::max(hi[a], (double)queries[3 * i + a]);
+        }
+    const double c[3] = {0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])};
+    double h = 0.0;
+    for (int64_t i : members) {
+        const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1], (double)queries[3 * i + 2]};
+        h = std::max(h, std::sqrt(point_d2(q, c)));
+    }
+    double best2 = std::numeric_limits<double>::infinity();
+    int64_t best = (int64_t)t.order.size();
+    search(t, c, best2, best, stack);
+    // widened for rounding: every distance here is exact to ~1e-15 relative
+    const double reach = (std::sqrt(best2) + 2.0 * h) * (1.0 + 1e-9) + 1e-12;
+    if (!gather(t, c, reach * reach, kCandidatesPerQuery * members.size(), candidates, stack)) return false;
+    // Counting sort into shells of equal width around c (a full sort cost more than the scans it saves):
+    // a query stops at the first shell whose inner radius is too far.
+    constexpr int kShells = 16;
+    const double inner = std::sqrt(best2), width = std::max((reach - inner) / kShells, 1e-300);
+    int64_t starts[kShells + 1] = {};
+    for (Candidate& cand : candidates) {
+        const int shell = std::min(kShells - 1, std::max(0, (int)((cand.d - inner) / width)));
+        cand.d = shell;  // from here on: the shell
+        ++starts[shell + 1];
+    }
+    for (int k = 0; k < kShells; ++k) starts[k + 1] += starts[k];
+    sorted.resize(candidates.size());
+    int64_t fill[kShells];
+    std::copy(starts, starts + kShells, fill);
+    for (const Candidate& cand : candidates) sorted[fill[(int)cand.d]++] = cand.at;
+    for (int64_t i : members) {
+        const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1], (double)queries[3 * i + 2]};
+        const double from_c = std::sqrt(point_d2(q, c));
+        double q_best2 = std::numeric_limits<double>::infinity(), q_best_d = q_best2;
+        int64_t q_best = (int64_t)t.order.size();
+        for (int k = 0; k < kShells; ++k) {
+            // every point of shell k is at least this far from c (less a margin for rounding)
+            const double shell_inner = (inner + k * width) * (1.0 - 1e-9) - 1e-12;
+            if (shell_inner - from_c > q_best_d * (1.0 + 1e-9) + 1e-12) break;
+            for (int64_t j = starts[k]; j < starts[k + 1]; ++j) {
+                const int64_t at = sorted[j];
+                const double d2 = point_d2(q, &t.xyz[3 * at]);
+                if (d2 > q_best2) continue;
+                const int64_t idx = t.order[at];
+                if (d2 < q_best2 || idx < q_best) {
+                    q_best2 = d2;
+                    q_best = idx;
+                    q_best_d = std::sqrt(d2);
+                }
+            }
+        }
+        distance[i] = std::sqrt(q_best2);
+        index[i] = q_best;
+    }
+    return true;
+}
+
 // Which cells of a uniform grid over the points hold any point (one bit per cell): a query whose
 // bound box [q − r, q + r] covers only empty cells has no point within r, without a tree search.
 // Most bounded queries of carving (grid samples in empty space) end here.
@@ -209,43 +314,63 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
     };
 
     constexpr int64_t kChunk = 1024;
+    constexpr int64_t kGroup = 64;       // consecutive queries answered together when unbounded (a 4³ brick)
+    constexpr size_t kMinGroup = 16;     // fewer unbounded ones in a group: each is searched alone
     const int64_t chunks = (n_queries + kChunk - 1) / kChunk;
 #pragma omp parallel
     {
         std::vector<Pending> stack;
         stack.reserve(256);
+        std::vector<Candidate> candidates;
+        std::vector<int64_t> sorted;
+        std::vector<int64_t> members;
+        std::vector<char> answered(kGroup);
 #pragma omp for schedule(dynamic, 4)
         for (int64_t c = 0; c < chunks; ++c) {
             int64_t previous = -1;
-            for (int64_t i = c * kChunk; i < std::min(n_queries, (c + 1) * kChunk); ++i) {
-                const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1], (double)queries[3 * i + 2]};
-                const double bound = max_distance[n_bounds == 1 ? 0 : i];
-                const double limit2 = std::isinf(bound) ? inf : bound * bound;
-                // A point within the bound (in double arithmetic) lies within the slightly widened axis box.
-                if (bound > 0.0 && std::isfinite(bound) && nothing_within(q, bound)) {
-                    distance[i] = inf;
-                    index[i] = n_points;
-                    continue;
-                }
-                // Start from the bound: a point at exactly the bound may be taken, and is then rejected
-                // below, while anything strictly closer still replaces it.
-                double best2 = limit2;
-                int64_t best = n_points;
-                if (previous >= 0) {  // warm start: the previous answer bounds this one, when tighter
-                    const double d2 = point_d2(q, &points[3 * previous]);
-                    if (d2 <= best2) {
-                        best2 = d2;
-                        best = previous;
+            const int64_t chunk_end = std::min(n_queries, (c + 1) * kChunk);
+            for (int64_t group = c * kChunk; group < chunk_end; group += kGroup) {
+                const int64_t group_end = std::min(chunk_end, group + kGroup);
+                members.clear();
+                for (int64_t i = group; i < group_end; ++i)
+                    if (std::isinf(max_distance[n_bounds == 1 ? 0 : i])) members.push_back(i);
+                const bool together = members.size() >= kMinGroup &&
+                                      nearest_of_group(t, queries, members, distance, index, candidates, sorted, stack);
+                std::fill(answered.begin(), answered.end(), 0);
+                if (together)
+                    for (int64_t i : members) answered[i - group] = 1;
+                for (int64_t i = group; i < group_end; ++i) {
+                    if (answered[i - group]) continue;
+                    const double q[3] = {(double)queries[3 * i], (double)queries[3 * i + 1],
+                                         (double)queries[3 * i + 2]};
+                    const double bound = max_distance[n_bounds == 1 ? 0 : i];
+                    const double limit2 = std::isinf(bound) ? inf : bound * bound;
+                    // A point within the bound (in double arithmetic) lies within the slightly widened axis box.
+                    if (bound > 0.0 && std::isfinite(bound) && nothing_within(q, bound)) {
+                        distance[i] = inf;
+                        index[i] = n_points;
+                        continue;
                     }
-                }
-                search(t, q, best2, best, stack);
-                if (best2 < limit2 && best < n_points) {
-                    distance[i] = std::sqrt(best2);
-                    index[i] = best;
-                    previous = best;
-                } else {
-                    distance[i] = inf;
-                    index[i] = n_points;
+                    // Start from the bound: a point at exactly the bound may be taken, and is then rejected
+                    // below, while anything strictly closer still replaces it.
+                    double best2 = limit2;
+                    int64_t best = n_points;
+                    if (previous >= 0) {  // warm start: the previous answer bounds this one, when tighter
+                        const double d2 = point_d2(q, &points[3 * previous]);
+                        if (d2 <= best2) {
+                            best2 = d2;
+                            best = previous;
+                        }
+                    }
+                    search(t, q, best2, best, stack);
+                    if (best2 < limit2 && best < n_points) {
+                        distance[i] = std::sqrt(best2);
+                        index[i] = best;
+                        previous = best;
+                    } else {
+                        distance[i] = inf;
+                        index[i] = n_points;
+                    }
                 }
             }
         }
