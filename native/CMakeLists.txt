@@ -42,7 +42,7 @@ set(FIRE3D_SOURCES
 # Plane-sweep stereo (RGB-only captures): CPU only; the GPU path is torch (backend.capture.rgb.stereo).
 list(APPEND FIRE3D_SOURCES src/stereo/plane_sweep_cpu.cpp)
 # No errno from sqrt, so its loops vectorise (the kernel never takes the root of a negative).
-set_source_files_properties(src/stereo/plane_sweep_cpu.cpp PROPERTIES COMPILE_OPTIONS -fno-math-errno)
+set_source_files_properties(src/stereo/plane_sweep_cpu.cpp src/baking/bake_cpu.cpp PROPERTIES COMPILE_OPTIONS -fno-math-errno)
 if(FIRE3D_WITH_CUDA)
   list(APPEND FIRE3D_SOURCES src/meshing/surface_nets_cuda.cu src/baking/bake_cuda.cu)
 endif()

@@ -160,25 +160,27 @@ F3D_HD void bk_finish_shade(const float acc[3], float wsum, float rgb[3]) {
 
 F3D_HD float bk_pixel(const uint8_t* img, int W, int x, int y, int c) { return (float)img[((int64_t)y * W + x) * 3 + c]; }
 
-// Adds frame fi's contribution to a surface point's colour sum (sRGB, [0, 1]) and weight, if it sees it.
-F3D_HD void bk_shade_frame(const FrameView& f, int fi, const BakeParams& prm, const float p[3], const float n[3], float acc[3],
-                           float* wsum) {
+// Whether frame fi's camera sees surface point (px, py, pz) with normal (nx, ny, nz) by geometry
+// alone: in front, facing it (cos > min_cos) and inside the image; then the projected pixel (u, v),
+// the depth z and the cosine. Branch-free, so the CPU path runs it over a tile of points in SIMD
+// lanes (the outputs of a point it rejects are unused).
+F3D_HD bool bk_view_geometry(const float* cam, int W, int H, const BakeParams& prm, float px, float py, float pz, float nx,
+                             float ny, float nz, float* u, float* v, float* z, float* cosv) {
+    const float x = cam[0] * px + cam[1] * py + cam[2] * pz + cam[3];
+    const float y = cam[4] * px + cam[5] * py + cam[6] * pz + cam[7];
+    *z = cam[8] * px + cam[9] * py + cam[10] * pz + cam[11];
+    const float vx = cam[16] - px, vy = cam[17] - py, vz = cam[18] - pz;
+    *cosv = (nx * vx + ny * vy + nz * vz) / sqrtf(vx * vx + vy * vy + vz * vz);
+    *u = cam[12] * x / *z + cam[14];
+    *v = cam[13] * y / *z + cam[15];
+    return (*z > 1e-4f) & (*cosv > prm.min_cos) & (*u >= -0.5f) & (*v >= -0.5f) & (*u < W - 0.5f) & (*v < H - 0.5f);
+}
+
+// Adds frame fi's contribution at projected pixel (u, v) of a point bk_view_geometry accepted to
+// its colour sum (sRGB, [0, 1]) and weight, if the frame's depth confirms it.
+F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, float u, float v, float z, float cosv,
+                           float acc[3], float* wsum) {
     const int H = f.height, W = f.width;
-    const float* cam = f.cameras + (int64_t)fi * kCameraFloats;
-    float x = cam[0] * p[0] + cam[1] * p[1] + cam[2] * p[2] + cam[3];
-    float y = cam[4] * p[0] + cam[5] * p[1] + cam[6] * p[2] + cam[7];
-    float z = cam[8] * p[0] + cam[9] * p[1] + cam[10] * p[2] + cam[11];
-    if (!(z > 1e-4f)) return;
-    // Facing test first: it needs no image access and rejects the far side of the object.
-    float vx = cam[16] - p[0], vy = cam[17] - p[1], vz = cam[18] - p[2];
-    float facing = n[0] * vx + n[1] * vy + n[2] * vz;
-    if (!(facing > 0.0f) && prm.min_cos >= 0.0f) return;  // back-facing: rejected below anyway, without the sqrt
-    float vlen = sqrtf(vx * vx + vy * vy + vz * vz);
-    float cosv = facing / vlen;
-    if (!(cosv > prm.min_cos)) return;
-    float u = cam[12] * x / z + cam[14];
-    float v = cam[13] * y / z + cam[15];
-    if (!(u >= -0.5f && v >= -0.5f && u < W - 0.5f && v < H - 0.5f)) return;
     int iu = (int)floorf(u + 0.5f), iv = (int)floorf(v + 0.5f);
     iu = iu < 0 ? 0 : (iu > W - 1 ? W - 1 : iu);
     iv = iv < 0 ? 0 : (iv > H - 1 ? H - 1 : iv);
@@ -200,6 +202,15 @@ F3D_HD void bk_shade_frame(const FrameView& f, int fi, const BakeParams& prm, co
         acc[c] += w * ((top * (1 - ty) + bot * ty) * (1.0f / 255.0f));
     }
     *wsum += w;
+}
+
+// Adds frame fi's contribution to a surface point's colour sum (sRGB, [0, 1]) and weight, if it sees it.
+F3D_HD void bk_shade_frame(const FrameView& f, int fi, const BakeParams& prm, const float p[3], const float n[3], float acc[3],
+                           float* wsum) {
+    float u, v, z, cosv;
+    if (bk_view_geometry(f.cameras + (int64_t)fi * kCameraFloats, f.width, f.height, prm, p[0], p[1], p[2], n[0], n[1], n[2],
+                         &u, &v, &z, &cosv))
+        bk_view_sample(f, fi, prm, u, v, z, cosv, acc, wsum);
 }
 
 // Blended observed colour over the frames, in frame order (the CPU path runs the same sums

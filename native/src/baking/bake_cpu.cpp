@@ -315,7 +315,7 @@ std::vector<int64_t> dilation_frontier(const uint8_t* filled, int T) {
 }
 
 // Whether every point of the world box [lo, hi] is behind frame fi's camera or projects outside its
-// image (bk_shade_frame rejects them all), judged from the box corners with a pixel of slack
+// image (bk_view_geometry rejects them all), judged from the box corners with a pixel of slack
 // (projection keeps a convex set in front of the camera convex).
 bool tile_outside_view(const FrameView& view, int fi, const float lo[3], const float hi[3]) {
     const float* cam = view.cameras + (int64_t)fi * kCameraFloats;
@@ -386,7 +386,10 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
 #pragma omp parallel for schedule(dynamic, 1) if (parallel)
     for (int64_t tile = 0; tile < n_tiles; ++tile) {
         const int tx0 = (int)(tile % tiles_x) * kSide, ty0 = (int)(tile / tiles_x) * kSide;
-        float p[kTile][3], n[kTile][3], attr[kTile][5], acc[kTile][3], wsum[kTile];
+        // Structure of arrays: the geometric view test runs over the tile in SIMD lanes.
+        float px[kTile], py[kTile], pz[kTile], nx[kTile], ny[kTile], nz[kTile], attr[kTile][5], acc[kTile][3], wsum[kTile];
+        float u[kTile], v[kTile], z[kTile], cosv[kTile];
+        uint8_t in_view[kTile];
         int64_t covered[kTile];
         int n_covered = 0;
         for (int i = 0; i < kTile; ++i) {
@@ -401,20 +404,29 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
             if (!bk_texel_barycentric(uvs + 2 * fv[0], uvs + 2 * fv[1], uvs + 2 * fv[2], T, x, y, bary)) continue;
             const int c = n_covered++;
             covered[c] = t;
-            bk_texel_surface(verts, norms, attrs, fv, pose, bary, p[c], n[c], attr[c]);
+            float p[3], n[3];
+            bk_texel_surface(verts, norms, attrs, fv, pose, bary, p, n, attr[c]);
+            px[c] = p[0], py[c] = p[1], pz[c] = p[2];
+            nx[c] = n[0], ny[c] = n[1], nz[c] = n[2];
             acc[c][0] = acc[c][1] = acc[c][2] = 0.0f;
             wsum[c] = 0.0f;
         }
         if (n_covered == 0) continue;
-        float lo[3] = {p[0][0], p[0][1], p[0][2]}, hi[3] = {lo[0], lo[1], lo[2]};
-        for (int c = 1; c < n_covered; ++c)
-            for (int a = 0; a < 3; ++a) {
-                lo[a] = std::min(lo[a], p[c][a]);
-                hi[a] = std::max(hi[a], p[c][a]);
-            }
-        for (int fi = 0; fi < n_frames; ++fi) {
-            if (tile_outside_view(view, frame_ids[fi], lo, hi)) continue;  // no texel of the tile can land in it
-            for (int c = 0; c < n_covered; ++c) bk_shade_frame(view, frame_ids[fi], prm, p[c], n[c], acc[c], &wsum[c]);
+        float lo[3] = {px[0], py[0], pz[0]}, hi[3] = {lo[0], lo[1], lo[2]};
+        for (int c = 1; c < n_covered; ++c) {
+            lo[0] = std::min(lo[0], px[c]), hi[0] = std::max(hi[0], px[c]);
+            lo[1] = std::min(lo[1], py[c]), hi[1] = std::max(hi[1], py[c]);
+            lo[2] = std::min(lo[2], pz[c]), hi[2] = std::max(hi[2], pz[c]);
+        }
+        for (int k = 0; k < n_frames; ++k) {
+            const int fi = frame_ids[k];
+            if (tile_outside_view(view, fi, lo, hi)) continue;  // no texel of the tile can land in it
+            const float* cam = view.cameras + (int64_t)fi * kCameraFloats;
+            for (int c = 0; c < n_covered; ++c)
+                in_view[c] = bk_view_geometry(cam, view.width, view.height, prm, px[c], py[c], pz[c], nx[c], ny[c], nz[c], &u[c],
+                                              &v[c], &z[c], &cosv[c]);
+            for (int c = 0; c < n_covered; ++c)
+                if (in_view[c]) bk_view_sample(view, fi, prm, u[c], v[c], z[c], cosv[c], acc[c], &wsum[c]);
         }
         for (int c = 0; c < n_covered; ++c) {
             const int64_t t = covered[c];
