@@ -92,10 +92,10 @@ def box_charts(vertices: np.ndarray, faces: np.ndarray, atlas_size: int, padding
     other = np.array([[1, 2], [0, 2], [0, 1]])[chart_axis[vertex_chart]]
     p = vertices[vertex_map]
     coords = np.take_along_axis(p, other, axis=1)
-    lo = np.full((n_charts, 2), np.inf)
-    hi = np.full((n_charts, 2), -np.inf)
-    np.minimum.at(lo, vertex_chart, coords)
-    np.maximum.at(hi, vertex_chart, coords)
+    # np.unique sorted the keys, so each chart's vertices are one run: reduce the runs (ufunc.at is slow).
+    starts = np.searchsorted(vertex_chart, np.arange(n_charts))
+    lo = np.minimum.reduceat(coords, starts, axis=0)
+    hi = np.maximum.reduceat(coords, starts, axis=0)
     # Charts are packed at scale x the atlas's texel density.
     scale = np.ones(n_charts)
     if hidden is not None:
