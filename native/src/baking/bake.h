@@ -162,10 +162,10 @@ F3D_HD float bk_pixel(const uint8_t* img, int W, int x, int y, int c) { return (
 
 // Whether frame fi's camera sees surface point (px, py, pz) with normal (nx, ny, nz) by geometry
 // alone: in front, facing it (cos > min_cos) and inside the image; then the projected pixel (u, v),
-// the depth z and the cosine. Branch-free, so the CPU path runs it over a tile of points in SIMD
-// lanes (the outputs of a point it rejects are unused).
+// the index of its nearest pixel in the image, the depth z and the cosine. Branch-free, so the CPU
+// path runs it over a tile of points in SIMD lanes (the outputs of a point it rejects are unused).
 F3D_HD bool bk_view_geometry(const float* cam, int W, int H, const BakeParams& prm, float px, float py, float pz, float nx,
-                             float ny, float nz, float* u, float* v, float* z, float* cosv) {
+                             float ny, float nz, float* u, float* v, int* nearest, float* z, float* cosv) {
     const float x = cam[0] * px + cam[1] * py + cam[2] * pz + cam[3];
     const float y = cam[4] * px + cam[5] * py + cam[6] * pz + cam[7];
     *z = cam[8] * px + cam[9] * py + cam[10] * pz + cam[11];
@@ -173,18 +173,23 @@ F3D_HD bool bk_view_geometry(const float* cam, int W, int H, const BakeParams& p
     *cosv = (nx * vx + ny * vy + nz * vz) / sqrtf(vx * vx + vy * vy + vz * vz);
     *u = cam[12] * x / *z + cam[14];
     *v = cam[13] * y / *z + cam[15];
+    // Nearest pixel: u + 0.5 >= 0 where the point is inside, so truncation is floor; clamped first,
+    // so the conversion is defined in every lane.
+    float iu = *u + 0.5f, iv = *v + 0.5f;
+    iu = iu > 0.0f ? iu : 0.0f;
+    iu = iu < (float)(W - 1) ? iu : (float)(W - 1);
+    iv = iv > 0.0f ? iv : 0.0f;
+    iv = iv < (float)(H - 1) ? iv : (float)(H - 1);
+    *nearest = (int)iv * W + (int)iu;
     return (*z > 1e-4f) & (*cosv > prm.min_cos) & (*u >= -0.5f) & (*v >= -0.5f) & (*u < W - 0.5f) & (*v < H - 0.5f);
 }
 
 // Adds frame fi's contribution at projected pixel (u, v) of a point bk_view_geometry accepted to
 // its colour sum (sRGB, [0, 1]) and weight, if the frame's depth confirms it.
-F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, float u, float v, float z, float cosv,
+F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, float u, float v, int nearest, float z, float cosv,
                            float acc[3], float* wsum) {
     const int H = f.height, W = f.width;
-    int iu = (int)floorf(u + 0.5f), iv = (int)floorf(v + 0.5f);
-    iu = iu < 0 ? 0 : (iu > W - 1 ? W - 1 : iu);
-    iv = iv < 0 ? 0 : (iv > H - 1 ? H - 1 : iv);
-    float d = f.depth[((int64_t)fi * H + iv) * W + iu];
+    float d = f.depth[(int64_t)fi * H * W + nearest];
     if (!(d > 0.0f)) return;
     if (fabsf(z - d) > prm.depth_tol_abs + prm.depth_tol_rel * z) return;
     float w = bk_pow(cosv, prm.angle_power) / (z * z);
@@ -208,9 +213,10 @@ F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, fl
 F3D_HD void bk_shade_frame(const FrameView& f, int fi, const BakeParams& prm, const float p[3], const float n[3], float acc[3],
                            float* wsum) {
     float u, v, z, cosv;
+    int nearest;
     if (bk_view_geometry(f.cameras + (int64_t)fi * kCameraFloats, f.width, f.height, prm, p[0], p[1], p[2], n[0], n[1], n[2],
-                         &u, &v, &z, &cosv))
-        bk_view_sample(f, fi, prm, u, v, z, cosv, acc, wsum);
+                         &u, &v, &nearest, &z, &cosv))
+        bk_view_sample(f, fi, prm, u, v, nearest, z, cosv, acc, wsum);
 }
 
 // Blended observed colour over the frames, in frame order (the CPU path runs the same sums

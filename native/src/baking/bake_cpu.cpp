@@ -389,6 +389,7 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
         // Structure of arrays: the geometric view test runs over the tile in SIMD lanes.
         float px[kTile], py[kTile], pz[kTile], nx[kTile], ny[kTile], nz[kTile], attr[kTile][5], acc[kTile][3], wsum[kTile];
         float u[kTile], v[kTile], z[kTile], cosv[kTile];
+        int nearest[kTile];
         uint8_t in_view[kTile];
         int64_t covered[kTile];
         int n_covered = 0;
@@ -424,9 +425,9 @@ void bake_one(const MeshBatch& m, int64_t b, const FrameView& view, const std::v
             const float* cam = view.cameras + (int64_t)fi * kCameraFloats;
             for (int c = 0; c < n_covered; ++c)
                 in_view[c] = bk_view_geometry(cam, view.width, view.height, prm, px[c], py[c], pz[c], nx[c], ny[c], nz[c], &u[c],
-                                              &v[c], &z[c], &cosv[c]);
+                                              &v[c], &nearest[c], &z[c], &cosv[c]);
             for (int c = 0; c < n_covered; ++c)
-                if (in_view[c]) bk_view_sample(view, fi, prm, u[c], v[c], z[c], cosv[c], acc[c], &wsum[c]);
+                if (in_view[c]) bk_view_sample(view, fi, prm, u[c], v[c], nearest[c], z[c], cosv[c], acc[c], &wsum[c]);
         }
         for (int c = 0; c < n_covered; ++c) {
             const int64_t t = covered[c];
