@@ -290,27 +290,27 @@ void push_empty_neighbours(const uint8_t* filled, uint8_t* queued, int T, int64_
     }
 }
 
-// Empty texels with at least one filled 8-neighbour, in texel order.
+// Empty texels with at least one filled 8-neighbour, in texel order. Whether a 3x3 block holds a
+// filled texel is an OR across each row's neighbours, then across three rows: byte loops that
+// vectorise, where testing each empty texel's neighbours one by one branched on every one.
 std::vector<int64_t> dilation_frontier(const uint8_t* filled, int T) {
+    std::vector<uint8_t> across((size_t)T * T);  // filled[x - 1] | filled[x] | filled[x + 1] of each row
+    for (int y = 0; y < T; ++y) {
+        const uint8_t* f = filled + (int64_t)y * T;
+        uint8_t* r = across.data() + (int64_t)y * T;
+        for (int x = 0; x < T; ++x) r[x] = f[x] | (x > 0 ? f[x - 1] : 0) | (x + 1 < T ? f[x + 1] : 0);
+    }
     std::vector<int64_t> out;
-    for (int y = 0; y < T; ++y)
-        for (int x = 0; x < T; ++x) {
-            const int64_t t = (int64_t)y * T + x;
-            if (filled[t]) continue;
-            bool near = false;
-            for (int dy = -1; dy <= 1 && !near; ++dy) {
-                const int yy = y + dy;
-                if (yy < 0 || yy >= T) continue;
-                for (int dx = -1; dx <= 1; ++dx) {
-                    const int xx = x + dx;
-                    if (xx >= 0 && xx < T && filled[(int64_t)yy * T + xx]) {
-                        near = true;
-                        break;
-                    }
-                }
-            }
-            if (near) out.push_back(t);
-        }
+    std::vector<uint8_t> near((size_t)T);
+    for (int y = 0; y < T; ++y) {
+        const uint8_t* f = filled + (int64_t)y * T;
+        const uint8_t* mid = across.data() + (int64_t)y * T;
+        const uint8_t* up = y > 0 ? mid - T : mid;
+        const uint8_t* down = y + 1 < T ? mid + T : mid;
+        for (int x = 0; x < T; ++x) near[x] = (uint8_t)((up[x] | mid[x] | down[x]) & (f[x] ^ 1));
+        for (int x = 0; x < T; ++x)
+            if (near[x]) out.push_back((int64_t)y * T + x);
+    }
     return out;
 }
 
