@@ -33,6 +33,12 @@ CONSISTENT_PIXELS = 2.0
 """Forward-backward reprojection error (pixels at stereo size) for two depth maps to agree."""
 CONSISTENT_DEPTH = 0.03
 """Relative depth difference for two depth maps to agree."""
+EDGE_BAND = 2
+"""Pixels (stereo size) within this many of a farther surface are dropped: a matching window that straddles a
+depth edge takes the nearer surface's depth (foreground fattening), so an object's silhouette bleeds onto what is
+behind it, and pixels on the edge itself get depths between the two (flying pixels)."""
+EDGE_STEP = 0.1
+"""Relative depth step that counts as an edge for :data:`EDGE_BAND`."""
 
 
 @dataclass
@@ -245,7 +251,15 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
     inv_depth = inv[0] + (index.to(torch.float64) + offset.to(torch.float64)) * step
     depth = (1.0 / inv_depth).to(torch.float32)
     valid = (cost < MAX_COST) & (sd_r >= config.min_texture) & (index > 0) & (index < n_planes - 1)
-    return torch.where(valid, depth, torch.zeros_like(depth)), cost
+    depth = torch.where(valid, depth, torch.zeros_like(depth))
+    return torch.where(near_side_of_edge(depth), torch.zeros_like(depth), depth), cost
+
+
+def near_side_of_edge(depth: torch.Tensor, band: int = EDGE_BAND, step: float = EDGE_STEP) -> torch.Tensor:
+    """(H, W) bool: pixels with a depth that have a farther one (by more than ``step`` relative) within ``band``
+    pixels (see :data:`EDGE_BAND`)."""
+    farthest = F.max_pool2d(depth[None, None], 2 * band + 1, stride=1, padding=band)[0, 0]
+    return (depth > 0) & (farthest > depth * (1 + step))
 
 
 def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
