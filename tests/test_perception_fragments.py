@@ -99,3 +99,19 @@ def test_box_seen_from_the_front_stands_alone():
     leg, _ = box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")
     corner = np.concatenate([seat, leg])
     assert not stands_alone(corner, fit_yaw_box(corner, 0.0), 0.04)
+
+
+def test_floating_table_top_does_not_hang_off_its_mug():
+    """Dev scan s2: a table top whose legs no frame saw floats, and the only piece it touched was the mug
+    standing on it, so it 'hung off' the mug and took it (and then the bottle and a toy) in. What rests
+    on a piece cannot hold it up: the top and the mug stay two."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    top = box_surface([-0.5, -0.4, 0.56], [0.5, 0.4, 0.75], faces="+z +x -x +y -y")
+    mug = box_surface([0.1, -0.1, 0.75], [0.2, 0.0, 0.85], faces="+z +x -x +y -y")
+    points = np.concatenate([top[0], mug[0]])
+    normals = np.concatenate([top[1], mug[1]])
+    labels = np.r_[np.zeros(len(top[0]), int), np.ones(len(mug[0]), int)]
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 2, "the table top took in the mug standing on it"

@@ -125,6 +125,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
     contact = contact_counts(labels, edges, n)
     target = np.arange(n)
     inside_holder = np.zeros(n, bool)
+    rests_on = np.full(n, -1)
     for a in np.argsort(sizes):
         box = boxes[a]
         bottom = box.center[2] - box.extents[2] / 2
@@ -132,7 +133,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         grounded = bottom - floor_z < 2 * config.support_tolerance
         if floor_unseen and board_on_unseen_legs(height, width, bottom - floor_z):
             grounded = True  # a table top whose legs no frame saw: it holds, not hangs
-        touching = np.nonzero(contact[a] > 0)[0]
+        # What rests on this piece (a mug on a table top) cannot hold it up: a table top whose legs went
+        # unseen would otherwise hang off its own mug. Smaller pieces come first, so their holders are known.
+        touching = np.nonzero((contact[a] > 0) & (rests_on != a))[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
                 below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
@@ -145,6 +148,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
         if holder is not None:
+            rests_on[a] = holder
             inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
             continue  # rests on something: an object of its own (an item, a stacked box)
         # An item on a shelf's bottom board (the floor plane takes the board) stands inside the
