@@ -90,3 +90,27 @@ def test_shelf_item_one_frame_saw_is_an_object():
     item_box = _owner(found, truth).obb
     assert box_iou_3d(item_box, truth) > 0.5
     assert np.allclose(item_box.center, truth.center, atol=0.05)
+
+
+def test_mug_on_a_shelf_board_rests_on_the_shelf():
+    """Dev one-sided s0: a mug on a shelf's middle board, seen by 40 frames, came out as its own
+    segment but was scored as hanging in mid-air and left out: only what lies wholly below an item
+    could hold it, and the shelf's sides rise past the mug. The board at its foot holds it."""
+    import numpy as np
+
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.support import find_supports
+
+    shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
+    shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
+    shelf += [box_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
+    mug_lo, mug_hi = np.array([-0.05, 0.1, 0.47]), np.array([0.05, 0.2, 0.57])
+    mug = box_surface(mug_lo, mug_hi, "+z -x +x -y +y")
+    points = np.concatenate([p for p, _ in shelf] + [mug[0]])
+    normals = np.concatenate([n for _, n in shelf] + [mug[1]])
+    labels = np.r_[np.zeros(len(points) - len(mug[0]), int), np.ones(len(mug[0]), int)]
+    hidden = (np.all((points[:, :2] > mug_lo[:2]) & (points[:, :2] < mug_hi[:2]), axis=1)
+              & (np.abs(points[:, 2] - 0.47) < 0.005) & (labels == 0))  # the board under the mug, out of sight
+    supports, bottoms = find_supports(points[~hidden], normals[~hidden], labels[~hidden], 0.0, PerceptionConfig())
+    assert supports == [None, 0], "the mug on the shelf's board was left hanging"
+    assert abs(bottoms[1] - 0.47) < 0.02

@@ -198,7 +198,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                                      structure.floor_unseen, edges)
     seg = _take_out_structure(points, rest, seg, structure, config, whole=True, multi_view=multi_view)
     seg = drop_small(seg, config.min_object_points)
-    supports, bottoms = find_supports(points[rest], seg, structure.floor_z, config)
+    supports, bottoms = find_supports(points[rest], normals[rest], seg, structure.floor_z, config)
     timings["support"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -138,12 +138,17 @@ def _free_standing(points: np.ndarray, labels: np.ndarray, part: Part, floor_z: 
         points, labels, part.index, box, config.neighbour_radius_voxels * config.voxel_size)
 
 
+def small_item(box, n_points: int, voxel: float) -> bool:
+    """True for a :func:`solid_item` under 30 cm across, which a shelf's board can hold: a larger
+    solid piece inside a shelf's box is a compartment of it, inside a sofa's a cushion."""
+    return bool(box.extents[:2].max() <= 0.3 and solid_item(box, n_points, voxel))
+
+
 def on_bottom_board(box, n_points: int, boxes: list, k: int, voxel: float) -> bool:
-    """True when ``box`` (``boxes[k]``, of ``n_points`` points) is a solid item standing inside a
-    taller neighbour's box: an item on a shelf's bottom board, which the floor plane takes, so it
-    rests on the shelf as an item on a higher board does. Only small items (under 30 cm): a larger
-    solid piece inside a shelf's box is a compartment of it."""
-    if box.extents[:2].max() > 0.3 or not solid_item(box, n_points, voxel):
+    """True when ``box`` (``boxes[k]``, of ``n_points`` points) is a :func:`small_item` standing inside
+    a taller neighbour's box: an item on a shelf's bottom board, which the floor plane takes, so it
+    rests on the shelf as an item on a higher board does."""
+    if not small_item(box, n_points, voxel):
         return False
     return any(j != k and other.extents[2] > 2 * box.extents[2] and other.volume > 4 * box.volume
                and other.contains(box.center[None])[0] for j, other in enumerate(boxes))
@@ -222,10 +227,13 @@ def _unseen_legs(part: Part, floor_z: float) -> bool:
     return board_on_unseen_legs(part.top - part.bottom, part.width, part.bottom - floor_z)
 
 
-def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
+def find_supports(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
                   config: PerceptionConfig) -> tuple[list[int | None], list[float]]:
     """Per segment: the segment it rests on (None = the floor or nothing) and the height its box
-    reaches down to."""
+    reaches down to. What holds a segment either lies wholly below its bottom (a table under a mug)
+    or, taller than it, has an upward-facing surface at the foot of a :func:`small_item` (a shelf's
+    board under a mug: the shelf's sides rise past the mug; a larger piece there, a compartment of
+    the shelf or a sofa's cushion, may be a piece of it)."""
     tol = config.support_tolerance
     ids = np.unique(labels[labels >= 0])
     parts = [_part(np.nonzero(labels == k)[0], points, config.box_trim_quantile) for k in ids]
@@ -237,13 +245,24 @@ def find_supports(points: np.ndarray, labels: np.ndarray, floor_z: float,
             bottoms.append(floor_z)
             continue
         best, best_top = None, -np.inf
+        item = small_item(fit_yaw_box(points[pa.index], trim=config.box_trim_quantile), len(pa.index),
+                          config.voxel_size)
         for b, pb in enumerate(parts):
-            if b == a or pb.top > pa.bottom + tol or pb.top < best_top:
+            gap = (np.linalg.norm(pa.box_xy[0] - pb.box_xy[0])
+                   - np.linalg.norm(pa.box_xy[2]) - np.linalg.norm(pb.box_xy[2]))
+            if b == a or pb.bottom > pa.bottom + tol or gap > 2 * tol:  # starts above it, or too far away
                 continue
-            near = points[pb.index]
-            under = near[(near[:, 2] > pa.bottom - 2 * tol) & (near[:, 2] < pa.bottom + tol)]
-            if len(under) and (_inside_depth(under[:, :2], pa) > -2 * tol).any():
-                best, best_top = b, pb.top
+            near = pb.index[(points[pb.index, 2] > pa.bottom - 2 * tol) & (points[pb.index, 2] < pa.bottom + tol)]
+            if pb.top <= pa.bottom + tol:
+                if pb.top >= best_top and len(near) and (_inside_depth(points[near, :2], pa) > -2 * tol).any():
+                    best, best_top = b, pb.top
+                continue
+            if not item:
+                continue
+            board = near[(normals[near, 2] > 0.8) & (points[near, 2] < pa.bottom + tol / 2)]
+            board = board[_inside_depth(points[board, :2], pa) > -tol]  # round its foot: it hides the board under it
+            if len(board) >= 5 and np.median(points[board, 2]) >= best_top:
+                best, best_top = b, float(np.median(points[board, 2]))
         if best is not None:
             supports.append(best)
             bottoms.append(pa.bottom)
