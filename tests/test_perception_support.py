@@ -114,3 +114,22 @@ def test_mug_on_a_shelf_board_rests_on_the_shelf():
     supports, bottoms = find_supports(points[~hidden], normals[~hidden], labels[~hidden], 0.0, PerceptionConfig())
     assert supports == [None, 0], "the mug on the shelf's board was left hanging"
     assert abs(bottoms[1] - 0.47) < 0.02
+
+
+def test_narrow_box_between_shelf_boards_is_no_leg():
+    """Dev one-sided s2: a narrow box on a shelf's board, 8 cm under the next board, was joined to the
+    shelf as a leg under its table top. A leg's foot is not on an upward board of what it holds up."""
+    import numpy as np
+
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.support import merge_parts
+
+    shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
+    shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -y") for z in (0.05, 0.45, 0.65, 1.0)]
+    shelf += [box_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
+    item = box_surface([-0.1, 0.1, 0.47], [0.1, 0.18, 0.57], "+z -x +x -y +y")
+    points = np.concatenate([p for p, _ in shelf] + [item[0]])
+    normals = np.concatenate([n for _, n in shelf] + [item[1]])
+    labels = np.r_[np.zeros(len(points) - len(item[0]), int), np.ones(len(item[0]), int)]
+    merged = merge_parts(points, normals, labels, 0.0, PerceptionConfig())
+    assert len(np.unique(merged)) == 2, "the box on the shelf's board joined the shelf"

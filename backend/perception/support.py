@@ -176,7 +176,12 @@ def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, flo
         target = {k: k for k in parts}
         for a, pa in parts.items():
             narrow = pa.width <= config.thin_part
-            if a in above and narrow:
+            # Standing on an upward surface of the part over it, with a clear gap under that: an item
+            # between two boards of a shelf, not a leg under its table top (a leg's foot is on the floor
+            # or a base of its own) nor a piece of an armchair's side (it touches the arm over it).
+            boxed_in = (a in above and a in below and below[a][0] == above[a][0] and below[a][2] > 0.8
+                        and above[a][1] > pa.top + cap)
+            if a in above and narrow and not boxed_in:
                 b, z = above[a]
                 if _inside_depth(pa.centre, parts[b]) > -tol and parts[b].width > pa.width:
                     target[a] = b
