@@ -24,6 +24,8 @@ For every object at once (all grids packed into one array of sample points):
 The background is the room's closed shell (see :mod:`backend.reconstruction.room`).
 """
 
+import concurrent.futures
+import os
 from dataclasses import dataclass
 
 import fire3d_native
@@ -228,7 +230,8 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
     seen_surface[candidates[vis.surface > 0]] = True
     slice_4_z = np.zeros((3, 3, 3), bool)  # 4-connected within one height slice (axes X, Y, Z)
     slice_4_z[1, 1, 1] = slice_4_z[0, 1, 1] = slice_4_z[2, 1, 1] = slice_4_z[1, 0, 1] = slice_4_z[1, 2, 1] = True
-    for b, g in enumerate(grids):
+    def shape_priors(b: int) -> None:
+        g = grids[b]
         s = slice(offsets[b], offsets[b + 1])
         shape = tuple(g.dims)
         occ, sf, fr, box, ss = (a[s].reshape(shape) for a in (solid, surf, seen_free, in_box, seen_surface))
@@ -250,11 +253,17 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
         occ |= _enclosed(occ & box, hidden, fr, cfg.padding_voxels)
         solid[s] = occ.reshape(-1)
 
+    # Objects are independent in steps 2 and 3, and NumPy and SciPy's filters release the GIL: each
+    # step works on the objects one thread per core.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(shape_priors, range(len(grids))))
+
     # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.
     sdf = np.empty(total, np.float32)
     normals = np.asarray(instances.normals, np.float32)
     near_surface = np.zeros(total, bool)
-    for b, g in enumerate(grids):
+    def signed_distance(b: int) -> None:
+        g = grids[b]
         s = slice(offsets[b], offsets[b + 1])
         shape = tuple(g.dims)
         occ = solid[s].reshape(shape)
@@ -280,6 +289,9 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
         # Intersect with the box: the zero crossing lands exactly on its faces (flat base on the support).
         sdf[s] = np.maximum(field, _box_sdf(g, ext[b]))
         near_surface[s] = _near_zero_crossing(sdf[s].reshape(shape), ATTRIBUTE_REACH).reshape(-1)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(signed_distance, range(len(grids))))
 
     # 4. Attributes (base colour, roughness, metallic) of the nearest observed point, within the
     # attribute radius (a solid sample's however far), at the samples near the surface: meshing
