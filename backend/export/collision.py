@@ -18,10 +18,11 @@ four objects that need pieces it took 0.16-0.37 s each against V-HACD's 0.75-1.2
 """
 
 import os
-import selectors
+import queue
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -264,7 +265,14 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
     """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
     mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
     results: list[list[trimesh.Trimesh]] = [[mesh.convex_hull] for mesh in meshes]
-    with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp, selectors.DefaultSelector() as ready:
+    answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
+
+    def listen(worker: subprocess.Popen) -> None:  # a thread per child: pipes cannot be polled on every OS
+        for line in worker.stdout:
+            answers.put((worker, line))
+        answers.put((worker, ""))
+
+    with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp:
         waiting = list(range(len(meshes)))
         workers: list[subprocess.Popen] = []
         busy: dict[subprocess.Popen, int] = {}
@@ -282,12 +290,15 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                           cwd=Path(__file__).resolve().parents[2])
                 workers.append(worker)
-                ready.register(worker.stdout, selectors.EVENT_READ, worker)
+                threading.Thread(target=listen, args=(worker,), daemon=True).start()
                 give(worker)
             while busy:
-                for key, _ in ready.select(timeout=0.05):
-                    worker = key.data
-                    answer, k = worker.stdout.readline(), busy.pop(worker)
+                try:
+                    worker, answer = answers.get(timeout=0.05)
+                except queue.Empty:
+                    answer = None
+                if answer is not None and worker in busy:
+                    k = busy.pop(worker)
                     out = Path(tmp, f"{k}_pieces.obj")
                     if answer == "done\n" and out.is_file():
                         # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
@@ -295,9 +306,8 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                         low, high = meshes[k].bounds
                         results[k] = ([trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
                                       or results[k])
-                    if not answer:  # the child died: its object keeps its hull, the others go on without it
-                        ready.unregister(worker.stdout)
-                    elif waiting:
+                    # a child that died leaves its object its hull; the others take the rest
+                    if answer and waiting:
                         give(worker)
                 if waiting and not busy:  # every child died
                     break
@@ -308,5 +318,4 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                 worker.kill()
                 worker.wait()
                 worker.stdin.close()
-                worker.stdout.close()
     return results
