@@ -17,6 +17,7 @@ four objects that need pieces it took 0.16-0.37 s each against V-HACD's 0.75-1.2
 9 benchmark rooms still against V-HACD's 78, so V-HACD stays the default until it does as well.
 """
 
+import contextlib
 import os
 import queue
 import subprocess
@@ -264,7 +265,7 @@ def _read_pieces(path: Path) -> list[np.ndarray]:
 def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None) -> list[list[trimesh.Trimesh]]:
     """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
     mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
-    results: list[list[trimesh.Trimesh]] = [[mesh.convex_hull] for mesh in meshes]
+    pieces: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
     answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
 
     def listen(worker: subprocess.Popen) -> None:  # a thread per child: pipes cannot be polled on every OS
@@ -280,15 +281,19 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
         def give(worker: subprocess.Popen) -> None:
             k = waiting.pop(0)
             meshes[k].export(Path(tmp, f"{k}.obj"))
-            worker.stdin.write(f"{Path(tmp, f'{k}.obj')}\t{Path(tmp, f'{k}_pieces.obj')}\t{resolution}\n")
-            worker.stdin.flush()
+            try:
+                worker.stdin.write(f"{Path(tmp, f'{k}.obj')}\t{Path(tmp, f'{k}_pieces.obj')}\t{resolution}\n")
+                worker.stdin.flush()
+            except OSError:  # it died since its last answer: another child takes the object
+                waiting.insert(0, k)
+                return
             busy[worker] = k
 
         try:
             for _ in range(min(max(os.cpu_count() or 1, 1), len(meshes))):
                 worker = subprocess.Popen([sys.executable, "-m", "backend.export.vhacd_child"], stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                                          cwd=Path(__file__).resolve().parents[2])
+                                          encoding="utf-8", cwd=Path(__file__).resolve().parents[2])
                 workers.append(worker)
                 threading.Thread(target=listen, args=(worker,), daemon=True).start()
                 give(worker)
@@ -296,16 +301,15 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
                 try:
                     worker, answer = answers.get(timeout=0.05)
                 except queue.Empty:
-                    answer = None
-                if answer is not None and worker in busy:
+                    worker, answer = None, None
+                if worker in busy:  # an idle child that exits has nothing to report
                     k = busy.pop(worker)
                     out = Path(tmp, f"{k}_pieces.obj")
                     if answer == "done\n" and out.is_file():
                         # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
                         # or a desk would stand on pieces poking through the floor
                         low, high = meshes[k].bounds
-                        results[k] = ([trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
-                                      or results[k])
+                        pieces[k] = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
                     # a child that died leaves its object its hull; the others take the rest
                     if answer and waiting:
                         give(worker)
@@ -316,6 +320,8 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
         finally:
             for worker in workers:  # done or cancelled: leave no child behind
                 worker.kill()
+            for worker in workers:
                 worker.wait()
-                worker.stdin.close()
-    return results
+                with contextlib.suppress(OSError):  # a pipe to a child that died holding unsent bytes
+                    worker.stdin.close()
+    return [found or [mesh.convex_hull] for found, mesh in zip(pieces, meshes, strict=True)]

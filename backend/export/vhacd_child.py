@@ -21,9 +21,10 @@ def serve() -> None:
 
     # pybullet prints its progress on standard output: it goes to the null device, the answers to the
     # original descriptor
-    answers = os.fdopen(os.dup(1), "w", buffering=1)
+    answers = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
     null = os.open(os.devnull, os.O_WRONLY)
     os.dup2(null, 1)
+    sys.stdin.reconfigure(encoding="utf-8")  # the parent writes paths in UTF-8 whatever the locale
     for line in sys.stdin:
         source, target, resolution = line.rstrip("\n").split("\t")
         try:
