@@ -359,9 +359,9 @@ def nearest_points(points: np.ndarray, queries: np.ndarray, max_distance: float 
     distances (float64 arithmetic in its order, queries read as float32), ties to the lowest index.
     ``max_distance`` (a number, or (M,) one per query): only points closer than it count, and a
     query with none gets distance inf and index N; the search stays within it, so a tight bound is
-    cheap. Compact runs of queries run fastest: each starts from the previous answer, and 64
-    consecutive unbounded ones that lie close together (grid samples brick by brick) share one
-    candidate search. Releases the GIL.
+    cheap. Compact runs of queries run fastest: each starts from the previous answer, and the
+    unbounded ones among 64 consecutive queries, when they lie close together (grid samples brick by
+    brick), share one candidate search. Releases the GIL.
     """
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     queries = np.ascontiguousarray(queries, dtype=np.float32).reshape(-1, 3)

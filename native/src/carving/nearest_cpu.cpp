@@ -144,9 +144,9 @@ bool gather(const Tree& t, const double* q, double r2, size_t at_most, std::vect
 // Exact nearest points of a compact group of unbounded queries (`members`: their indices), from one
 // shared candidate list instead of a tree search each. With c the centre of their box, d_c the
 // distance from c to its nearest point and h the farthest query from c, each query's nearest point,
-// and every point as near (ties), lies within d_c + 2h of c (triangle inequality). Candidates sorted
-// by distance to c let a query stop once d(c, p) − d(c, q) exceeds its best: no later point can be
-// as near. Distances are computed exactly as the tree search computes them (same point_d2 on the same
+// and every point as near (ties), lies within d_c + 2h of c (triangle inequality). Candidates in
+// shells of distance to c let a query stop at the first shell whose inner radius less d(c, q) exceeds
+// its best: no point from there on can be as near. Distances are computed exactly as the tree search computes them (same point_d2 on the same
 // coordinates), so the answers, ties to the lowest index included, are the tree search's.
 // False when the candidates would be too many to pay off (a spread-out group); the caller then
 // searches each query alone.
@@ -209,8 +209,13 @@ bool nearest_of_group(const Tree& t, const float* queries, const std::vector<int
                 }
             }
         }
-        distance[i] = std::sqrt(q_best2);
-        index[i] = q_best;
+        if (q_best2 < std::numeric_limits<double>::infinity()) {
+            distance[i] = std::sqrt(q_best2);
+            index[i] = q_best;
+        } else {  // no point at a finite distance (coordinates so large that d² overflows), as search() says
+            distance[i] = std::numeric_limits<double>::infinity();
+            index[i] = (int64_t)t.order.size();
+        }
     }
     return true;
 }
@@ -314,7 +319,7 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
     };
 
     constexpr int64_t kChunk = 1024;
-    constexpr int64_t kGroup = 64;       // consecutive queries answered together when unbounded (a 4³ brick)
+    constexpr int64_t kGroup = 64;       // consecutive queries whose unbounded ones are answered together
     constexpr size_t kMinGroup = 16;     // fewer unbounded ones in a group: each is searched alone
     const int64_t chunks = (n_queries + kChunk - 1) / kChunk;
 #pragma omp parallel
@@ -333,7 +338,9 @@ void nearest_cpu(const double* points, int64_t n_points, const float* queries, i
                 const int64_t group_end = std::min(chunk_end, group + kGroup);
                 members.clear();
                 for (int64_t i = group; i < group_end; ++i)
-                    if (std::isinf(max_distance[n_bounds == 1 ? 0 : i])) members.push_back(i);
+                    if (std::isinf(max_distance[n_bounds == 1 ? 0 : i]) && std::isfinite(queries[3 * i]) &&
+                        std::isfinite(queries[3 * i + 1]) && std::isfinite(queries[3 * i + 2]))
+                        members.push_back(i);  // a query at NaN or infinity is searched alone
                 const bool together = members.size() >= kMinGroup &&
                                       nearest_of_group(t, queries, members, distance, index, candidates, sorted, stack);
                 std::fill(answered.begin(), answered.end(), 0);
