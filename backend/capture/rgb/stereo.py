@@ -33,10 +33,12 @@ CONSISTENT_PIXELS = 2.0
 """Forward-backward reprojection error (pixels at stereo size) for two depth maps to agree."""
 CONSISTENT_DEPTH = 0.03
 """Relative depth difference for two depth maps to agree."""
-EDGE_BAND = 2
-"""Pixels (stereo size) within this many of a farther surface are dropped: a matching window that straddles a
-depth edge takes the nearer surface's depth (foreground fattening), so an object's silhouette bleeds onto what is
-behind it, and pixels on the edge itself get depths between the two (flying pixels)."""
+EDGE_BAND = 0.5
+"""Pixels (stereo size) within this many matching windows of a farther surface are dropped: a window that straddles
+a depth edge takes the nearer surface's depth (foreground fattening), so an object's silhouette bleeds onto what is
+behind it by up to half a window, and pixels on the edge itself get depths between the two (flying pixels). It also
+takes the true rim of the nearer surface: a part narrower than a window (a thin leg, a lamp's pole) loses all its
+depth."""
 EDGE_STEP = 0.1
 """Relative depth step that counts as an edge for :data:`EDGE_BAND`."""
 
@@ -228,8 +230,8 @@ def _aggregate(volume: torch.Tensor) -> torch.Tensor:
 
 def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
           threads: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched (``threads``: see
-    :func:`cost_volume`)."""
+    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched and beside a farther
+    surface (:data:`EDGE_BAND`) (``threads``: see :func:`cost_volume`)."""
     window = config.stereo_window | 1
     n_planes = config.stereo_depths
     near, far = ref.depth_range
@@ -252,10 +254,11 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
     depth = (1.0 / inv_depth).to(torch.float32)
     valid = (cost < MAX_COST) & (sd_r >= config.min_texture) & (index > 0) & (index < n_planes - 1)
     depth = torch.where(valid, depth, torch.zeros_like(depth))
-    return torch.where(near_side_of_edge(depth), torch.zeros_like(depth), depth), cost
+    edge = near_side_of_edge(depth, int(EDGE_BAND * window))
+    return torch.where(edge, torch.zeros_like(depth), depth), cost
 
 
-def near_side_of_edge(depth: torch.Tensor, band: int = EDGE_BAND, step: float = EDGE_STEP) -> torch.Tensor:
+def near_side_of_edge(depth: torch.Tensor, band: int, step: float = EDGE_STEP) -> torch.Tensor:
     """(H, W) bool: pixels with a depth that have a farther one (by more than ``step`` relative) within ``band``
     pixels (see :data:`EDGE_BAND`)."""
     farthest = F.max_pool2d(depth[None, None], 2 * band + 1, stride=1, padding=band)[0, 0]
