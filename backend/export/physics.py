@@ -19,10 +19,15 @@ from backend.export.manifest import Physics
 
 
 def welded_mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
-    """The closed surface of an exported mesh: its vertices split at UV seams welded back together."""
+    """The closed surface of a mesh: vertices at one position (split at UV seams) welded together,
+    in the order of their positions, so that a mesh and its unwrapped copy weld to the same mesh
+    (settling samples it, and the physics plan is made before unwrapping)."""
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=True)
     mesh.merge_vertices(merge_tex=True, merge_norm=True)
-    return mesh
+    order = np.lexsort(np.asarray(mesh.vertices).T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return trimesh.Trimesh(np.asarray(mesh.vertices)[order], rank[np.asarray(mesh.faces)], process=False)
 
 
 def solid_volume(mesh: trimesh.Trimesh) -> float:

@@ -102,7 +102,7 @@ class PhysicsPlan:
     offsets: dict[str, np.ndarray]
     """Per asset id, the world translation that rests it on its support."""
     welded: dict[str, trimesh.Trimesh]
-    """Per object id, its mesh with UV-seam vertices welded (one closed surface)."""
+    """Per object id, its closed surface (:func:`welded_mesh`)."""
     pieces: dict[str, list[trimesh.Trimesh]]
     """Per object id that needs more than its hull: its convex collision pieces (object frame)."""
     glued: dict[str, list[str]]
@@ -161,7 +161,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     ``capture_check``: ``{"ok", "findings"}`` of the capture check, recorded in scene.json.
     ``usd``: ``usdc`` or ``usdz`` also writes the scene as a USD stage (:mod:`backend.export.usd`).
     ``physics_plan``: :func:`plan_physics` of these assets with ``physics`` and ``settle`` when it was
-    made already, or the future of one being made (while baking; waiting for it counts as export);
+    made already, or the future of one being made (while unwrapping and baking; waiting for it counts as export);
     else it is made here.
     """
     start = time.perf_counter()
@@ -174,7 +174,7 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
     folder = _existing_folder(out_dir)
-    # The textures are final: they encode while a plan made during baking may still be running.
+    # The textures are final: they encode while a plan made beside unwrapping and baking may still be running.
     pngs = PngCache()
     pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
