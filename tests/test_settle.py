@@ -199,3 +199,18 @@ def test_a_glued_pair_is_a_fixed_joint_in_the_usd_stage(tmp_path):
     assert [stage.GetPrimAtPath(b).GetCustomDataByKey("fire3d:id") for b in bodies] == ["obj_000", "obj_001"]
     # the joint holds the back where it rests on the seat: its frame in the seat's is the back's pose
     np.testing.assert_allclose(joint.GetLocalPos0Attr().Get(), [0.0, 0.26, 0.45], atol=2e-3)
+
+
+def test_a_mesh_and_its_unwrapped_copy_settle_alike():
+    """The physics plan is made before unwrapping, a plan made by write_scene after it: both weld the
+    same closed surface, so they settle a scene to the same offsets."""
+    from backend.export.physics import welded_mesh
+    from backend.meshing.uv import box_charts
+
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.2).apply_translation([0.0, 0.0, 0.21])
+    vertices, faces = np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.int32)
+    vertex_map, split_faces, _, _ = box_charts(vertices, faces, 256)
+    assert len(vertex_map) > len(vertices)  # the seams split vertices
+    closed, unwrapped = welded_mesh(vertices, faces), welded_mesh(vertices[vertex_map], split_faces)
+    np.testing.assert_array_equal(closed.vertices, unwrapped.vertices)
+    np.testing.assert_array_equal(closed.faces, unwrapped.faces)
