@@ -74,6 +74,15 @@ inline double box_d2(const double* q, const Node& n) {
     return s;
 }
 
+// The search's order on points: nearer first, and of equally near ones the lowest index (SciPy's).
+// Takes (d2, idx) as the best when it comes first; true when it did.
+inline bool take_if_first(double d2, int64_t idx, double& best2, int64_t& best) {
+    if (d2 > best2 || (d2 == best2 && idx >= best)) return false;
+    best2 = d2;
+    best = idx;
+    return true;
+}
+
 struct Pending {
     int64_t node;
     double d2;  // squared distance from the query to the node's box
@@ -91,12 +100,7 @@ void search(const Tree& t, const double* q, double& best2, int64_t& best, std::v
         if (n.left < 0) {
             for (int64_t i = n.begin; i < n.end; ++i) {
                 const double d2 = point_d2(q, &t.xyz[3 * i]);
-                if (d2 > best2) continue;
-                const int64_t idx = t.order[i];
-                if (d2 < best2 || idx < best) {
-                    best2 = d2;
-                    best = idx;
-                }
+                if (d2 <= best2) take_if_first(d2, t.order[i], best2, best);  // only a near one reads its index
             }
             continue;
         }
@@ -200,13 +204,7 @@ bool nearest_of_group(const Tree& t, const float* queries, const std::vector<int
             for (int64_t j = starts[k]; j < starts[k + 1]; ++j) {
                 const int64_t at = sorted[j];
                 const double d2 = point_d2(q, &t.xyz[3 * at]);
-                if (d2 > q_best2) continue;
-                const int64_t idx = t.order[at];
-                if (d2 < q_best2 || idx < q_best) {
-                    q_best2 = d2;
-                    q_best = idx;
-                    q_best_d = std::sqrt(d2);
-                }
+                if (d2 <= q_best2 && take_if_first(d2, t.order[at], q_best2, q_best)) q_best_d = std::sqrt(d2);
             }
         }
         if (q_best2 < std::numeric_limits<double>::infinity()) {
