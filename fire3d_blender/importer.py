@@ -83,8 +83,7 @@ class SceneImport:
         parent.children.link(collection)
         return collection
 
-    def _mesh_object(self, name: str, path: Path, collection) -> bpy.types.Object:
-        data = glb.read_glb(path)
+    def _mesh_object(self, name: str, data: glb.MeshData, collection) -> bpy.types.Object:
         mesh = build_mesh(name, data)
         self.created.append(mesh)
         for index, source in enumerate(data.materials):
@@ -97,11 +96,18 @@ class SceneImport:
     def add_object(self, entry: SceneObject, folders: list[Path]) -> bpy.types.Object:
         """Import one scene.json entry; paths resolve against the first of ``folders`` that has them."""
 
-        def resolve(relative: str) -> Path:
+        def read(relative: str) -> glb.MeshData:
             for folder in folders:
                 path = contained_file(Path(folder), relative, "mesh", f"object {entry.id}")
-                if path is not None:
-                    return path
+                if path is None:
+                    continue
+                try:
+                    return glb.read_glb(path)
+                except glb.GLBError:
+                    # a job's temporary folder is renamed into place when the job ends, which can be
+                    # between finding a file there and opening it: the next folder then holds it
+                    if path.exists():
+                        raise
             raise SceneFormatError(f"{relative} of object {entry.id} is not in {', '.join(map(str, folders))}")
 
         if not self._created_world and self.scene.rigidbody_world is None:
@@ -110,7 +116,7 @@ class SceneImport:
             self.scene.rigidbody_world.collection = bpy.data.collections.new("RigidBodyWorld")
             self.created.append(self.scene.rigidbody_world.collection)
         collection = self.background_collection if entry.kind == "background" else self.objects_collection
-        obj = self._mesh_object(entry.name, resolve(entry.mesh), collection)
+        obj = self._mesh_object(entry.name, read(entry.mesh), collection)
         obj.matrix_world = Matrix(entry.pose.tolist())
         obj["fire3d_id"] = entry.id
         obj["fire3d_kind"] = entry.kind
@@ -126,7 +132,7 @@ class SceneImport:
             obj["fire3d_obb_extents"] = [float(v) for v in entry.obb.get("extents", ())]
         parts = []
         for index, relative in enumerate(entry.physics.collision_parts):
-            parts.append(self._mesh_object(f"{entry.name}_collision_{index:02d}", resolve(relative), collection))
+            parts.append(self._mesh_object(f"{entry.name}_collision_{index:02d}", read(relative), collection))
         if entry.physics.collision == "box" and entry.physics.dynamic:
             mesh, centre = physics.box_collision_mesh(f"{entry.name}_collision_box", obj)
             self.created.append(mesh)

@@ -138,3 +138,26 @@ def test_a_cancelled_job_removes_only_what_it_created(tmp_path):
         job.wait(0.5)
     process.stop()
     assert output.is_dir() and theirs.is_dir()
+
+
+def test_an_object_streamed_from_the_jobs_temporary_folder_survives_its_rename(extension, bpy_scene,
+                                                                              handmade_scene, tmp_path, monkeypatch):
+    """A live job imports each object from the job's temporary folder as it is written; the job may end,
+    and the folder be renamed into place, between finding the object's file there and opening it. The
+    import then reads it from the finished folder instead of failing (seen once in CI)."""
+    importer, glb = extension.fire3d_blender.importer, extension.fire3d_blender.glb
+    partial, finished = tmp_path / ".scene.partial-x", tmp_path / "scene"
+    shutil.copytree(handmade_scene, partial)
+    manifest = importer.read_scene(partial)
+    entry = next(e for e in manifest.objects if e.kind == "object")
+    read = glb.read_glb
+
+    def renamed_first(path):
+        if partial.exists():
+            partial.rename(finished)  # the job ends just now
+        return read(path)
+
+    monkeypatch.setattr(glb, "read_glb", renamed_first)
+    scene_import = importer.SceneImport(bpy_scene, "scene")
+    obj = scene_import.add_object(entry, [partial, finished])
+    assert obj["fire3d_id"] == entry.id and len(obj.data.vertices) > 0
