@@ -113,6 +113,26 @@ def test_a_table_top_seen_from_above_without_the_floor_is_not_taken_for_the_floo
     np.testing.assert_allclose(top, 0.74, atol=0.02)
 
 
+def test_a_sprinkle_of_stereo_noise_below_the_floor_does_not_make_it_a_table_top():
+    # Flying stereo pixels (2 % of each frame's depth, pushed far along their rays) and one frame whose whole
+    # depth came out 60 % too deep put more than 1 % of the cloud below the floor, each point seen from one frame:
+    # the floor is still the floor, at its height, and the cameras stand 1.2-1.7 m above it.
+    capture, _ = room_capture(_walk_poses(12, 7), width=128, height=96)
+    rng = np.random.default_rng(7)
+    for frame in capture.frames:
+        flying = rng.random(frame.depth.shape) < 0.02
+        frame.depth = np.where(flying, frame.depth * rng.uniform(1.5, 3.0, frame.depth.shape), frame.depth)
+    capture.frames[3].depth = capture.frames[3].depth * 1.6
+    capture, G = _disturbed(capture, 7)
+    floor = estimate_floor(capture)
+    assert floor.from_floor_plane and floor.surface == "floor"
+    assert abs(floor.height - (G[:3, :3] @ [0, 0, 1]) @ G[:3, 3]) < 0.03
+    levelled = level_capture(capture, floor=floor)
+    assert _tilt_deg(levelled, G) < 2.0
+    heights = [f.T_world_cam[2, 3] for f in levelled.frames]
+    assert 1.17 < min(heights) and max(heights) < 1.73
+
+
 def test_the_floor_found_does_not_depend_on_the_thread_count():
     # Open3D's plane RANSAC gave another plane with 4 threads than with 2 on this scene; ours is seeded NumPy.
     script = ("import sys; sys.path.insert(0, 'tests'); import test_leveling as t; "

@@ -5,8 +5,10 @@ the cameras' own up axis, and the lowest such plane (a table top also qualifies 
 higher). Nothing stands below a floor: when a share of the points lies well below the lowest
 such plane (chairs, the floor seen past a table's edge, in photos aimed down at a table), the
 plane is a support surface, the floor itself was not found, and it is put one table height
-below the surface. Without any such plane the mean camera up axis (−y of OpenCV cameras;
-people hold phones roughly upright) is used and the lowest observed points are put at z = 0.
+below the surface. Only points that several frames saw count: stereo's flying pixels and a
+frame with wrong depth scatter points below a floor too, each seen from one frame. Without any
+such plane the mean camera up axis (−y of OpenCV cameras; people hold phones roughly upright)
+is used and the lowest observed points are put at z = 0.
 Yaw is left as it was: the rotation is the smallest one taking the estimated up to +Z.
 """
 
@@ -42,9 +44,15 @@ class LevelingOptions:
     below_margin: float = 0.2
     """Points lower than this share of the cameras' median height above the lowest candidate count as lying
     below it (stereo noise around a floor stays within a few per cent)."""
-    below_fraction: float = 0.005
-    """When at least this share of the cloud lies below the lowest candidate, it is a support surface (a table
-    top), not the floor (measured: 1.3 % for photos aimed down at a kitchen table, under 0.1 % in rooms)."""
+    below_fraction: float = 0.001
+    """When at least this share of the cloud lies below the lowest candidate, seen from ``below_min_views``
+    frames, it is a support surface (a table top), not the floor (measured: 0.20 % for the kitchen photos aimed
+    down at a table, 1.5 % counting single-view points too; none in the synthetic room video, whose 0.01 %
+    single-view points below the floor come from 4 of its 60 frames)."""
+    below_min_views: int = 2
+    """Points below the lowest candidate count only where at least this many frames saw them (a voxel's
+    ``view_count``): chairs or the floor past a table's edge are seen from several photos, flying stereo pixels
+    or one frame's wrong depth from one."""
     support_height: float = TABLE_HEIGHT
     """Metres from the floor to a support surface taken for the lowest plane when the floor is out of sight
     (a table or desk top, 0.70–0.78 m). An RGB-only estimate is levelled at its working scale first, where the
@@ -143,7 +151,8 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
     options = options or LevelingOptions()
     camera_up = mean_camera_up(capture)
     centres = np.stack([f.T_world_cam[:3, 3] for f in capture.frames])
-    cloud = fuse_point_cloud(capture, voxel_size=options.voxel_size, stride=options.stride).points
+    fused = fuse_point_cloud(capture, voxel_size=options.voxel_size, stride=options.stride)
+    cloud = fused.points
     cos_tilt = np.cos(np.radians(options.max_tilt_deg))
     min_points = max(int(options.min_plane_fraction * len(cloud)), 10)
 
@@ -172,7 +181,8 @@ def estimate_floor(capture: Capture, options: LevelingOptions | None = None) -> 
         # The lowest: a big table top can out-size the floor seen around it, but lies above it.
         _, depth_below, normal, offset = max(candidates, key=lambda c: c[1])
         below = cloud @ normal < offset - options.below_margin * depth_below
-        if np.mean(below) < options.below_fraction:
+        seen_by_several = fused.view_count >= min(options.below_min_views, len(capture.frames))
+        if np.mean(below & seen_by_several) < options.below_fraction:
             return FloorEstimate(normal, offset, True)
         # Things stand lower than this plane: it is a table top seen from above, the floor out of sight.
         return FloorEstimate(normal, offset - options.support_height, False, "table_top", offset)
