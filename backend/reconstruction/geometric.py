@@ -253,11 +253,6 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
         occ |= _enclosed(occ & box, hidden, fr, cfg.padding_voxels)
         solid[s] = occ.reshape(-1)
 
-    # Objects are independent in steps 2 and 3, and NumPy and SciPy's filters release the GIL: each
-    # step works on the objects one thread per core.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        list(pool.map(shape_priors, range(len(grids))))
-
     # 3. Signed distance: point-to-plane near observations, smoothed occupancy elsewhere.
     sdf = np.empty(total, np.float32)
     normals = np.asarray(instances.normals, np.float32)
@@ -290,7 +285,10 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
         sdf[s] = np.maximum(field, _box_sdf(g, ext[b]))
         near_surface[s] = _near_zero_crossing(sdf[s].reshape(shape), ATTRIBUTE_REACH).reshape(-1)
 
+    # Objects are independent in steps 2 and 3, and NumPy and SciPy's filters release the GIL: each
+    # step works on the objects one thread per core.
     with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(shape_priors, range(len(grids))))
         list(pool.map(signed_distance, range(len(grids))))
 
     # 4. Attributes (base colour, roughness, metallic) of the nearest observed point, within the

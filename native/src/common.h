@@ -1,8 +1,11 @@
 // Shared helpers for the CPU and CUDA kernels.
 #pragma once
 
+#include <algorithm>
 #include <atomic>
 #include <cstdint>
+#include <numeric>
+#include <vector>
 
 #if defined(__CUDACC__)
 #define F3D_HD __host__ __device__ inline
@@ -22,5 +25,15 @@ struct Progress {
     }
     void step() { done.fetch_add(1); }
 };
+
+// Indices 0..n-1 with the largest size(i) first, ties in index order: a thread pool handed the items of a
+// batch in this order is not left with a big one while the others are done.
+template <typename Size>
+std::vector<int64_t> largest_first(int64_t n, Size size) {
+    std::vector<int64_t> order(n);
+    std::iota(order.begin(), order.end(), 0);
+    std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) { return size(a) > size(b); });
+    return order;
+}
 
 }  // namespace fire3d

@@ -4,7 +4,6 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
-#include <numeric>
 #include <vector>
 
 #include "meshing/decimate.h"
@@ -327,12 +326,8 @@ private:
 DecimateResult decimate_cpu(const DecimateBatch& m, const DecimateParams& params, Progress* progress) {
     std::vector<std::vector<float>> vertices(m.count);
     std::vector<std::vector<int32_t>> faces(m.count);
-    // Largest meshes first, so no thread is left with a big one while the others are done.
-    std::vector<int64_t> order(m.count);
-    std::iota(order.begin(), order.end(), 0);
-    std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) {
-        return m.face_offsets[a + 1] - m.face_offsets[a] > m.face_offsets[b + 1] - m.face_offsets[b];
-    });
+    const std::vector<int64_t> order =
+        largest_first(m.count, [&](int64_t b) { return m.face_offsets[b + 1] - m.face_offsets[b]; });
 #pragma omp parallel for schedule(dynamic, 1)
     for (int64_t k = 0; k < m.count; ++k) {
         const int64_t b = order[k];

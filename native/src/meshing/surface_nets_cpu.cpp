@@ -4,7 +4,6 @@
 #include <omp.h>
 
 #include <algorithm>
-#include <numeric>
 #include <utility>
 #include <vector>
 
@@ -138,12 +137,8 @@ ObjectMesh mesh_one(const float* src, int X, int Y, int Z, const float* origin, 
 MeshResult surface_nets_cpu(const GridBatch& grids, Progress* progress) {
     std::vector<ObjectMesh> meshes(grids.count);
     const bool per_object = grids.count >= omp_get_max_threads();
-    // Largest grids first, so no thread is left with a big one while the others are done.
-    std::vector<int64_t> order(grids.count);
-    std::iota(order.begin(), order.end(), 0);
-    std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t b) {
-        return grids.offsets[a + 1] - grids.offsets[a] > grids.offsets[b + 1] - grids.offsets[b];
-    });
+    const std::vector<int64_t> order =
+        largest_first(grids.count, [&](int64_t b) { return grids.offsets[b + 1] - grids.offsets[b]; });
 #pragma omp parallel for schedule(dynamic, 1) if (per_object)
     for (int64_t k = 0; k < grids.count; ++k) {
         const int64_t b = order[k];
