@@ -9,6 +9,7 @@ is given; ``run_reconstruction`` is the same job behind :func:`backend.output.ou
 """
 
 import concurrent.futures
+import contextlib
 import time
 from pathlib import Path
 
@@ -22,6 +23,19 @@ from backend.settings import to_dict
 def reconstruct_scene(input_path: str | Path, folder: str | Path, config: ReconstructConfig,
                       job: Job | None = None) -> Path:
     """Reconstruct ``input_path`` into ``folder`` (absent or empty); return its scene.json path."""
+    from backend.export.collision import VhacdWorkers
+
+    physics = config.physics
+    # The children that decompose concave objects start now and warm up while perception leaves a core
+    # idle; they are gone when the job ends, however it ends.
+    vhacd = (VhacdWorkers() if physics.decompose_overlapping and physics.decomposition == "vhacd"
+             else contextlib.nullcontext())
+    with vhacd as workers:
+        return _reconstruct(input_path, folder, config, job or Job(), workers)
+
+
+def _reconstruct(input_path: str | Path, folder: str | Path, config: ReconstructConfig, job: Job,
+                 vhacd) -> Path:
     from backend.capture import read_capture
     from backend.engines import choose_engines
     from backend.export.scene_writer import camera_path, plan_physics, write_scene
@@ -30,7 +44,6 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
     from backend.reconstruction.engines import ENGINES as RECONSTRUCTION
     from backend.reconstruction.room import estimate_room
 
-    job = job or Job()
     choice = choose_engines(config)
     perception = PERCEPTION.create(choice.perception, config)
     reconstruction = RECONSTRUCTION.create(choice.reconstruction, config)
@@ -85,7 +98,7 @@ def reconstruct_scene(input_path: str | Path, folder: str | Path, config: Recons
 
         def plan(geometry):
             planned.append(background.submit(plan_physics, geometry, config.physics, config.export.settle,
-                                             job=job, report=False))
+                                             job=job, report=False, vhacd=vhacd))
 
         assets, stage_times = build_assets(capture, object_fields, room, config.meshing, device=config.device,
                                            room_attributes=room_attrs, job=job, geometry_ready=plan)

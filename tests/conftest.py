@@ -50,3 +50,15 @@ def scene_dir(small_capture, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("scene") / "scene"
     run_reconstruction(small_capture, out, load_config(GT_SMALL))
     return out
+
+
+def decomposing_processes() -> list[int]:
+    """Process ids of the V-HACD children alive now (``backend.export.vhacd_child``; Linux's /proc)."""
+    found = []
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if b"backend.export.vhacd_child" in cmdline.read_bytes():
+                found.append(int(cmdline.parent.name))
+        except OSError:  # ended while we looked
+            pass
+    return found

@@ -1,13 +1,17 @@
 """Convex pieces for concave objects whose hull would reach into a neighbour (backend.export.collision)."""
 
+import os
+import signal
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
+from conftest import decomposing_processes
 
-from backend.export.collision import convex_pieces, overlapping_concave, voxel_pieces
+from backend.export.collision import VhacdWorkers, convex_pieces, overlapping_concave, voxel_pieces
 from backend.export.physics import welded_mesh
 from backend.export.plain_asset import asset_from_mesh
 from backend.geometry import transform_points
@@ -72,23 +76,29 @@ def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free(decompose):
     assert depth.max() < 0.03
 
 
-def decomposing_processes() -> list[int]:
-    found = []
-    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
-        try:
-            if b"backend.export.vhacd_child" in cmdline.read_bytes():
-                found.append(int(cmdline.parent.name))
-        except OSError:  # ended while we looked
-            pass
-    return found
-
-
 def test_a_cancelled_decomposition_stops_and_leaves_no_child_process():
     assets = scene(stool_x=0.05)
     token = CancelToken()
     threading.Timer(0.5, token.cancel).start()
     with pytest.raises(Cancelled):
         convex_pieces([welded_mesh(assets[1].vertices, assets[1].faces)] * 4, resolution=400000, job=Job(token=token))
+    assert decomposing_processes() == []
+
+
+def test_children_started_ahead_give_the_same_pieces_replace_one_that_died_and_are_gone_after():
+    desk_asset = scene(stool_x=0.05)[1]
+    desk_mesh = welded_mesh(desk_asset.vertices, desk_asset.faces)
+    (expected,) = convex_pieces([desk_mesh])
+    with VhacdWorkers(2) as workers:
+        started = sorted(decomposing_processes())
+        assert len(started) == 2
+        first = workers.decompose([desk_mesh], 50000)
+        os.kill(started[0], signal.SIGKILL)  # a child dies between two calls
+        while Path(f"/proc/{started[0]}/stat").read_text().split(") ")[1][0] != "Z":
+            time.sleep(0.01)
+        second = workers.decompose([desk_mesh, desk_mesh], 50000)
+    for pieces in [first[0], *second]:
+        assert [p.vertices.tolist() for p in pieces] == [p.vertices.tolist() for p in expected]
     assert decomposing_processes() == []
 
 

@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import trimesh
-from conftest import GT_SMALL
+from conftest import GT_SMALL, decomposing_processes
 
 from backend.config import load_config
 from backend.errors import Cancelled
@@ -142,6 +142,7 @@ def test_cancelled_job_leaves_nothing(small_capture, tmp_path):
     assert len(calls) == 7, calls
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+    assert decomposing_processes() == []  # the V-HACD children the job started are gone
 
 
 def test_exported_scene_stays_put_under_gravity(scene_dir):

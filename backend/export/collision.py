@@ -7,8 +7,9 @@ the first frame. Those objects, and only those, get a convex decomposition inste
 written as its own GLB.
 
 ``convex_pieces`` (the default) runs V-HACD through pybullet in child processes
-(``backend.export.vhacd_child``), one per core, each taking the next object when it is done: V-HACD
-holds the interpreter while it works, and a child can be killed at once when the job is cancelled.
+(``backend.export.vhacd_child``, :class:`VhacdWorkers`), one per core, each taking the next object
+when it is done: V-HACD holds the interpreter while it works, and a child can be killed at once when
+the job is cancelled.
 ``voxel_pieces`` is our own decomposition (``physics.decomposition: voxel``): the solid is
 voxelised, cut along its box axes where its cross-section changes most, and each piece is the hull
 of the object's own surface points in it, so no piece reaches beyond the surface. On the demo room's
@@ -262,66 +263,117 @@ def _read_pieces(path: Path) -> list[np.ndarray]:
     return [np.asarray(p, np.float64) for p in pieces if len(p) >= 4]
 
 
-def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None) -> list[list[trimesh.Trimesh]]:
+def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None,
+                  workers: "VhacdWorkers | None" = None) -> list[list[trimesh.Trimesh]]:
     """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
-    mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece."""
-    pieces: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
-    answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
+    mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece. ``workers``:
+    children started ahead of time (:class:`VhacdWorkers`); without them the call starts its own."""
+    if workers is not None:
+        return workers.decompose(meshes, resolution, job)
+    with VhacdWorkers(min(os.cpu_count() or 1, len(meshes))) as own:
+        return own.decompose(meshes, resolution, job)
 
-    def listen(worker: subprocess.Popen) -> None:  # a thread per child: pipes cannot be polled on every OS
+
+class VhacdWorkers:
+    """Child processes that run V-HACD (``backend.export.vhacd_child``), each taking the next object
+    when it is done. Starting one costs about 0.15 s of CPU (Python and pybullet), so a job starts
+    them when it starts, while perception leaves a core idle, instead of after meshing, when baking
+    keeps both cores busy. Leaving the ``with`` block kills and reaps every child: a job done,
+    failed or cancelled leaves none behind."""
+
+    def __init__(self, count: int | None = None):
+        self.count = max(1, count or os.cpu_count() or 1)
+        self._workers: list[subprocess.Popen] = []
+        self._answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
+        self._tmp = tempfile.TemporaryDirectory(prefix="fire3d-vhacd-")
+        self._calls = 0
+
+    def __enter__(self) -> "VhacdWorkers":
+        try:
+            self._top_up()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _top_up(self) -> None:
+        """Start children until ``count`` are alive."""
+        self._workers = [w for w in self._workers if w.poll() is None]
+        while len(self._workers) < self.count:
+            worker = subprocess.Popen([sys.executable, "-m", "backend.export.vhacd_child"], stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                      encoding="utf-8", cwd=Path(__file__).resolve().parents[2])
+            self._workers.append(worker)
+            threading.Thread(target=self._listen, args=(worker,), daemon=True).start()
+
+    def _listen(self, worker: subprocess.Popen) -> None:  # a thread per child: pipes cannot be polled on every OS
         for line in worker.stdout:
-            answers.put((worker, line))
-        answers.put((worker, ""))
+            self._answers.put((worker, line))
+        self._answers.put((worker, ""))
 
-    with tempfile.TemporaryDirectory(prefix="fire3d-vhacd-") as tmp:
+    def decompose(self, meshes: list[trimesh.Trimesh], resolution: int, job=None) -> list[list[trimesh.Trimesh]]:
+        """:func:`convex_pieces` of ``meshes`` on these children (a child that died is replaced first)."""
+        try:
+            return self._decompose(meshes, resolution, job)
+        except BaseException:  # cancelled: children may be mid-object, with answers still to come
+            self.close()
+            raise
+
+    def _decompose(self, meshes: list[trimesh.Trimesh], resolution: int, job) -> list[list[trimesh.Trimesh]]:
+        pieces: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
+        if meshes:
+            self._top_up()
+        self._calls += 1
+        tmp = Path(self._tmp.name)
         waiting = list(range(len(meshes)))
-        workers: list[subprocess.Popen] = []
         busy: dict[subprocess.Popen, int] = {}
 
         def give(worker: subprocess.Popen) -> None:
             k = waiting.pop(0)
-            meshes[k].export(Path(tmp, f"{k}.obj"))
+            source, target = tmp / f"{self._calls}_{k}.obj", tmp / f"{self._calls}_{k}_pieces.obj"
+            meshes[k].export(source)
             try:
-                worker.stdin.write(f"{Path(tmp, f'{k}.obj')}\t{Path(tmp, f'{k}_pieces.obj')}\t{resolution}\n")
+                worker.stdin.write(f"{source}\t{target}\t{resolution}\n")
                 worker.stdin.flush()
             except OSError:  # it died since its last answer: another child takes the object
                 waiting.insert(0, k)
                 return
             busy[worker] = k
 
-        try:
-            for _ in range(min(max(os.cpu_count() or 1, 1), len(meshes))):
-                worker = subprocess.Popen([sys.executable, "-m", "backend.export.vhacd_child"], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                                          encoding="utf-8", cwd=Path(__file__).resolve().parents[2])
-                workers.append(worker)
-                threading.Thread(target=listen, args=(worker,), daemon=True).start()
-                give(worker)
-            while busy:
-                try:
-                    worker, answer = answers.get(timeout=0.05)
-                except queue.Empty:
-                    worker, answer = None, None
-                if worker in busy:  # an idle child that exits has nothing to report
-                    k = busy.pop(worker)
-                    out = Path(tmp, f"{k}_pieces.obj")
-                    if answer == "done\n" and out.is_file():
-                        # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
-                        # or a desk would stand on pieces poking through the floor
-                        low, high = meshes[k].bounds
-                        pieces[k] = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
-                    # a child that died leaves its object its hull; the others take the rest
-                    if answer and waiting:
-                        give(worker)
-                if waiting and not busy:  # every child died
-                    break
-                if job is not None:
-                    job.check()
-        finally:
-            for worker in workers:  # done or cancelled: leave no child behind
-                worker.kill()
-            for worker in workers:
-                worker.wait()
-                with contextlib.suppress(OSError):  # a pipe to a child that died holding unsent bytes
-                    worker.stdin.close()
-    return [found or [mesh.convex_hull] for found, mesh in zip(pieces, meshes, strict=True)]
+        for worker in self._workers[:len(meshes)]:
+            give(worker)
+        while busy:
+            try:
+                worker, answer = self._answers.get(timeout=0.05)
+            except queue.Empty:
+                worker, answer = None, None
+            if worker in busy:  # an idle child that exits has nothing to report
+                k = busy.pop(worker)
+                out = tmp / f"{self._calls}_{k}_pieces.obj"
+                if answer == "done\n" and out.is_file():
+                    # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
+                    # or a desk would stand on pieces poking through the floor
+                    low, high = meshes[k].bounds
+                    pieces[k] = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
+                # a child that died leaves its object its hull; the others take the rest
+                if answer and waiting:
+                    give(worker)
+            if waiting and not busy:  # every child died
+                break
+            if job is not None:
+                job.check()
+        return [found or [mesh.convex_hull] for found, mesh in zip(pieces, meshes, strict=True)]
+
+    def close(self) -> None:
+        """Kill and reap every child and remove the working folder (safe to call twice)."""
+        for worker in self._workers:
+            worker.kill()
+        for worker in self._workers:
+            worker.wait()
+            with contextlib.suppress(OSError):  # a pipe to a child that died holding unsent bytes
+                worker.stdin.close()
+        self._workers = []
+        self._tmp.cleanup()

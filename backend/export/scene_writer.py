@@ -25,6 +25,7 @@ import trimesh
 
 from backend.errors import Fire3DError
 from backend.export.collision import (
+    VhacdWorkers,
     convex_pieces,
     corner_pads,
     overlapping_concave,
@@ -110,10 +111,10 @@ class PhysicsPlan:
 
 
 def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None, settle: bool = True,
-                 job=None, report: bool = True) -> PhysicsPlan:
+                 job=None, report: bool = True, vhacd: VhacdWorkers | None = None) -> PhysicsPlan:
     """Settle the assets and choose their collision shapes. Reads only their closed surfaces, so it can
     run while they are unwrapped and baked (then with ``report`` off: ``job`` only for cancellation, the
-    progress shown stays the baking's)."""
+    progress shown stays the baking's). ``vhacd``: V-HACD children the job started ahead of time."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
     settled = settle_scene(assets, welded=welded) if settle else None
@@ -123,9 +124,10 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
         concave = overlapping_concave(assets, offsets, welded)
         if concave and job is not None and report:
             job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
-        decompose = voxel_pieces if physics.decomposition == "voxel" else convex_pieces
-        pieces = dict(zip(concave, decompose([welded[i] for i in concave], physics.decomposition_resolution, job=job),
-                          strict=True))
+        meshes = [welded[i] for i in concave]
+        found = (voxel_pieces(meshes, physics.decomposition_resolution, job=job) if physics.decomposition == "voxel"
+                 else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
+        pieces = dict(zip(concave, found, strict=True))
     if physics.stand_on_footprint:
         for asset in assets:
             if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents):
