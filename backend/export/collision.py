@@ -268,9 +268,13 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
     """A convex decomposition of each (welded) mesh: its pieces as closed convex meshes, in the
     mesh's own frame. A mesh V-HACD cannot split keeps its convex hull as its one piece. ``workers``:
     children started ahead of time (:class:`VhacdWorkers`); without them the call starts its own."""
+    if not meshes:
+        return []
     if workers is not None:
         return workers.decompose(meshes, resolution, job)
-    with VhacdWorkers(min(os.cpu_count() or 1, len(meshes))) as own:
+    import fire3d_native
+
+    with VhacdWorkers(min(fire3d_native.get_num_threads(), len(meshes))) as own:
         return own.decompose(meshes, resolution, job)
 
 
@@ -282,7 +286,10 @@ class VhacdWorkers:
     failed or cancelled leaves none behind."""
 
     def __init__(self, count: int | None = None):
-        self.count = max(1, count or os.cpu_count() or 1)
+        """``count`` children; by default one per core the job may use (a batch worker's share)."""
+        import fire3d_native
+
+        self.count = max(1, count or fire3d_native.get_num_threads())
         self._workers: list[subprocess.Popen] = []
         self._answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
         self._tmp = tempfile.TemporaryDirectory(prefix="fire3d-vhacd-")
