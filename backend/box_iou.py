@@ -59,6 +59,9 @@ def box_iou_3d(a: OBB, b: OBB) -> float:
                  - max(a.center[2] - a.extents[2] / 2, b.center[2] - b.extents[2] / 2))
     if z_overlap <= 0:
         return 0.0
+    reach = (np.hypot(a.extents[0], a.extents[1]) + np.hypot(b.extents[0], b.extents[1])) / 2
+    if np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1]) >= reach:
+        return 0.0  # footprints' bounding circles do not meet: nothing to clip (perception asks ~1000 pairs)
     inter = footprint_overlap(a, b) * z_overlap
     union = a.volume + b.volume - inter
     return float(inter / union) if union > 0 else 0.0
