@@ -394,6 +394,12 @@ def test_bake_batched_equals_one_at_a_time():
                                     poses, device="cpu")
         for got, want in zip(batched[b], alone):
             assert got.tobytes() == want.tobytes()
+    # a capture's frames as they are held (one image each, not stacked) bake the same atlases
+    per_frame = fn.bake_textures(meshes, attrs, object_poses, [64, 96], [np.array(x) for x in rgb],
+                                 [np.array(x) for x in depth], Ks, poses, device="cpu")
+    for b in range(2):
+        for got, want in zip(per_frame[b], batched[b]):
+            assert got.tobytes() == want.tobytes()
 
 
 def _dilate_reference(colour, mr, filled, rounds):

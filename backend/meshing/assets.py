@@ -197,8 +197,9 @@ def build_assets(capture: Capture, fields: ObjectFields, room: RoomShell | None,
     t = time.perf_counter()
     if items:
         frames = capture.frames
-        rgb = np.stack([f.rgb for f in frames])
-        depth = np.stack([f.depth for f in frames]).astype(np.float32)
+        # The frames' own images, not a stacked copy (130 MB for 60 frames at 640x480).
+        rgb = [f.rgb for f in frames]
+        depth = [f.depth for f in frames]
         K = np.stack([f.K for f in frames]).astype(np.float32)
         T = np.stack([f.T_world_cam for f in frames]).astype(np.float32)
         counter = native.Progress()

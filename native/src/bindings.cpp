@@ -5,6 +5,7 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
 #include <omp.h>
 
 #include <optional>
@@ -96,7 +97,8 @@ std::tuple<Out<float>, Out<int32_t>, Out<int64_t>, Out<int64_t>> surface_nets(
 
 std::tuple<Out<uint8_t>, Out<uint8_t>, Out<uint8_t>, Out<int64_t>> bake(
     In<float> vertices, In<float> normals, In<float> uvs, In<float> attrs, In<int32_t> faces, In<int64_t> vertex_offsets,
-    In<int64_t> face_offsets, In<float> poses, In<int32_t> texture_size, In<uint8_t> rgb, In<float> depth, In<float> K,
+    In<int64_t> face_offsets, In<float> poses, In<int32_t> texture_size, const std::vector<In<uint8_t>>& rgb,
+    const std::vector<In<float>>& depth, In<float> K,
     In<float> T_world_cam, float depth_tol_abs, float depth_tol_rel, float angle_power, float min_cos, int padding_iterations, int max_views,
     const std::string& device, Progress* progress) {
     const int64_t B = (int64_t)texture_size.shape(0);
@@ -113,15 +115,24 @@ std::tuple<Out<uint8_t>, Out<uint8_t>, Out<uint8_t>, Out<int64_t>> bake(
             if (faces.data()[i] < 0 || faces.data()[i] >= nv)
                 throw std::invalid_argument("bake: object " + std::to_string(b) + " has a face index outside its vertices");
     }
-    if (rgb.ndim() != 4 || rgb.shape(3) != 3 || depth.ndim() != 3 || depth.shape(0) != rgb.shape(0) || depth.shape(1) != rgb.shape(1) ||
-        depth.shape(2) != rgb.shape(2))
-        throw std::invalid_argument("bake: rgb must be (N, H, W, 3) and depth (N, H, W)");
-    const int64_t N = (int64_t)rgb.shape(0);
+    // Each frame's images are read where they are: no packed (N, H, W) copy of the capture.
+    const int64_t N = (int64_t)rgb.size();
+    if ((int64_t)depth.size() != N) throw std::invalid_argument("bake: one depth image per colour image");
+    const size_t H = N ? rgb[0].shape(0) : 0, W = N ? rgb[0].shape(1) : 0;
+    std::vector<const uint8_t*> rgb_at(N);
+    std::vector<const float*> depth_at(N);
+    for (int64_t n = 0; n < N; ++n) {
+        if (rgb[n].ndim() != 3 || rgb[n].shape(0) != H || rgb[n].shape(1) != W || rgb[n].shape(2) != 3 || depth[n].ndim() != 2 ||
+            depth[n].shape(0) != H || depth[n].shape(1) != W)
+            throw std::invalid_argument("bake: every frame must be rgb (H, W, 3) and depth (H, W) of one size");
+        rgb_at[n] = rgb[n].data();
+        depth_at[n] = depth[n].data();
+    }
     if ((int64_t)K.size() != 9 * N || (int64_t)T_world_cam.size() != 16 * N) throw std::invalid_argument("bake: K (N, 3, 3) and T_world_cam (N, 4, 4)");
     bool cuda = use_cuda(device);
     baking::MeshBatch m{vertices.data(), normals.data(), uvs.data(), attrs.data(), faces.data(), vertex_offsets.data(),
                         face_offsets.data(), poses.data(), texture_size.data(), B};
-    baking::FrameBatch f{rgb.data(), depth.data(), K.data(), T_world_cam.data(), N, (int)rgb.shape(1), (int)rgb.shape(2)};
+    baking::FrameBatch f{rgb_at.data(), depth_at.data(), K.data(), T_world_cam.data(), N, (int)H, (int)W};
     baking::BakeParams prm;
     prm.depth_tol_abs = depth_tol_abs;
     prm.depth_tol_rel = depth_tol_rel;

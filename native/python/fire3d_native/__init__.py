@@ -217,8 +217,8 @@ def bake_textures(
     vertex_attributes: Sequence[np.ndarray],
     poses: np.ndarray,
     texture_size: int | Sequence[int],
-    rgb: np.ndarray,
-    depth: np.ndarray,
+    rgb: np.ndarray | Sequence[np.ndarray],
+    depth: np.ndarray | Sequence[np.ndarray],
     K: np.ndarray,
     T_world_cam: np.ndarray,
     *,
@@ -238,8 +238,9 @@ def bake_textures(
     convention: (0, 0) = top-left, texel column = u * T, row = v * T). vertex_attributes: per object
     (V, 5) float in [0, 1]: sRGB colour (the fallback where no frame sees the surface), roughness,
     metallic. poses: (B, 4, 4) object-to-world. texture_size: atlas size T, one for all or per object.
-    Frames: rgb (N, H, W, 3) uint8 sRGB, depth (N, H, W) metric z (0/NaN invalid), K (N, 3, 3),
-    T_world_cam (N, 4, 4) camera-to-world in OpenCV axes. normals: per-vertex outward normals per
+    Frames: rgb (N, H, W, 3) uint8 sRGB, depth (N, H, W) metric z (0/NaN invalid), each an array or a
+    sequence of per-frame images (read in place, not packed: a capture's frames need no stacked copy),
+    K (N, 3, 3), T_world_cam (N, 4, 4) camera-to-world in OpenCV axes. normals: per-vertex outward normals per
     object (default: area-weighted from the faces).
 
     A frame contributes to a texel when the texel's surface point passes the depth test
@@ -273,8 +274,8 @@ def bake_textures(
         v_all, n_all, cat(uvs, 2, np.float32), cat(attrs, 5, np.float32), f_all, vertex_offsets, face_offsets,
         np.ascontiguousarray(poses, np.float32).reshape(count, 4, 4),
         sizes,
-        np.ascontiguousarray(rgb, np.uint8),
-        np.ascontiguousarray(depth, np.float32),
+        [np.ascontiguousarray(image, np.uint8) for image in rgb],
+        [np.ascontiguousarray(image, np.float32) for image in depth],
         np.ascontiguousarray(K, np.float32).reshape(-1, 3, 3),
         np.ascontiguousarray(T_world_cam, np.float32).reshape(-1, 4, 4),
         float(depth_tolerance), float(depth_tolerance_rel), float(angle_power), float(min_cos),

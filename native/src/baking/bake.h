@@ -4,7 +4,7 @@
 // (0, 0) is the top-left corner of the atlas, texel column = u * T, row = v * T, texel centres at
 // half-integers), per-vertex attributes (sRGB colour in [0, 1], roughness, metallic), the
 // object-to-world pose and its atlas size T. Per scene: the frames (sRGB uint8 RGB, metric z-depth,
-// K, camera-to-world pose, OpenCV axes).
+// K, camera-to-world pose, OpenCV axes), each image where the caller keeps it (no packed copy).
 //
 // Every texel whose centre lies in a UV triangle (edges inclusive; the lowest face index wins a
 // shared edge) is placed on the surface and projected into every frame that may see the object.
@@ -43,8 +43,8 @@ struct MeshBatch {
 };
 
 struct FrameBatch {
-    const uint8_t* rgb;    // (N, H, W, 3)
-    const float* depth;    // (N, H, W)
+    const uint8_t* const* rgb;  // N pointers to (H, W, 3)
+    const float* const* depth;  // N pointers to (H, W)
     const float* K;        // (N, 3, 3)
     const float* T_world_cam;  // (N, 4, 4)
     int64_t count;
@@ -91,9 +91,9 @@ void fill_remaining(uint8_t* col, uint8_t* mr, const uint8_t* filled, int64_t n_
 // ---- per-element logic shared by CPU and CUDA -------------------------------------------------
 
 struct FrameView {
-    const uint8_t* rgb;
-    const float* depth;
-    const float* cameras;  // (N, kCameraFloats)
+    const uint8_t* const* rgb;  // per frame (H, W, 3)
+    const float* const* depth;  // per frame (H, W)
+    const float* cameras;       // (N, kCameraFloats)
     int height, width;
 };
 
@@ -189,7 +189,7 @@ F3D_HD bool bk_view_geometry(const float* cam, int W, int H, const BakeParams& p
 F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, float u, float v, int nearest, float z, float cosv,
                            float acc[3], float* wsum) {
     const int H = f.height, W = f.width;
-    float d = f.depth[(int64_t)fi * H * W + nearest];
+    float d = f.depth[fi][nearest];
     if (!(d > 0.0f)) return;
     if (fabsf(z - d) > prm.depth_tol_abs + prm.depth_tol_rel * z) return;
     float w = bk_pow(cosv, prm.angle_power) / (z * z);
@@ -200,7 +200,7 @@ F3D_HD void bk_view_sample(const FrameView& f, int fi, const BakeParams& prm, fl
     x1 = x1 < 0 ? 0 : (x1 > W - 1 ? W - 1 : x1);
     y0 = y0 < 0 ? 0 : (y0 > H - 1 ? H - 1 : y0);
     y1 = y1 < 0 ? 0 : (y1 > H - 1 ? H - 1 : y1);
-    const uint8_t* img = f.rgb + (int64_t)fi * H * W * 3;
+    const uint8_t* img = f.rgb[fi];
     for (int c = 0; c < 3; ++c) {
         float top = bk_pixel(img, W, x0, y0, c) * (1 - tx) + bk_pixel(img, W, x1, y0, c) * tx;
         float bot = bk_pixel(img, W, x0, y1, c) * (1 - tx) + bk_pixel(img, W, x1, y1, c) * tx;

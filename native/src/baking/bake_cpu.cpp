@@ -107,7 +107,7 @@ std::vector<int32_t> frames_covering_surface(const MeshBatch& meshes, int64_t b,
     for (int64_t c = 0; c < n_cand; ++c) {
         const int32_t n = candidates[c];
         const float* cam = cameras.data() + (int64_t)n * kCameraFloats;
-        const float* depth = frames.depth + (int64_t)n * H * W;
+        const float* depth = frames.depth[n];
         for (int64_t s = 0; s < n_samples; ++s) {
             const double* p = samples[s].data();
             const double z = cam[8] * p[0] + cam[9] * p[1] + cam[10] * p[2] + cam[11];

@@ -75,16 +75,27 @@ BakeResult bake_cuda(const MeshBatch& m, const FrameBatch& frames, const BakePar
 
     std::vector<float> cameras;
     prepare_cameras(frames, cameras);
-    const int64_t n_pix = frames.count * (int64_t)frames.height * frames.width;
-    thrust::device_vector<uint8_t> d_rgb(frames.rgb, frames.rgb + 3 * n_pix);
-    thrust::device_vector<float> d_depth(frames.depth, frames.depth + n_pix);
+    // The frames in one device buffer each, and per frame a device pointer into it (FrameView's layout).
+    const int64_t frame_pix = (int64_t)frames.height * frames.width;
+    thrust::device_vector<uint8_t> d_rgb(3 * frame_pix * frames.count);
+    thrust::device_vector<float> d_depth(frame_pix * frames.count);
+    std::vector<const uint8_t*> rgb_at(frames.count);
+    std::vector<const float*> depth_at(frames.count);
+    for (int64_t n = 0; n < frames.count; ++n) {
+        thrust::copy(frames.rgb[n], frames.rgb[n] + 3 * frame_pix, d_rgb.begin() + 3 * frame_pix * n);
+        thrust::copy(frames.depth[n], frames.depth[n] + frame_pix, d_depth.begin() + frame_pix * n);
+        rgb_at[n] = raw(d_rgb) + 3 * frame_pix * n;
+        depth_at[n] = raw(d_depth) + frame_pix * n;
+    }
+    thrust::device_vector<const uint8_t*> d_rgb_at(rgb_at.begin(), rgb_at.end());
+    thrust::device_vector<const float*> d_depth_at(depth_at.begin(), depth_at.end());
     thrust::device_vector<float> d_cams(cameras.begin(), cameras.end());
     const int64_t V = m.vertex_offsets[m.count], F = m.face_offsets[m.count];
     thrust::device_vector<float> d_verts(m.vertices, m.vertices + 3 * V), d_norms(m.normals, m.normals + 3 * V);
     thrust::device_vector<float> d_uvs(m.uvs, m.uvs + 2 * V), d_attrs(m.attrs, m.attrs + 5 * V);
     thrust::device_vector<int32_t> d_faces(m.faces, m.faces + 3 * F);
     thrust::device_vector<float> d_poses(m.poses, m.poses + 16 * m.count);
-    FrameView view{raw(d_rgb), raw(d_depth), raw(d_cams), frames.height, frames.width};
+    FrameView view{raw(d_rgb_at), raw(d_depth_at), raw(d_cams), frames.height, frames.width};
     thrust::device_vector<int> changed(1);
 
     for (int64_t b = 0; b < m.count; ++b) {
