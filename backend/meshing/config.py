@@ -16,9 +16,11 @@ class MeshingConfig:
     """Face budget of the room shell."""
     texture_size: Literal[512, 1024, 2048] = 1024
     """Atlas edge in texels of every object's textures (the largest, with ``texture_fit`` ``capture``)."""
-    background_texture_size: Literal[512, 1024, 2048, 4096] = 2048
-    """Atlas edge of the room shell, which covers far more surface than any object (the largest,
-    with ``texture_fit`` ``capture``)."""
+    background_texture_size: Literal[512, 1024, 2048, 4096] = 1024
+    """Atlas edge of the room shell (the largest, with ``texture_fit`` ``capture``). It covers far more
+    surface than any object, so it is the one texture a few-object room's bake time grows with: 1024
+    bakes in a third of 2048's time, with texels about twice as coarse as the frames' finest (plank
+    seams and small wall details show softer); 2048 or 4096 for close-up renders of the room."""
     texture_fit: Literal["capture", "fixed"] = "capture"
     """``capture``: each atlas is the smallest power of two (128 texels or more, up to its
     ``texture_size``) whose texels are no larger than the finest pixel footprint the frames give the
