@@ -115,3 +115,16 @@ def test_floating_table_top_does_not_hang_off_its_mug():
     labels = np.r_[np.zeros(len(top[0]), int), np.ones(len(mug[0]), int)]
     merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
     assert len(np.unique(merged[merged >= 0])) == 2, "the table top took in the mug standing on it"
+
+
+def test_plant_foliage_on_its_stems_joins_its_pot():
+    """Dev noisy s1: a plant's foliage, cut from its pot at the crease where the stems enter it, rested
+    on the pot's soil as an item would and came out as an object of its own. Its lowest points are the
+    stems, bunched at the middle of its footprint: it stands on a stalk, so it joins its pot."""
+    model = furniture.plant(np.random.default_rng(3))
+    capture, gt = render_room([(model_meshes(model), [0.3, 0.6, 0.3])], n_frames=24)
+    instances = perceive(capture)
+    over = _objects_over(instances, gt[0])
+    assert len(over) == 1, f"the plant came out as {len(over)} pieces: {[o.obb.extents.round(2) for o in over]}"
+    assert box_iou_3d(over[0].obb, gt[0]) > 0.5
+

@@ -32,6 +32,24 @@ def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
     return counts
 
 
+def _feet(points: np.ndarray, foot: float) -> np.ndarray:
+    """A piece's lowest points: within ``foot`` of its bottom (its 2 % height quantile)."""
+    z = points[:, 2]
+    return points[z < np.quantile(z, 0.02) + foot]
+
+
+def _feet_spread(feet: np.ndarray, box) -> np.ndarray:
+    """How far ``feet`` reach along each side of ``box``'s footprint, as a share of that side."""
+    return np.ptp(box.to_local(feet)[:, :2], axis=0) / np.maximum(box.extents[:2], 1e-9)
+
+
+def on_a_stalk(points: np.ndarray, box, foot: float = 0.05) -> bool:
+    """True when a piece's lowest points (within ``foot`` of its bottom) reach along less than 40 %
+    of both sides of its footprint: it is held up by a stalk, as a plant's foliage by its stems in the
+    pot. What rests on a surface of its own (a mug, a box on a box) stands on its whole underside."""
+    return bool(np.all(_feet_spread(_feet(points, foot), box) < 0.4))
+
+
 def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
     """True when a piece on the floor (``points``, in ``box``) stands on its own feet, its lowest
     points (within ``foot`` of its bottom): they reach along at least half of one side of its
@@ -41,10 +59,8 @@ def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> 
     mean: a leg is sampled all round and would pull the mean over itself."""
     from scipy.spatial import ConvexHull, QhullError
 
-    z = points[:, 2]
-    feet = points[z < np.quantile(z, 0.02) + foot]
-    spread = np.ptp(box.to_local(feet)[:, :2], axis=0)
-    if np.any(spread >= 0.5 * box.extents[:2]):
+    feet = _feet(points, foot)
+    if np.any(_feet_spread(feet, box) >= 0.5):
         return True
     centre = box.center[:2]
     feet = feet[:, :2]
@@ -147,6 +163,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
+        if holder is not None and on_a_stalk(points[members[a]], box):
+            target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
+            continue
         if holder is not None:
             rests_on[a] = holder
             inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
