@@ -26,6 +26,7 @@ from backend.perception.support import (
     find_supports,
     merge_parts,
     on_bottom_board,
+    solid_item,
     split_items_off_surfaces,
 )
 from backend.perception.types import Instance, Instances
@@ -35,6 +36,11 @@ HIDDEN_BELOW_SCORE = 0.75
 SEEN_ONCE_FLOATING_SCORE = 0.5
 """Score factor for an object larger than an item that hangs in mid-air and that mostly one frame saw:
 on the dev split the one such piece was a stray surface (a 2.9 m sheet at 1.2 m), no object."""
+
+
+PIECE_INSIDE = 0.6
+"""Share of its points inside a bigger object's box from which a sparse piece is scored as a piece of it
+(see :func:`lower_pieces_inside`)."""
 
 
 def _fuse_all(capture: Capture, config: PerceptionConfig) -> FusedCloud:
@@ -153,6 +159,26 @@ def _add_single_view(points, colors, normals, view_count, rest, seg, structure, 
     return points, colors, normals, view_count, rest, seg, structure
 
 
+def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarray], points: np.ndarray,
+                         config: PerceptionConfig) -> list[float]:
+    """Scores with ``config.fragment_score`` applied to each piece that covers its footprint sparsely (no
+    :func:`~backend.perception.support.solid_item`) and lies mostly (``PIECE_INSIDE``) within the box of
+    a bigger object that is kept: a shelf's board, a chair's seat or three mugs merged along a shelf's
+    bottom board. On the dev split all four such pieces at the default threshold were false positives;
+    a keyboard on its desk (0.46 inside) and solid items (a box under a table) are left as they are."""
+    kept = [j for j, s in enumerate(scores) if s >= config.min_score]
+    out = list(scores)
+    for k, index in enumerate(members):
+        if solid_item(boxes[k], len(index), config.voxel_size):
+            continue
+        part = points[index]
+        inside = [np.mean(boxes[j].contains(part, margin=config.voxel_size)) for j in kept
+                  if j != k and boxes[j].volume > boxes[k].volume]
+        if max(inside, default=0.0) >= PIECE_INSIDE:
+            out[k] *= config.fragment_score
+    return out
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                    timings: dict[str, float] | None = None, free: FreeSpace | None = None,
                    floor_z: float | None = None, single_view: FusedCloud | None = None) -> Instances:
@@ -228,6 +254,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                 and np.mean(~multi_view[index]) > 0.5):
             score *= SEEN_ONCE_FLOATING_SCORE
         scores.append(score)
+    scores = lower_pieces_inside(scores, boxes, members, points, config)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     if free is not None and len(kept):
