@@ -129,26 +129,30 @@ def test_plant_foliage_on_its_stems_joins_its_pot():
     assert box_iou_3d(over[0].obb, gt[0]) > 0.5
 
 
-def test_sparse_piece_inside_a_bigger_object_scores_low():
+def test_pieces_inside_a_bigger_object_score_low():
     """Dev sparse s1, noisy s3, scan s0: a loose shelf board, a seat cut from its chair and three mugs
     merged along a shelf's bottom board lay within a bigger object's box, covering their footprints
-    sparsely, and scored as objects. Such a piece scores as a fragment; a solid box standing under a
-    table (inside the table's box too) keeps its score."""
+    sparsely; dev cluttered s1 and one-sided s3: a desk's drawer pedestal and a stool's legs, solid,
+    held by nothing, lay wholly within their desk's or stool's box, touching it. Each scored as an
+    object; each scores as a fragment now. A solid box standing clear under a table (inside the
+    table's box too) keeps its score."""
     from backend.perception.boxes import fit_yaw_box
     from backend.perception.config import PerceptionConfig
     from backend.perception.pipeline import lower_pieces_inside
 
-    table = np.concatenate([box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")[0]]
-                           + [box_surface([x - 0.025, y - 0.025, 0.0], [x + 0.025, y + 0.025, 0.71],
-                                          faces="+x -x +y -y")[0]
-                              for x in (-0.5, 0.5) for y in (-0.3, 0.3)])
+    top = box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")[0]
+    legs = [box_surface([x - 0.025, y - 0.025, 0.0], [x + 0.025, y + 0.025, 0.71], faces="+x -x +y -y")[0]
+            for x in (-0.5, 0.5) for y in (-0.3, 0.3)]
+    table = np.concatenate([top] + legs)
     box_under = box_surface([-0.3, -0.2, 0.0], [0.1, 0.1, 0.3], faces="+z +x -x +y -y")[0]
-    board = box_surface([0.15, -0.3, 0.3], [0.5, 0.3, 0.32], faces="+z")[0]
-    parts = [table, box_under, board]
+    board = box_surface([0.15, -0.3, 0.3], [0.45, 0.3, 0.32], faces="+z")[0]
+    pedestal = box_surface([-0.58, -0.1, 0.0], [-0.3, 0.3, 0.69], faces="+z +x -x +y -y")[0]  # touches a leg
+    parts = [table, box_under, board, pedestal]
     points = np.concatenate(parts)
     members = np.split(np.arange(len(points)), np.cumsum([len(p) for p in parts])[:-1])
-    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, 0.0, None], strict=True)]
+    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, 0.0, None, 0.0], strict=True)]
     config = PerceptionConfig()
-    scores = lower_pieces_inside([1.0, 1.0, 1.0], boxes, members, points, config)
-    assert scores[:2] == [1.0, 1.0], "the table or the solid box under it lost its score"
+    scores = lower_pieces_inside([1.0] * 4, boxes, members, points, [False] * 4, config)
+    assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
     assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
+    assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"

@@ -38,9 +38,11 @@ SEEN_ONCE_FLOATING_SCORE = 0.5
 on the dev split the one such piece was a stray surface (a 2.9 m sheet at 1.2 m), no object."""
 
 
-PIECE_INSIDE = 0.6
-"""Share of its points inside a bigger object's box from which a sparse piece is scored as a piece of it
-(see :func:`lower_pieces_inside`)."""
+SPARSE_PIECE_INSIDE = 0.6
+"""Share of its points inside a bigger object's box from which a piece that covers its footprint sparsely
+is scored as a piece of it (see :func:`lower_pieces_inside`)."""
+LOOSE_PIECE_INSIDE = 0.9
+"""The same share for a solid piece that nothing holds (see :func:`lower_pieces_inside`)."""
 
 
 def _fuse_all(capture: Capture, config: PerceptionConfig) -> FusedCloud:
@@ -160,22 +162,34 @@ def _add_single_view(points, colors, normals, view_count, rest, seg, structure, 
 
 
 def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarray], points: np.ndarray,
-                         config: PerceptionConfig) -> list[float]:
-    """Scores with ``config.fragment_score`` applied to each piece that covers its footprint sparsely (no
-    :func:`~backend.perception.support.solid_item`) and lies mostly (``PIECE_INSIDE``) within the box of
-    a bigger object that is kept: a shelf's board, a chair's seat or three mugs merged along a shelf's
-    bottom board. On the dev split all four such pieces at the default threshold were false positives;
-    a keyboard on its desk (0.46 inside) and solid items (a box under a table) are left as they are."""
+                        held: list[bool], config: PerceptionConfig) -> list[float]:
+    """Scores with ``config.fragment_score`` applied to each piece lying within the box of a bigger object
+    scored above the threshold: with ``SPARSE_PIECE_INSIDE`` of its points when it covers its footprint
+    sparsely (no :func:`~backend.perception.support.solid_item`: a shelf's board, a seat cut from its
+    chair, three mugs merged along a shelf's bottom board); with ``LOOSE_PIECE_INSIDE`` and touching that
+    object when it is solid but nothing holds it (``held``: a desk's drawer pedestal, a stool's legs). On
+    the dev split the seven pieces so found at the default threshold were all false positives; items on
+    a shelf (held), a keyboard on its desk (0.46 inside) and a box standing clear under a table are left
+    as they are."""
+    from scipy.spatial import cKDTree
+
     kept = [j for j, s in enumerate(scores) if s >= config.min_score]
     out = list(scores)
+    reach = config.neighbour_radius_voxels * config.voxel_size
     for k, index in enumerate(members):
-        if solid_item(boxes[k], len(index), config.voxel_size):
+        solid = solid_item(boxes[k], len(index), config.voxel_size)
+        if solid and held[k]:
             continue
         part = points[index]
-        inside = [np.mean(boxes[j].contains(part, margin=config.voxel_size)) for j in kept
-                  if j != k and boxes[j].volume > boxes[k].volume]
-        if max(inside, default=0.0) >= PIECE_INSIDE:
-            out[k] *= config.fragment_score
+        for j in kept:
+            if j == k or boxes[j].volume <= boxes[k].volume:
+                continue
+            inside = np.mean(boxes[j].contains(part, margin=config.voxel_size))
+            if inside < (LOOSE_PIECE_INSIDE if solid else SPARSE_PIECE_INSIDE):
+                continue
+            if not solid or np.isfinite(cKDTree(points[members[j]]).query(part, distance_upper_bound=reach)[0]).any():
+                out[k] *= config.fragment_score
+                break
     return out
 
 
@@ -238,7 +252,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     if free is not None and raised and not structure.floor_unseen:  # where no frame saw the floor, none saw under
         under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
         hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
-    scores = []
+    scores, held_by = [], []
     for k, index in enumerate(members):
         box = boxes[k]
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
@@ -254,7 +268,8 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                 and np.mean(~multi_view[index]) > 0.5):
             score *= SEEN_ONCE_FLOATING_SCORE
         scores.append(score)
-    scores = lower_pieces_inside(scores, boxes, members, points, config)
+        held_by.append(held)
+    scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     if free is not None and len(kept):
