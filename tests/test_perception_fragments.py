@@ -156,3 +156,22 @@ def test_pieces_inside_a_bigger_object_score_low():
     assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
     assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
     assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"
+
+
+def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
+    """Dev cluttered s0: a chair's back, cut from its seat where the posts between them went unseen,
+    floated 15 cm over the seat with its middle just behind the seat's rear edge, so nothing 'held it
+    up' and it came out as an object of its own. A thin upright panel within half a leg's width of
+    what is under it stands on it: the chair is one piece."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [(0, box_surface([-0.25, -0.25, 0.42], [0.25, 0.25, 0.45], faces="+z +x -x +y -y"))]
+    parts += [(0, box_surface([x - 0.02, y - 0.02, 0.0], [x + 0.02, y + 0.02, 0.42], faces="+x -x +y -y"))
+              for x in (-0.22, 0.22) for y in (-0.22, 0.22)]
+    parts.append((1, box_surface([-0.22, -0.30, 0.6], [0.22, -0.26, 1.1], faces="+x -x +y -y +z")))
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 1, "the chair back stayed apart from its seat"
