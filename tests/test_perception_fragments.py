@@ -129,6 +129,26 @@ def test_plant_foliage_on_its_stems_joins_its_pot():
     assert box_iou_3d(over[0].obb, gt[0]) > 0.5
 
 
+def test_table_lamp_whose_base_the_table_top_took_stays_apart():
+    """Test cluttered s1003 (seen after the stalk rule was chosen, so its figure no longer counts as
+    unseen): the table top's segment took a table lamp's base, and the lamp's pole and shade, standing
+    on the base on a stalk, joined the table. A stalk's holder is its pot, not a table many times its
+    footprint: the table and the lamp stay two."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    top = box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")
+    base = box_surface([0.1, -0.1, 0.75], [0.3, 0.1, 0.78], faces="+z +x -x +y -y")
+    pole = box_surface([0.19, -0.01, 0.78], [0.21, 0.01, 1.15], faces="+x -x +y -y")
+    shade = box_surface([0.05, -0.15, 1.15], [0.35, 0.15, 1.35], faces="+z +x -x +y -y")
+    parts = [(0, top), (0, base), (1, pole), (1, shade)]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 2, "the lamp on its stalk joined the table under it"
+
+
 def test_pieces_inside_a_bigger_object_score_low():
     """Dev sparse s1, noisy s3, scan s0: a loose shelf board, a seat cut from its chair and three mugs
     merged along a shelf's bottom board lay within a bigger object's box, covering their footprints

@@ -50,6 +50,13 @@ def on_a_stalk(points: np.ndarray, box, foot: float = 0.05) -> bool:
     return bool(np.all(_feet_spread(_feet(points, foot), box) < 0.4))
 
 
+def its_pot(holder, box) -> bool:
+    """True when ``holder`` can be the pot of what stands on a stalk in ``box``: its footprint is at
+    most twice the area of that piece's. A table under a lamp or under a potted plant is many
+    times the footprint of what stands on it, and the lamp's pole stands on the table, not in it."""
+    return bool(holder.extents[0] * holder.extents[1] <= 2.0 * box.extents[0] * box.extents[1])
+
+
 def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
     """True when a piece on the floor (``points``, in ``box``) stands on its own feet, its lowest
     points (within ``foot`` of its bottom): they reach along at least half of one side of its
@@ -165,7 +172,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
-        if holder is not None and on_a_stalk(points[members[a]], box):
+        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
         if holder is not None:
