@@ -263,6 +263,16 @@ def test_scan_tier_looks_like_a_fused_scan(tmp_path):
     assert 0.001 < np.median(distances) < 0.015
 
 
+def test_the_same_scan_scene_comes_out_the_same_every_time(tmp_path):
+    """A benchmark figure means something only if the seed fixes the scene: the fused mesh's vertex
+    order changed run to run, and with it the jitter each vertex got (one test scene scored AP25 0.93
+    on one run's capture and 0.77 on another's)."""
+    first, second = (generate_scene("scan", 4, tmp_path / name, width=96, height=72, n_frames=12)
+                     for name in ("a", "b"))
+    for a in sorted((first / "depth").iterdir()):
+        assert a.read_bytes() == (second / "depth" / a.name).read_bytes(), f"{a.name} differs"
+
+
 def test_one_sided_tier_sees_the_room_from_one_side(tmp_path):
     path = generate_scene("one_sided", 1, tmp_path / "one", width=64, height=48, n_frames=12)
     capture = _read(path)

@@ -36,12 +36,26 @@ def fuse(frames, voxel: float = VOXEL, depth_max: float = 6.0) -> o3d.geometry.T
     return grid.extract_triangle_mesh().to_legacy()
 
 
+def _in_canonical_order(mesh: o3d.geometry.TriangleMesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertices (sorted by position), faces (each starting at its lowest vertex, then sorted) and colours
+    of ``mesh``. The voxel grid's parallel hash map lists vertices in a different order on every run,
+    and the per-vertex jitter drawn after it would land on other vertices: the same seed gave other
+    captures (test scan s1000 scored AP25 0.93 on one and 0.77 on another)."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    order = np.lexsort(vertices.T[::-1])
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    faces = rank[np.asarray(mesh.triangles, dtype=np.int64)]
+    first = np.argmin(faces, axis=1)
+    faces = faces[np.arange(len(faces))[:, None], (first[:, None] + np.arange(3)) % 3]  # same winding
+    faces = faces[np.lexsort(faces.T[::-1])]
+    return vertices[order], faces, np.asarray(mesh.vertex_colors, dtype=np.float64)[order]
+
+
 def rescan(caster: RaycastRenderer, frames, rng: np.random.Generator) -> list[RenderedFrame]:
     """``frames`` (backend Frames with noisy depth and the exact poses) fused and rendered again."""
-    fused = fuse(frames)
-    vertices = np.asarray(fused.vertices, dtype=np.float64)
-    faces = np.asarray(fused.triangles, dtype=np.int64)
-    colours = np.asarray(fused.vertex_colors, dtype=np.float64)
+    vertices, faces, colours = _in_canonical_order(fuse(frames))
+    fused = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices), o3d.utility.Vector3iVector(faces))
     closest = caster.raycaster.compute_closest_points(o3d.core.Tensor(vertices.astype(np.float32)))
     instance_of = np.array([g.instance_value for g in caster.geometries], dtype=np.uint16)
     vertex_instance = instance_of[closest["geometry_ids"].numpy().astype(np.int64)]
