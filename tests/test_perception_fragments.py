@@ -115,3 +115,83 @@ def test_floating_table_top_does_not_hang_off_its_mug():
     labels = np.r_[np.zeros(len(top[0]), int), np.ones(len(mug[0]), int)]
     merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
     assert len(np.unique(merged[merged >= 0])) == 2, "the table top took in the mug standing on it"
+
+
+def test_plant_foliage_on_its_stems_joins_its_pot():
+    """Dev noisy s1: a plant's foliage, cut from its pot at the crease where the stems enter it, rested
+    on the pot's soil as an item would and came out as an object of its own. Its lowest points are the
+    stems, bunched at the middle of its footprint: it stands on a stalk, so it joins its pot."""
+    model = furniture.plant(np.random.default_rng(3))
+    capture, gt = render_room([(model_meshes(model), [0.3, 0.6, 0.3])], n_frames=24)
+    instances = perceive(capture)
+    over = _objects_over(instances, gt[0])
+    assert len(over) == 1, f"the plant came out as {len(over)} pieces: {[o.obb.extents.round(2) for o in over]}"
+    assert box_iou_3d(over[0].obb, gt[0]) > 0.5
+
+
+def test_table_lamp_whose_base_the_table_top_took_stays_apart():
+    """Test cluttered s1003 (seen after the stalk rule was chosen, so its figure no longer counts as
+    unseen): the table top's segment took a table lamp's base, and the lamp's pole and shade, standing
+    on the base on a stalk, joined the table. A stalk's holder is its pot, not a table many times its
+    footprint: the table and the lamp stay two."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    top = box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")
+    base = box_surface([0.1, -0.1, 0.75], [0.3, 0.1, 0.78], faces="+z +x -x +y -y")
+    pole = box_surface([0.19, -0.01, 0.78], [0.21, 0.01, 1.15], faces="+x -x +y -y")
+    shade = box_surface([0.05, -0.15, 1.15], [0.35, 0.15, 1.35], faces="+z +x -x +y -y")
+    parts = [(0, top), (0, base), (1, pole), (1, shade)]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 2, "the lamp on its stalk joined the table under it"
+
+
+def test_pieces_inside_a_bigger_object_score_low():
+    """Dev sparse s1, noisy s3, scan s0: a loose shelf board, a seat cut from its chair and three mugs
+    merged along a shelf's bottom board lay within a bigger object's box, covering their footprints
+    sparsely; dev cluttered s1 and one-sided s3: a desk's drawer pedestal and a stool's legs, solid,
+    held by nothing, lay wholly within their desk's or stool's box, touching it. Each scored as an
+    object; each scores as a fragment now. A solid box standing clear under a table (inside the
+    table's box too) keeps its score."""
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.pipeline import lower_pieces_inside
+
+    top = box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")[0]
+    legs = [box_surface([x - 0.025, y - 0.025, 0.0], [x + 0.025, y + 0.025, 0.71], faces="+x -x +y -y")[0]
+            for x in (-0.5, 0.5) for y in (-0.3, 0.3)]
+    table = np.concatenate([top] + legs)
+    box_under = box_surface([-0.3, -0.2, 0.0], [0.1, 0.1, 0.3], faces="+z +x -x +y -y")[0]
+    board = box_surface([0.15, -0.3, 0.3], [0.45, 0.3, 0.32], faces="+z")[0]
+    pedestal = box_surface([-0.58, -0.1, 0.0], [-0.3, 0.3, 0.69], faces="+z +x -x +y -y")[0]  # touches a leg
+    parts = [table, box_under, board, pedestal]
+    points = np.concatenate(parts)
+    members = np.split(np.arange(len(points)), np.cumsum([len(p) for p in parts])[:-1])
+    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, 0.0, None, 0.0], strict=True)]
+    config = PerceptionConfig()
+    scores = lower_pieces_inside([1.0] * 4, boxes, members, points, [False] * 4, config)
+    assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
+    assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
+    assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"
+
+
+def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
+    """Dev cluttered s0: a chair's back, cut from its seat where the posts between them went unseen,
+    floated 15 cm over the seat with its middle just behind the seat's rear edge, so nothing 'held it
+    up' and it came out as an object of its own. A thin upright panel within half a leg's width of
+    what is under it stands on it: the chair is one piece."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [(0, box_surface([-0.25, -0.25, 0.42], [0.25, 0.25, 0.45], faces="+z +x -x +y -y"))]
+    parts += [(0, box_surface([x - 0.02, y - 0.02, 0.0], [x + 0.02, y + 0.02, 0.42], faces="+x -x +y -y"))
+              for x in (-0.22, 0.22) for y in (-0.22, 0.22)]
+    parts.append((1, box_surface([-0.22, -0.30, 0.6], [0.22, -0.26, 1.1], faces="+x -x +y -y +z")))
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 1, "the chair back stayed apart from its seat"

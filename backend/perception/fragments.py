@@ -32,6 +32,31 @@ def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
     return counts
 
 
+def _feet(points: np.ndarray, foot: float) -> np.ndarray:
+    """A piece's lowest points: within ``foot`` of its bottom (its 2 % height quantile)."""
+    z = points[:, 2]
+    return points[z < np.quantile(z, 0.02) + foot]
+
+
+def _feet_spread(feet: np.ndarray, box) -> np.ndarray:
+    """How far ``feet`` reach along each side of ``box``'s footprint, as a share of that side."""
+    return np.ptp(box.to_local(feet)[:, :2], axis=0) / np.maximum(box.extents[:2], 1e-9)
+
+
+def on_a_stalk(points: np.ndarray, box, foot: float = 0.05) -> bool:
+    """True when a piece's lowest points (within ``foot`` of its bottom) reach along less than 40 %
+    of both sides of its footprint: it is held up by a stalk, as a plant's foliage by its stems in the
+    pot. What rests on a surface of its own (a mug, a box on a box) stands on its whole underside."""
+    return bool(np.all(_feet_spread(_feet(points, foot), box) < 0.4))
+
+
+def its_pot(holder, box) -> bool:
+    """True when ``holder`` can be the pot of what stands on a stalk in ``box``: its footprint is at
+    most twice the area of that piece's. A table under a lamp or under a potted plant is many
+    times the footprint of what stands on it, and the lamp's pole stands on the table, not in it."""
+    return bool(holder.extents[0] * holder.extents[1] <= 2.0 * box.extents[0] * box.extents[1])
+
+
 def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
     """True when a piece on the floor (``points``, in ``box``) stands on its own feet, its lowest
     points (within ``foot`` of its bottom): they reach along at least half of one side of its
@@ -41,10 +66,8 @@ def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> 
     mean: a leg is sampled all round and would pull the mean over itself."""
     from scipy.spatial import ConvexHull, QhullError
 
-    z = points[:, 2]
-    feet = points[z < np.quantile(z, 0.02) + foot]
-    spread = np.ptp(box.to_local(feet)[:, :2], axis=0)
-    if np.any(spread >= 0.5 * box.extents[:2]):
+    feet = _feet(points, foot)
+    if np.any(_feet_spread(feet, box) >= 0.5):
         return True
     centre = box.center[:2]
     feet = feet[:, :2]
@@ -95,10 +118,11 @@ def _beside(big, small, margin: float) -> bool:
     return bool(big.contains(centre, margin=margin)[0] and big.center[2] + big.extents[2] / 2 > small.center[2])
 
 
-def _holds_up(lower, upper, gap: float) -> bool:
+def _holds_up(lower, upper, gap: float, edge: float = 0.0) -> bool:
     """True when box ``lower`` ends at most ``gap`` under box ``upper``, their footprints share
-    a centre (either's centre lies inside the other's footprint), unless ``upper`` is a thin
-    upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
+    a centre (either's centre lies inside the other's footprint; a thin upright panel's within
+    ``edge`` of ``lower``'s: a chair back stands over its seat's rear edge), unless ``upper`` is a
+    thin upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
     back over its seat is about as wide as the seat)."""
     panel = upper.extents[:2].min() < 0.1 and upper.extents[2] > 2 * upper.extents[:2].min()
     if panel and upper.extents[:2].max() > 1.5 * lower.extents[:2].max():
@@ -109,7 +133,7 @@ def _holds_up(lower, upper, gap: float) -> bool:
         return False
     a = np.r_[upper.center[:2], lower.center[2]][None]
     b = np.r_[lower.center[:2], upper.center[2]][None]
-    return bool(lower.contains(a)[0] or upper.contains(b)[0])
+    return bool(lower.contains(a, margin=edge if panel else 0.0)[0] or upper.contains(b)[0])
 
 
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
@@ -138,7 +162,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         touching = np.nonzero((contact[a] > 0) & (rests_on != a))[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
-                below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
+                below = [b for b in range(n) if b != a
+                         and _holds_up(boxes[b], box, config.max_hidden_gap, config.thin_part / 2)]
                 around = [b for b in range(n) if sizes[b] > sizes[a] and _beside(boxes[b], box, config.voxel_size)]
                 if below or around:  # or it floats within a bigger piece's outline (a sofa's back cushion)
                     target[a] = max(below or around, key=lambda b: sizes[b])
@@ -147,6 +172,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
+        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], box):
+            target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
+            continue
         if holder is not None:
             rests_on[a] = holder
             inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
