@@ -161,6 +161,33 @@ def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
             assert moved > 0.1  # as reconstructed, it falls on its face
 
 
+def test_a_three_legged_table_under_a_heavy_box_on_its_bare_corner_stands_on_its_footprint(tmp_path):
+    """Seen on a scan-like room in Blender: a table whose right legs came back as one stands on three, and
+    a heavy box glued over a right corner moved the pair's centre of mass off that triangle;
+    the table tipped and everything on it slid off. What rests on an object counts towards its tipping."""
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.collision import tips_over
+    from backend.export.scene_writer import read_scene, write_scene
+
+    top = standing([1.0, 0.6, 0.04], z=0.71)
+    legs = [standing([0.05, 0.05, 0.72]).apply_translation([x, y, 0.0])
+            for x, y in ((-0.45, -0.26), (-0.45, 0.26), (0.45, 0.0))]  # the right pair seen as one
+    table = trimesh.boolean.union([top, *legs], engine="manifold")
+    assert not tips_over(table, table.extents, mass_kg=2.0)
+    assert tips_over(table, table.extents, mass_kg=2.0, load=[(np.array([0.4, 0.22]), 6.0)])
+
+    floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
+    floor.pose[2, 3] = -0.1
+    box = asset_from_mesh(standing([0.3, 0.3, 0.3]), pose(0.3, 0.15), "obj_001")
+    box.pose[2, 3] = 0.75
+    written = write_scene([floor, asset_from_mesh(table, pose(), "obj_000"), box], tmp_path / "scene",
+                          engine="geometric", capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False)
+    entry = next(e for e in read_scene(written).objects if e.id == "obj_000")
+    assert entry.physics.collision == "convex_decomposition" and len(entry.physics.collision_parts) == 1
+    moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
+    assert max(moved.values()) < 0.02, moved
+
+
 @pytest.mark.parametrize("decomposition", ["vhacd", "voxel"])
 def test_a_two_legged_table_over_a_stool_keeps_its_pieces_and_stands_on_its_footprint(tmp_path, decomposition):
     """Decomposed because the stool stands under it, and tipping as seen: its pieces get pads under

@@ -89,12 +89,14 @@ def _pybullet():
     return sys.modules["pybullet"]
 
 
-def tips_over(mesh: trimesh.Trimesh, extents: np.ndarray, contact_m: float = 0.01, margin: float = 0.1) -> bool:
+def tips_over(mesh: trimesh.Trimesh, extents: np.ndarray, contact_m: float = 0.01, margin: float = 0.1,
+              mass_kg: float = 1.0, load: list[tuple[np.ndarray, float]] = ()) -> bool:
     """Would the object (its welded mesh), standing on its base as reconstructed, fall over? True when its centre of
     mass, or its object origin (the bottom centre of its box, which Blender takes as the centre of
     mass), lies outside the polygon of the vertices that touch the base, or closer than ``margin`` ×
     its smaller footprint side to that polygon's edge: a table whose far legs no camera saw stands on
-    two legs and a top."""
+    two legs and a top. ``load``: (xy in the object's frame, kg) of what rests on it, which moves the
+    centre of mass: a table on three legs tips under a heavy box on its fourth corner."""
     from scipy.spatial import ConvexHull, QhullError
 
     vertices = np.asarray(mesh.vertices)
@@ -105,7 +107,12 @@ def tips_over(mesh: trimesh.Trimesh, extents: np.ndarray, contact_m: float = 0.0
         return True
     centre = (mesh.center_mass if mesh.is_watertight and mesh.volume > 0 else mesh.convex_hull.center_mass)[:2]
     inset = margin * float(min(extents[0], extents[1]))
-    distances = np.array([[0.0, 0.0], centre]) @ polygon.equations[:, :2].T + polygon.equations[:, 2]
+    own = np.array([[0.0, 0.0], centre])
+    if load:
+        extra = sum(kg for _, kg in load)
+        weighted = sum(np.asarray(xy, np.float64) * kg for xy, kg in load)
+        own = (own * mass_kg + weighted) / (mass_kg + extra)
+    distances = own @ polygon.equations[:, :2].T + polygon.equations[:, 2]
     return bool(np.any(distances.max(axis=1) > -inset))
 
 

@@ -129,8 +129,11 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
                  else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
         pieces = dict(zip(concave, found, strict=True))
     if physics.stand_on_footprint:
+        load = _load_on(assets, settled, welded, physics) if settled else {}
         for asset in assets:
-            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents):
+            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents, load=load.get(asset.id, []),
+                                                mass_kg=object_physics(welded[asset.id], asset.obb.extents,
+                                                                       physics).mass_kg):
                 if asset.id in pieces:  # a table over a stool whose far legs no camera saw
                     pieces[asset.id] += corner_pads(welded[asset.id].vertices, asset.obb.extents)
                 else:
@@ -147,6 +150,23 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
             glued.setdefault(a, []).append(b)
             glued.setdefault(b, []).append(a)
     return PhysicsPlan(offsets, welded, pieces, glued)
+
+
+def _load_on(assets: list[ObjectAsset], settled, welded: dict[str, trimesh.Trimesh],
+             physics: PhysicsConfig) -> dict[str, list[tuple[np.ndarray, float]]]:
+    """Per object id, what rests on it: (its origin's xy in the holder's frame, its mass in kg). Blender
+    puts a body's centre of mass at its origin (the bottom centre of its box)."""
+    by_id = {a.id: a for a in assets}
+    load: dict[str, list[tuple[np.ndarray, float]]] = {}
+    for item_id, holder_id in settled.supports.items():
+        if holder_id not in welded or item_id not in welded:
+            continue
+        item, holder = by_id[item_id], by_id[holder_id]
+        origin = np.asarray(item.pose, np.float64)[:3, 3] + settled.offsets[item_id]
+        local = np.linalg.inv(np.asarray(holder.pose, np.float64)) @ np.r_[origin - settled.offsets[holder_id], 1.0]
+        kg = object_physics(welded[item_id], item.obb.extents, physics).mass_kg
+        load.setdefault(holder_id, []).append((local[:2], kg))
+    return load
 
 
 def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine: str, capture_info: dict,

@@ -222,6 +222,8 @@ class Settled:
     perched: list[tuple[str, str]]
     """(object id, id of the object it rests on) where it would tip off: its centre of mass is not
     over what it touches (a chair's back cut from its seat, standing on the seat's rear edge)."""
+    supports: dict[str, str | None]
+    """Per object id, the id of what it rests on (the background's id for the floor)."""
 
 
 def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: int = 4,
@@ -249,7 +251,7 @@ def settle_scene(assets: list[ObjectAsset], tolerance_m: float = 0.005, rounds: 
     offsets[background.id] = np.zeros(3)
     perched = [(b.id, b.support) for b in bodies
                if b.support not in (None, background.id) and not _over_contact(b.centre_of_mass + b.offset, b.contact)]
-    return Settled(offsets, perched)
+    return Settled(offsets, perched, {b.id: b.support for b in bodies})
 
 
 def _over_contact(centre: np.ndarray, contact: np.ndarray) -> bool:
