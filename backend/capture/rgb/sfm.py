@@ -174,6 +174,12 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
             job.report("capture", 0.35, f"{matching} matching done")
 
         rotation_only = _rotation_only_share(db)
+        if mode == "SINGLE" and not params:
+            # Without an EXIF prior the mapper starts from COLMAP's guess (1.2 × the larger side) and, on a video
+            # whose pairs barely constrain the focal length, often stays near it: from one database, mapper seeds
+            # 0-7 gave 275-374 px and ATE 0.5-34 cm on the room video (true focal 275). Started within a few per
+            # cent, every seed converges to the same cameras.
+            _start_from_self_calibrated_focal(db)
 
         t = time.perf_counter()
         options = pycolmap.IncrementalPipelineOptions()
@@ -283,6 +289,57 @@ def write_features(db_path, images: dict[str, np.ndarray], max_features: int) ->
             keypoints, desc = features[image.name]
             db.write_keypoints(image.image_id, keypoints)
             db.write_descriptors(image.image_id, pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, desc))
+    finally:
+        db.close()
+
+
+SELF_CALIBRATION_MIN_PAIRS = 8
+"""Fewer frame pairs with a fundamental matrix than this leave the focal length at COLMAP's guess."""
+
+
+def self_calibrated_focal(fundamentals: np.ndarray, weights: np.ndarray, width: int, height: int,
+                          cx: float, cy: float) -> float | None:
+    """The focal length (pixels) of one pinhole camera, square pixels and principal point (cx, cy), that makes
+    the (N, 3, 3) fundamental matrices of its frame pairs most like essential matrices: for the right K,
+    E = Kᵀ F K has two equal singular values (Mendonça and Cipolla's self-calibration), scored as the
+    ``weights``-weighted mean of (σ1 − σ2) / σ1 over a grid of 0.3-3 × the larger side. None when the best
+    focal lies on the grid's edge (the pairs do not constrain it)."""
+    side = max(width, height)
+    focals = np.geomspace(0.3, 3.0, 301) * side
+    weights = weights / weights.sum()
+    costs = []
+    for f in focals:
+        K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+        s = np.linalg.svd(K.T @ fundamentals @ K, compute_uv=False)
+        costs.append(float(weights @ ((s[:, 0] - s[:, 1]) / np.maximum(s[:, 0], 1e-300))))
+    best = int(np.argmin(costs))
+    if best in (0, len(focals) - 1):
+        return None
+    # A parabola through the best grid point and its neighbours (the grid is uniform in log focal).
+    a, b, c = costs[best - 1], costs[best], costs[best + 1]
+    step = (a - c) / (2 * (a - 2 * b + c)) if a - 2 * b + c > 0 else 0.0
+    return float(np.exp(np.log(focals[best]) + step * np.log(focals[1] / focals[0])))
+
+
+def _start_from_self_calibrated_focal(db_path) -> None:
+    """Set the shared camera's starting focal length in the database to :func:`self_calibrated_focal` of the
+    verified pairs (COLMAP's uncalibrated verdicts carry a fundamental matrix); the mapper still refines it."""
+    import pycolmap
+
+    db = pycolmap.Database.open(db_path)
+    try:
+        (camera,) = db.read_all_cameras()
+        _, geometries = db.read_two_view_geometries()
+        pairs = [g for g in geometries if g.config == pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED]
+        if len(pairs) < SELF_CALIBRATION_MIN_PAIRS:
+            return
+        _, cx, cy, k1 = camera.params
+        focal = self_calibrated_focal(np.stack([np.asarray(g.F) for g in pairs]),
+                                      np.array([len(g.inlier_matches) for g in pairs], np.float64),
+                                      camera.width, camera.height, cx, cy)
+        if focal is not None:
+            camera.params = [focal, cx, cy, k1]
+            db.update_camera(camera)
     finally:
         db.close()
 
