@@ -119,6 +119,14 @@ def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(normal @ centre)
 
 
+REFITS = 20
+"""A plane's inliers are refitted at most this many times (see :func:`ransac_plane`)..."""
+REFIT_SETTLED_RAD = 1e-4
+REFIT_SETTLED = 0.01
+"""...or until a refit turns the plane by less than REFIT_SETTLED_RAD and moves it by less than this share of the
+inlier distance."""
+
+
 def ransac_plane(points: np.ndarray, distance: float, rng: np.random.Generator, hypotheses: int = 500,
                  sample: int = 4000) -> np.ndarray:
     """Indices of the points within ``distance`` of the best-supported plane: ``hypotheses`` planes through
@@ -140,9 +148,20 @@ def ransac_plane(points: np.ndarray, distance: float, rng: np.random.Generator, 
     dist = sum(test[:, k, None] * normals[None, :, k] for k in range(3)) - offsets
     best = int(np.argmax(np.count_nonzero(np.abs(dist) < distance, axis=0)))  # the first of equals
     inliers = np.flatnonzero(np.abs((points * normals[best]).sum(axis=1) - offsets[best]) < distance)
-    if len(inliers) >= 3:  # refit on all inliers and collect them again
+    # Refit on all inliers and collect them again until the plane stays put: a single refit leaves it where the
+    # best hypothesis tilted it (the room video's floor 0.4-1.2 degrees off, by the mapper's seed; a few refits
+    # take both within 0.05 degrees of the truth).
+    normal, offset = normals[best], offsets[best]
+    for _ in range(REFITS):
+        if len(inliers) < 3:
+            break
+        previous = normal, offset
         normal, offset = _fit_plane(points[inliers])
+        if normal @ previous[0] < 0:
+            normal, offset = -normal, -offset
         inliers = np.flatnonzero(np.abs((points * normal).sum(axis=1) - offset) < distance)
+        if normal @ previous[0] > np.cos(REFIT_SETTLED_RAD) and abs(offset - previous[1]) < REFIT_SETTLED * distance:
+            break
     return inliers
 
 
