@@ -10,7 +10,7 @@ import pytest
 from raycast_room import RaycastRoom, intrinsics, room_capture
 from scipy.spatial.transform import Rotation
 
-from backend.capture.leveling import estimate_floor, level_capture, rotation_between
+from backend.capture.leveling import _fit_plane, estimate_floor, level_capture, ransac_plane, rotation_between
 from backend.capture.types import Capture
 from backend.geometry import look_at
 
@@ -145,6 +145,21 @@ def test_the_floor_found_does_not_depend_on_the_thread_count():
                              check=True)
         found.add(run.stdout.strip().splitlines()[-1])
     assert len(found) == 1, found
+
+
+def test_a_noisy_floor_comes_out_level_whatever_ransac_drew():
+    # Stereo's floor: 5 x 5 m, depth noise of 4 cm against the 3 cm inlier distance, and a wall beside it. A
+    # single refit kept the best draw's tilt (up to 0.35 degrees over these draws); with the RGB-only scale
+    # taken from a table top's height above this floor, that tilt moved the room video's scale by 3 %.
+    rng = np.random.default_rng(5)
+    n = 20000
+    floor = np.column_stack([rng.uniform(-2.5, 2.5, n), rng.uniform(-2.5, 2.5, n), rng.normal(0, 0.04, n)])
+    wall = np.column_stack([rng.uniform(-2.5, 2.5, n // 2), 2.5 + rng.normal(0, 0.02, n // 2),
+                            rng.uniform(0, 2.5, n // 2)])
+    points = np.concatenate([floor, wall])
+    for seed in range(10):
+        normal, _ = _fit_plane(points[ransac_plane(points, 0.03, np.random.default_rng(seed))])
+        assert np.degrees(np.arccos(abs(normal[2]))) < 0.2
 
 
 def test_without_a_floor_the_mean_camera_up_is_used():

@@ -202,6 +202,36 @@ def test_textured_room_as_rgb_only_gets_metric_poses_and_depth(tmp_path):
     assert depth["completeness"] > 0.25  # 192x144 frames: stereo at 96x72 keeps the surely matched quarter
 
 
+SFM_IN_A_PROCESS = """
+import json, sys
+from backend.capture import readers, source
+from backend.capture.rgb import sfm
+from backend.capture.rgb.config import EstimateConfig
+from backend.capture.types import CaptureConfig
+options = CaptureConfig(estimate=EstimateConfig(enabled=False))
+capture = source.load(readers.parse(sys.argv[1], options), options)
+result = sfm.solve(capture.frames, [f.name for f in capture.frames], True, EstimateConfig())
+print(json.dumps({i: [result.K[i].tolist(), result.T_world_cam[i].tolist()] for i in result.registered}))
+"""
+
+
+@pytest.mark.slow
+def test_structure_from_motion_gives_the_same_cameras_in_separate_processes(tmp_path):
+    # The same video reconstructed twice must give the same scene: bit for bit, process after process (threads,
+    # seeds and memory layout differ between processes, never between two calls of one).
+    from backend.capture import read_capture
+    from backend.eval.rgb import rgb_only_copy
+    from backend.eval.synth import generate_scene
+
+    room = generate_scene("one_sided", 8, tmp_path / "room", 192, 144, 24, textured=True)
+    rgb_only = rgb_only_copy(read_capture(room), tmp_path / "rgb_only")
+    runs = [subprocess.run([sys.executable, "-c", SFM_IN_A_PROCESS, str(rgb_only)], cwd=REPO, capture_output=True,
+                           text=True) for _ in range(2)]
+    assert all(run.returncode == 0 for run in runs), runs[0].stderr + runs[1].stderr
+    first, second = (json.loads(run.stdout.splitlines()[-1]) for run in runs)
+    assert len(first) >= 12 and first == second
+
+
 def test_native_cost_volume_matches_torch():
     fire3d_native = pytest.importorskip("fire3d_native")
     if not hasattr(fire3d_native, "plane_sweep_cost"):

@@ -82,3 +82,24 @@ def test_plain_walls_get_features_from_their_faint_structure_but_noise_gets_none
     rng = np.random.default_rng(1)
     blank = np.clip(180 + rng.normal(0, 0.5, (240, 320, 3)), 0, 255).astype(np.uint8)
     assert len(sfm.sift_features(blank, 2048)[0]) == 0
+
+
+def test_the_focal_length_is_self_calibrated_from_the_pairs_fundamental_matrices():
+    # A video's frame pairs, 320 x 240 at 275 px (the synthetic rooms' lens), with noisy fundamental matrices:
+    # the mapper starts from this instead of COLMAP's 384 px guess, near which it stayed on the room video.
+    from scipy.spatial.transform import Rotation
+
+    from backend.capture.rgb.sfm import self_calibrated_focal
+
+    rng = np.random.default_rng(0)
+    K = np.array([[275.0, 0, 160], [0, 275.0, 120], [0, 0, 1]])
+    Kinv = np.linalg.inv(K)
+    fundamentals = []
+    for k in range(30):
+        R = Rotation.from_rotvec(rng.normal(0, 0.1, 3)).as_matrix()
+        t = rng.normal(0, 1, 3)
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        F = Kinv.T @ tx @ R @ Kinv
+        fundamentals.append(F / np.linalg.norm(F) + rng.normal(0, 1e-3 / 9, (3, 3)))
+    focal = self_calibrated_focal(np.stack(fundamentals), np.ones(30), 320, 240, 160, 120)
+    assert abs(focal - 275.0) < 0.02 * 275.0
