@@ -95,7 +95,7 @@ def test_the_focal_length_is_self_calibrated_from_the_pairs_fundamental_matrices
     K = np.array([[275.0, 0, 160], [0, 275.0, 120], [0, 0, 1]])
     Kinv = np.linalg.inv(K)
     fundamentals = []
-    for k in range(30):
+    for _ in range(30):
         R = Rotation.from_rotvec(rng.normal(0, 0.1, 3)).as_matrix()
         t = rng.normal(0, 1, 3)
         tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
