@@ -53,12 +53,14 @@ def scene_dir(small_capture, tmp_path_factory) -> Path:
 
 
 def decomposing_processes() -> list[int]:
-    """Process ids of the V-HACD children alive now (``backend.export.vhacd_child``; Linux's /proc)."""
+    """Process ids of this test process's V-HACD children alive now (``backend.export.vhacd_child``;
+    Linux's /proc), not another suite's running beside it."""
     found = []
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
         try:
-            if b"backend.export.vhacd_child" in cmdline.read_bytes():
+            parent = int((cmdline.parent / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            if parent == os.getpid() and b"backend.export.vhacd_child" in cmdline.read_bytes():
                 found.append(int(cmdline.parent.name))
-        except OSError:  # ended while we looked
+        except (OSError, IndexError, ValueError):  # ended while we looked
             pass
     return found

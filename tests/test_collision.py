@@ -2,6 +2,7 @@
 
 import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -85,6 +86,7 @@ def test_a_cancelled_decomposition_stops_and_leaves_no_child_process():
     assert decomposing_processes() == []
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="finds the children through /proc")
 def test_children_started_ahead_give_the_same_pieces_replace_one_that_died_and_are_gone_after():
     desk_asset = scene(stool_x=0.05)[1]
     desk_mesh = welded_mesh(desk_asset.vertices, desk_asset.faces)

@@ -130,7 +130,8 @@ inlier distance."""
 def ransac_plane(points: np.ndarray, distance: float, rng: np.random.Generator, hypotheses: int = 500,
                  sample: int = 4000) -> np.ndarray:
     """Indices of the points within ``distance`` of the best-supported plane: ``hypotheses`` planes through
-    three random points, each scored on the same ``sample`` random points, the best refitted to its inliers.
+    three random points, each scored on the same ``sample`` random points, the best refitted to its inliers
+    until they stop changing.
 
     Seeded and in NumPy, so the result does not depend on the machine's thread count (Open3D's
     ``segment_plane`` does)."""

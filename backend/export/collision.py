@@ -7,7 +7,7 @@ the first frame. Those objects, and only those, get a convex decomposition inste
 written as its own GLB.
 
 ``convex_pieces`` (the default) runs V-HACD through pybullet in child processes
-(``backend.export.vhacd_child``, :class:`VhacdWorkers`), one per core, each taking the next object
+(``backend.export.vhacd_child``, :class:`VhacdWorkers`), one per core the job may use, each taking the next object
 when it is done: V-HACD holds the interpreter while it works, and a child can be killed at once when
 the job is cancelled.
 ``voxel_pieces`` is our own decomposition (``physics.decomposition: voxel``): the solid is
@@ -344,6 +344,7 @@ class VhacdWorkers:
         tmp = Path(self._tmp.name)
         waiting = list(range(len(meshes)))
         busy: dict[subprocess.Popen, int] = {}
+        retried: set[int] = set()  # an object whose child died gets one other child, then its hull
 
         def give(worker: subprocess.Popen) -> None:
             k = waiting.pop(0)
@@ -372,9 +373,14 @@ class VhacdWorkers:
                     # or a desk would stand on pieces poking through the floor
                     low, high = meshes[k].bounds
                     pieces[k] = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
-                # a child that died leaves its object its hull; the others take the rest
+                elif not answer and k not in retried:  # it died, perhaps before taking the object: once more
+                    retried.add(k)
+                    waiting.insert(0, k)
                 if answer and waiting:
                     give(worker)
+                idle = [w for w in self._workers if w not in busy and w is not worker and w.poll() is None]
+                while waiting and idle:  # an object put back, and a child with nothing to do
+                    give(idle.pop())
             if waiting and not busy:  # every child died
                 break
             if job is not None:

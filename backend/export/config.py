@@ -48,9 +48,9 @@ class PhysicsConfig:
     ``voxel``, our cuts of the voxelised solid (0.2-0.4 s, pieces hug the surface; on the benchmark
     rooms so far it keeps a few more rigid bodies from staying put, so it is not the default yet)."""
     stand_on_footprint: bool = True
-    """An object that would tip over as reconstructed (its centre of mass outside what touches the
-    floor: a table whose far legs no camera saw) collides through the hull of itself and its box's
-    bottom face, so it stands where it was seen standing."""
+    """An object that would tip over as reconstructed (its centre of mass, with what rests on it,
+    outside what touches the floor: a table whose far legs no camera saw) collides through the hull of
+    itself and its box's bottom face, so it stands where it was seen standing."""
     glue: bool = True
     """Objects whose collision shapes overlap too deeply to push apart (fragments of one object, an
     item inside a shelf's convex piece), or that would tip off the object they rest on, are held to

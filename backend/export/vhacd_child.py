@@ -24,6 +24,7 @@ def serve() -> None:
     answers = os.fdopen(os.dup(1), "w", buffering=1, encoding="utf-8")
     null = os.open(os.devnull, os.O_WRONLY)
     os.dup2(null, 1)
+    import pybullet  # noqa: F401 - loaded now, while the job's perception leaves a core idle (its banner goes to null)
     sys.stdin.reconfigure(encoding="utf-8")  # the parent writes paths in UTF-8 whatever the locale
     for line in sys.stdin:
         source, target, resolution = line.rstrip("\n").split("\t")

@@ -118,6 +118,7 @@ std::tuple<Out<uint8_t>, Out<uint8_t>, Out<uint8_t>, Out<int64_t>> bake(
     // Each frame's images are read where they are: no packed (N, H, W) copy of the capture.
     const int64_t N = (int64_t)rgb.size();
     if ((int64_t)depth.size() != N) throw std::invalid_argument("bake: one depth image per colour image");
+    if (N && rgb[0].ndim() != 3) throw std::invalid_argument("bake: every frame must be rgb (H, W, 3) and depth (H, W) of one size");
     const size_t H = N ? rgb[0].shape(0) : 0, W = N ? rgb[0].shape(1) : 0;
     std::vector<const uint8_t*> rgb_at(N);
     std::vector<const float*> depth_at(N);

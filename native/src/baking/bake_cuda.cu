@@ -75,7 +75,7 @@ BakeResult bake_cuda(const MeshBatch& m, const FrameBatch& frames, const BakePar
 
     std::vector<float> cameras;
     prepare_cameras(frames, cameras);
-    // The frames in one device buffer each, and per frame a device pointer into it (FrameView's layout).
+    // All frames in one device buffer per channel, and per frame a device pointer into it (FrameView's layout).
     const int64_t frame_pix = (int64_t)frames.height * frames.width;
     thrust::device_vector<uint8_t> d_rgb(3 * frame_pix * frames.count);
     thrust::device_vector<float> d_depth(frame_pix * frames.count);
