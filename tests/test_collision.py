@@ -163,7 +163,8 @@ def test_a_table_seen_standing_on_two_legs_stands_on_its_footprint(tmp_path):
             assert moved > 0.1  # as reconstructed, it falls on its face
 
 
-def test_a_three_legged_table_under_a_heavy_box_on_its_bare_corner_stands_on_its_footprint(tmp_path):
+@pytest.mark.parametrize("on_a_tray", [False, True])
+def test_a_three_legged_table_under_a_heavy_box_on_its_bare_corner_stands_on_its_footprint(tmp_path, on_a_tray):
     """Seen on a scan-like room in Blender: a table whose right legs came back as one stands on three, and
     a heavy box glued over a right corner moved the pair's centre of mass off that triangle;
     the table tipped and everything on it slid off. What rests on an object counts towards its tipping."""
@@ -181,8 +182,13 @@ def test_a_three_legged_table_under_a_heavy_box_on_its_bare_corner_stands_on_its
     floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
     floor.pose[2, 3] = -0.1
     box = asset_from_mesh(standing([0.3, 0.3, 0.3]), pose(0.3, 0.15), "obj_001")
-    box.pose[2, 3] = 0.75
-    written = write_scene([floor, asset_from_mesh(table, pose(), "obj_000"), box], tmp_path / "scene",
+    box.pose[2, 3] = 0.77 if on_a_tray else 0.75
+    items = [box]
+    if on_a_tray:  # the box's weight reaches the table through what it stands on
+        tray = asset_from_mesh(standing([0.4, 0.4, 0.02]), pose(0.28, 0.12), "obj_002")
+        tray.pose[2, 3] = 0.75
+        items.append(tray)
+    written = write_scene([floor, asset_from_mesh(table, pose(), "obj_000"), *items], tmp_path / "scene",
                           engine="geometric", capture_info={"path": "x", "frames": 1}, timings={}, scene_glb=False)
     entry = next(e for e in read_scene(written).objects if e.id == "obj_000")
     assert entry.physics.collision == "convex_decomposition" and len(entry.physics.collision_parts) == 1

@@ -154,18 +154,35 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
 
 def _load_on(assets: list[ObjectAsset], settled, welded: dict[str, trimesh.Trimesh],
              physics: PhysicsConfig) -> dict[str, list[tuple[np.ndarray, float]]]:
-    """Per object id, what rests on it: (its origin's xy in the holder's frame, its mass in kg). Blender
-    puts a body's centre of mass at its origin (the bottom centre of its box)."""
+    """Per object id, what rests on it: per item standing on it, (the centre of mass of that item and
+    of everything stacked on the item, as xy in the holder's frame; their mass in kg). Blender puts a
+    body's centre of mass at its origin (the bottom centre of its box)."""
     by_id = {a.id: a for a in assets}
-    load: dict[str, list[tuple[np.ndarray, float]]] = {}
+    on: dict[str, list[str]] = {}
     for item_id, holder_id in settled.supports.items():
-        if holder_id not in welded or item_id not in welded:
-            continue
-        item, holder = by_id[item_id], by_id[holder_id]
-        origin = np.asarray(item.pose, np.float64)[:3, 3] + settled.offsets[item_id]
-        local = np.linalg.inv(np.asarray(holder.pose, np.float64)) @ np.r_[origin - settled.offsets[holder_id], 1.0]
-        kg = object_physics(welded[item_id], item.obb.extents, physics).mass_kg
-        load.setdefault(holder_id, []).append((local[:2], kg))
+        if holder_id in welded and item_id in welded:
+            on.setdefault(holder_id, []).append(item_id)
+    stacks: dict[str, tuple[np.ndarray, float]] = {}
+
+    def stack(i: str, below: frozenset) -> tuple[np.ndarray, float]:
+        """World centre of mass and mass of ``i`` and all that rests on it (a box on a tray on a table)."""
+        if i not in stacks:
+            kg = object_physics(welded[i], by_id[i].obb.extents, physics).mass_kg
+            moment = (np.asarray(by_id[i].pose, np.float64)[:3, 3] + settled.offsets[i]) * kg
+            for j in on.get(i, []):
+                if j not in below:  # settling never stacks in a loop; guard anyway
+                    centre, mass = stack(j, below | {j})
+                    moment, kg = moment + centre * mass, kg + mass
+            stacks[i] = (moment / kg, kg)
+        return stacks[i]
+
+    load: dict[str, list[tuple[np.ndarray, float]]] = {}
+    for holder_id, items in on.items():
+        to_local = np.linalg.inv(np.asarray(by_id[holder_id].pose, np.float64))
+        for item_id in items:
+            centre, kg = stack(item_id, frozenset({holder_id, item_id}))
+            local = to_local @ np.r_[centre - settled.offsets[holder_id], 1.0]
+            load.setdefault(holder_id, []).append((local[:2], kg))
     return load
 
 
