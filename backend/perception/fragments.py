@@ -50,11 +50,16 @@ def on_a_stalk(points: np.ndarray, box, foot: float = 0.05) -> bool:
     return bool(np.all(_feet_spread(_feet(points, foot), box) < 0.4))
 
 
-def its_pot(holder, box) -> bool:
-    """True when ``holder`` can be the pot of what stands on a stalk in ``box``: its footprint is at
-    most twice the area of that piece's. A table under a lamp or under a potted plant is many
-    times the footprint of what stands on it, and the lamp's pole stands on the table, not in it."""
-    return bool(holder.extents[0] * holder.extents[1] <= 2.0 * box.extents[0] * box.extents[1])
+def its_pot(holder, points: np.ndarray, box, foot: float = 0.05, rim: float = 0.01) -> bool:
+    """True when ``holder`` can be the pot of what stands on a stalk (``points`` in ``box``): its
+    footprint is at most twice the area of that piece's, and the stalk goes into it, its foot lower
+    than the holder's top by more than ``rim``. A table under a lamp or a potted plant is many times
+    the footprint of what stands on it; a lamp's or a globe's foot stands on a nightstand's top, in
+    nothing."""
+    if holder.extents[0] * holder.extents[1] > 2.0 * box.extents[0] * box.extents[1]:
+        return False
+    top = holder.center[2] + holder.extents[2] / 2
+    return bool(np.median(_feet(points, foot)[:, 2]) < top - rim)
 
 
 def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
@@ -172,7 +177,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
-        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], box):
+        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], points[members[a]], box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
         if holder is not None:
