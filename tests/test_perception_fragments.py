@@ -149,6 +149,25 @@ def test_table_lamp_whose_base_the_table_top_took_stays_apart():
     assert len(np.unique(merged[merged >= 0])) == 2, "the lamp on its stalk joined the table under it"
 
 
+@pytest.mark.parametrize("below, panel", [
+    (([-0.75, -0.44, 0.0], [0.75, -0.04, 0.5]), ([-0.6, -0.05, 0.75], [0.6, 0.0, 1.45])),  # a TV over its stand
+    (([-0.6, -0.48, 0.0], [0.6, -0.03, 0.8]), ([-0.25, -0.03, 1.0], [0.25, 0.0, 1.4])),  # a picture over a sideboard
+])
+def test_a_panel_hung_on_the_wall_over_furniture_stays_apart_from_it(below, panel):
+    """The wall (y = 0) is taken out before the merge, so a hung panel touches nothing; the furniture
+    under it stands a few centimetres off the wall. Joining a floating panel to what lies within a few
+    centimetres of its middle (once tried for chair backs over a seat's edge) merged both; they stay two."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [(0, box_surface(*below, faces="+z +x -x -y")), (1, box_surface(*panel, faces="+z -z +x -x -y"))]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 2
+
+
 def test_pieces_inside_a_bigger_object_score_low():
     """Dev sparse s1, noisy s3, scan s0: a loose shelf board, a seat cut from its chair and three mugs
     merged along a shelf's bottom board lay within a bigger object's box, covering their footprints
@@ -176,22 +195,3 @@ def test_pieces_inside_a_bigger_object_score_low():
     assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
     assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
     assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"
-
-
-def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
-    """Dev cluttered s0: a chair's back, cut from its seat where the posts between them went unseen,
-    floated 15 cm over the seat with its middle just behind the seat's rear edge, so nothing 'held it
-    up' and it came out as an object of its own. A thin upright panel within half a leg's width of
-    what is under it stands on it: the chair is one piece."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
-
-    parts = [(0, box_surface([-0.25, -0.25, 0.42], [0.25, 0.25, 0.45], faces="+z +x -x +y -y"))]
-    parts += [(0, box_surface([x - 0.02, y - 0.02, 0.0], [x + 0.02, y + 0.02, 0.42], faces="+x -x +y -y"))
-              for x in (-0.22, 0.22) for y in (-0.22, 0.22)]
-    parts.append((1, box_surface([-0.22, -0.30, 0.6], [0.22, -0.26, 1.1], faces="+x -x +y -y +z")))
-    points = np.concatenate([p for _, (p, _) in parts])
-    normals = np.concatenate([n for _, (_, n) in parts])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 1, "the chair back stayed apart from its seat"

@@ -123,11 +123,10 @@ def _beside(big, small, margin: float) -> bool:
     return bool(big.contains(centre, margin=margin)[0] and big.center[2] + big.extents[2] / 2 > small.center[2])
 
 
-def _holds_up(lower, upper, gap: float, edge: float = 0.0) -> bool:
+def _holds_up(lower, upper, gap: float) -> bool:
     """True when box ``lower`` ends at most ``gap`` under box ``upper``, their footprints share
-    a centre (either's centre lies inside the other's footprint; a thin upright panel's within
-    ``edge`` of ``lower``'s: a chair back stands over its seat's rear edge), unless ``upper`` is a
-    thin upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
+    a centre (either's centre lies inside the other's footprint), unless ``upper`` is a thin
+    upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
     back over its seat is about as wide as the seat)."""
     panel = upper.extents[:2].min() < 0.1 and upper.extents[2] > 2 * upper.extents[:2].min()
     if panel and upper.extents[:2].max() > 1.5 * lower.extents[:2].max():
@@ -138,7 +137,7 @@ def _holds_up(lower, upper, gap: float, edge: float = 0.0) -> bool:
         return False
     a = np.r_[upper.center[:2], lower.center[2]][None]
     b = np.r_[lower.center[:2], upper.center[2]][None]
-    return bool(lower.contains(a, margin=edge if panel else 0.0)[0] or upper.contains(b)[0])
+    return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
@@ -167,8 +166,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         touching = np.nonzero((contact[a] > 0) & (rests_on != a))[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
-                below = [b for b in range(n) if b != a
-                         and _holds_up(boxes[b], box, config.max_hidden_gap, config.thin_part / 2)]
+                below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
                 around = [b for b in range(n) if sizes[b] > sizes[a] and _beside(boxes[b], box, config.voxel_size)]
                 if below or around:  # or it floats within a bigger piece's outline (a sofa's back cushion)
                     target[a] = max(below or around, key=lambda b: sizes[b])
