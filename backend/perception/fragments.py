@@ -175,7 +175,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
-        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], points[members[a]], box):
+        piece = points[members[a]]
+        if holder is not None and on_a_stalk(piece, box) and its_pot(boxes[holder], piece, box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
         if holder is not None:
