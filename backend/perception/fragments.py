@@ -50,11 +50,16 @@ def on_a_stalk(points: np.ndarray, box, foot: float = 0.05) -> bool:
     return bool(np.all(_feet_spread(_feet(points, foot), box) < 0.4))
 
 
-def its_pot(holder, box) -> bool:
-    """True when ``holder`` can be the pot of what stands on a stalk in ``box``: its footprint is at
-    most twice the area of that piece's. A table under a lamp or under a potted plant is many
-    times the footprint of what stands on it, and the lamp's pole stands on the table, not in it."""
-    return bool(holder.extents[0] * holder.extents[1] <= 2.0 * box.extents[0] * box.extents[1])
+def its_pot(holder, points: np.ndarray, box, foot: float = 0.05, rim: float = 0.01) -> bool:
+    """True when ``holder`` can be the pot of what stands on a stalk (``points`` in ``box``): its
+    footprint is at most twice the area of that piece's, and the stalk goes into it, its foot lower
+    than the holder's top by more than ``rim``. A table under a lamp or a potted plant is many times
+    the footprint of what stands on it; a lamp's or a globe's foot stands on a nightstand's top, in
+    nothing."""
+    if holder.extents[0] * holder.extents[1] > 2.0 * box.extents[0] * box.extents[1]:
+        return False
+    top = holder.center[2] + holder.extents[2] / 2
+    return bool(np.median(_feet(points, foot)[:, 2]) < top - rim)
 
 
 def stands_alone(points: np.ndarray, box, margin: float, foot: float = 0.05) -> bool:
@@ -118,11 +123,10 @@ def _beside(big, small, margin: float) -> bool:
     return bool(big.contains(centre, margin=margin)[0] and big.center[2] + big.extents[2] / 2 > small.center[2])
 
 
-def _holds_up(lower, upper, gap: float, edge: float = 0.0) -> bool:
+def _holds_up(lower, upper, gap: float) -> bool:
     """True when box ``lower`` ends at most ``gap`` under box ``upper``, their footprints share
-    a centre (either's centre lies inside the other's footprint; a thin upright panel's within
-    ``edge`` of ``lower``'s: a chair back stands over its seat's rear edge), unless ``upper`` is a
-    thin upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
+    a centre (either's centre lies inside the other's footprint), unless ``upper`` is a thin
+    upright panel much wider than ``lower`` (a picture on the wall over a side table; a chair
     back over its seat is about as wide as the seat)."""
     panel = upper.extents[:2].min() < 0.1 and upper.extents[2] > 2 * upper.extents[:2].min()
     if panel and upper.extents[:2].max() > 1.5 * lower.extents[:2].max():
@@ -133,7 +137,7 @@ def _holds_up(lower, upper, gap: float, edge: float = 0.0) -> bool:
         return False
     a = np.r_[upper.center[:2], lower.center[2]][None]
     b = np.r_[lower.center[:2], upper.center[2]][None]
-    return bool(lower.contains(a, margin=edge if panel else 0.0)[0] or upper.contains(b)[0])
+    return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
@@ -162,8 +166,7 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         touching = np.nonzero((contact[a] > 0) & (rests_on != a))[0]
         if len(touching) == 0:
             if not grounded:  # floats free: what holds it up (a seat's gas lift) went unseen
-                below = [b for b in range(n) if b != a
-                         and _holds_up(boxes[b], box, config.max_hidden_gap, config.thin_part / 2)]
+                below = [b for b in range(n) if b != a and _holds_up(boxes[b], box, config.max_hidden_gap)]
                 around = [b for b in range(n) if sizes[b] > sizes[a] and _beside(boxes[b], box, config.voxel_size)]
                 if below or around:  # or it floats within a bigger piece's outline (a sofa's back cushion)
                     target[a] = max(below or around, key=lambda b: sizes[b])
@@ -172,7 +175,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         best = int(touching[np.argmax(contact[a, touching])])
         inside = [int(b) for b in touching if sizes[b] > sizes[a]
                   and np.mean(boxes[b].contains(points[members[a]], margin=config.voxel_size)) > 0.7]
-        if holder is not None and on_a_stalk(points[members[a]], box) and its_pot(boxes[holder], box):
+        piece = points[members[a]]
+        if holder is not None and on_a_stalk(piece, box) and its_pot(boxes[holder], piece, box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
         if holder is not None:
