@@ -129,11 +129,11 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
                  else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
         pieces = dict(zip(concave, found, strict=True))
     if physics.stand_on_footprint:
-        load = _load_on(assets, settled, welded, physics) if settled else {}
+        mass = {a.id: object_physics(welded[a.id], a.obb.extents, physics).mass_kg for a in assets if a.id in welded}
+        load = _load_on(assets, settled, mass) if settled else {}
         for asset in assets:
-            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents, load=load.get(asset.id, []),
-                                                mass_kg=object_physics(welded[asset.id], asset.obb.extents,
-                                                                       physics).mass_kg):
+            if asset.id in welded and tips_over(welded[asset.id], asset.obb.extents, mass_kg=mass[asset.id],
+                                                load=load.get(asset.id, [])):
                 if asset.id in pieces:  # a table over a stool whose far legs no camera saw
                     pieces[asset.id] += corner_pads(welded[asset.id].vertices, asset.obb.extents)
                 else:
@@ -152,27 +152,26 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     return PhysicsPlan(offsets, welded, pieces, glued)
 
 
-def _load_on(assets: list[ObjectAsset], settled, welded: dict[str, trimesh.Trimesh],
-             physics: PhysicsConfig) -> dict[str, list[tuple[np.ndarray, float]]]:
+def _load_on(assets: list[ObjectAsset], settled, mass: dict[str, float]) -> dict[str, list[tuple[np.ndarray, float]]]:
     """Per object id, what rests on it: per item standing on it, (the centre of mass of that item and
-    of everything stacked on the item, as xy in the holder's frame; their mass in kg). Blender puts a
-    body's centre of mass at its origin (the bottom centre of its box)."""
+    of everything stacked on the item, as xy in the holder's frame; their mass in kg). ``mass``: kg per
+    object id. Blender puts a body's centre of mass at its origin (the bottom centre of its box)."""
     by_id = {a.id: a for a in assets}
     on: dict[str, list[str]] = {}
     for item_id, holder_id in settled.supports.items():
-        if holder_id in welded and item_id in welded:
+        if holder_id in mass and item_id in mass:
             on.setdefault(holder_id, []).append(item_id)
     stacks: dict[str, tuple[np.ndarray, float]] = {}
 
     def stack(i: str, below: frozenset) -> tuple[np.ndarray, float]:
         """World centre of mass and mass of ``i`` and all that rests on it (a box on a tray on a table)."""
         if i not in stacks:
-            kg = object_physics(welded[i], by_id[i].obb.extents, physics).mass_kg
+            kg = mass[i]
             moment = (np.asarray(by_id[i].pose, np.float64)[:3, 3] + settled.offsets[i]) * kg
             for j in on.get(i, []):
                 if j not in below:  # settling never stacks in a loop; guard anyway
-                    centre, mass = stack(j, below | {j})
-                    moment, kg = moment + centre * mass, kg + mass
+                    centre, above = stack(j, below | {j})
+                    moment, kg = moment + centre * above, kg + above
             stacks[i] = (moment / kg, kg)
         return stacks[i]
 
