@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 
+from backend.geometry import OBB
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 
@@ -29,6 +30,8 @@ class Part:
     centre: np.ndarray
     box_xy: tuple[np.ndarray, np.ndarray, np.ndarray]
     """Footprint rectangle: (centre (2,), axes (2, 2) columns, half extents (2,))."""
+    box: OBB
+    """Its yaw box (:func:`fit_yaw_box` of its points, no support)."""
 
     @property
     def width(self) -> float:
@@ -40,7 +43,7 @@ def _part(index: np.ndarray, points: np.ndarray, trim: float) -> Part:
     box = fit_yaw_box(p, trim=trim)
     z = p[:, 2]
     return Part(index, float(np.quantile(z, trim)), float(np.quantile(z, 1 - trim)),
-                np.median(p[:, :2], axis=0), (box.center[:2], box.rotation[:2, :2], box.extents[:2] / 2))
+                np.median(p[:, :2], axis=0), (box.center[:2], box.rotation[:2, :2], box.extents[:2] / 2), box)
 
 
 def _inside_depth(xy: np.ndarray, part: Part) -> np.ndarray:
@@ -250,8 +253,7 @@ def find_supports(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, f
             bottoms.append(floor_z)
             continue
         best, best_top = None, -np.inf
-        item = small_item(fit_yaw_box(points[pa.index], trim=config.box_trim_quantile), len(pa.index),
-                          config.voxel_size)
+        item = small_item(pa.box, len(pa.index), config.voxel_size)
         for b, pb in enumerate(parts):
             gap = (np.linalg.norm(pa.box_xy[0] - pb.box_xy[0])
                    - np.linalg.norm(pa.box_xy[2]) - np.linalg.norm(pb.box_xy[2]))
