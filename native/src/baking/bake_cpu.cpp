@@ -480,10 +480,7 @@ BakeResult bake_cpu(const MeshBatch& meshes, const FrameBatch& frames, const Bak
     // room shell of a room with few objects) is baked by every thread, its texels in parallel; the
     // rest one object per thread (no barriers between the short steps of each object). An object's
     // texels do not depend on which thread bakes it, so every schedule gives the same atlases.
-    std::vector<int64_t> order(meshes.count);
-    for (int64_t b = 0; b < meshes.count; ++b) order[b] = b;
-    std::stable_sort(order.begin(), order.end(),
-                     [&](int64_t i, int64_t j) { return meshes.texture_size[i] > meshes.texture_size[j]; });
+    const std::vector<int64_t> order = largest_first(meshes.count, [&](int64_t b) { return meshes.texture_size[b]; });
     const int threads = omp_get_max_threads();
     int64_t shared = 0;  // order[0, shared): baked by all threads together
     while (shared < meshes.count) {
