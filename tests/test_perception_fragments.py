@@ -195,3 +195,31 @@ def test_pieces_inside_a_bigger_object_score_low():
     assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
     assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
     assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"
+
+
+def _tier(z0, z1, half=0.34):
+    """One open tier of a shelf ``2 * half`` × 0.30 m: two side panels, a back panel and its top board."""
+    return [box_surface([-half, -0.15, z0], [-half + 0.02, 0.15, z1], faces="+x -x +y -y"),
+            box_surface([half - 0.02, -0.15, z0], [half, 0.15, z1], faces="+x -x +y -y"),
+            box_surface([-half + 0.02, 0.13, z0], [half - 0.02, 0.15, z1], faces="-y +y"),
+            box_surface([-half + 0.02, -0.15, z1 - 0.02], [half - 0.02, 0.13, z1], faces="+z")]
+
+
+@pytest.mark.parametrize("lower, upper, parts_left", [
+    (_tier(0.0, 0.42), _tier(0.42, 0.64), 1),  # a shelf's open tier on the tier below
+    (_tier(0.0, 0.42, 0.2), [box_surface([-0.2, -0.15, 0.42], [0.2, 0.15, 0.72])], 2),  # a box flush on one
+], ids=["open_tier", "solid_box"])
+def test_open_tier_on_a_tier_below_joins_it(lower, upper, parts_left):
+    """Dev scan s0: a shelf came out as four pieces stacked tier on tier, each resting on the board of
+    the one below, so each stood as an item on a surface. A piece that is no solid item (a long, open
+    tier) resting on one with the same footprint is the next tier of it, and joins it; a solid box of
+    the same footprint stacked on it stays an object of its own."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [(0, p) for p in lower] + [(1, p) for p in upper]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == parts_left

@@ -13,6 +13,7 @@ box stacked on a box are each stable, so they stay apart.
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.box_iou import footprint_overlap
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 from backend.perception.segmentation import neighbour_edges
@@ -140,6 +141,14 @@ def _holds_up(lower, upper, gap: float) -> bool:
     return bool(lower.contains(a)[0] or upper.contains(b)[0])
 
 
+def same_footprint(upper, lower, share: float = 0.8) -> bool:
+    """True when boxes ``upper`` and ``lower`` cover the same footprint: each shares at least
+    ``share`` of its footprint area with the other (a shelf's tier over the tier below it)."""
+    overlap = footprint_overlap(upper, lower)
+    return bool(overlap >= share * upper.extents[0] * upper.extents[1]
+                and overlap >= share * lower.extents[0] * lower.extents[1])
+
+
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
             floor_unseen: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """One pass over the graph: per segment the segment it joins (itself when it stays) and whether
@@ -178,6 +187,10 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         piece = points[members[a]]
         if holder is not None and on_a_stalk(piece, box) and its_pot(boxes[holder], piece, box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
+            continue
+        if holder is not None and same_footprint(box, boxes[holder]) and not solid_item(
+                box, sizes[a], config.voxel_size):
+            target[a] = holder  # an open tier on the one below, flush with it: a shelf's compartments
             continue
         if holder is not None:
             rests_on[a] = holder
