@@ -54,6 +54,21 @@ def test_table_top_with_unseen_legs_stands_on_the_floor():
     assert instances.objects[0].support == "background"
 
 
+def test_wide_piece_with_eroded_legs_stands_on_the_floor():
+    """Dev scan s2: a scan eroded the legs of a table and of chairs, so their tops hung at 0.3-0.6 m,
+    boxed from their own bottom (the table top, 18 cm thick, too thick for a board: 0.24 IoU) and scored
+    as hanging. A piece that nothing holds, wider than 35 cm and under a metre tall and up, stands on
+    unseen legs: its box reaches the floor. A narrow piece hanging high (a lamp's shade) keeps its own."""
+    objects = [([box_mesh([0.3, 0.2, 0.66], [1.0, 0.8, 0.18])], [0.5, 0.35, 0.2]),
+               ([box_mesh([-1.0, -0.8, 1.4], [0.2, 0.2, 0.2])], [0.2, 0.5, 0.7])]
+    capture, gt = render_room(objects, n_frames=16)
+    instances = perceive(capture)
+    top, shade = _owner(instances, gt[0]), _owner(instances, gt[1])
+    assert top.obb.center[2] - top.obb.extents[2] / 2 < 0.03, "the thick top kept its own bottom"
+    assert top.support == "background"
+    assert shade.obb.center[2] - shade.obb.extents[2] / 2 > 1.25, "the hanging shade's box went to the floor"
+
+
 def test_shelf_item_one_frame_saw_is_an_object():
     """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
     filter left nothing of it. On clean depth those voxels come back: the box is an object of its

@@ -231,8 +231,19 @@ def board_on_unseen_legs(thickness: float, width: float, height_above_floor: flo
     return bool(thickness < 0.2 * width and width > 0.3 and height_above_floor < 1.0)
 
 
+LEGLESS_MIN_WIDTH = 0.35
+"""Narrow side (m) from which a piece that nothing holds, below a metre, stands on legs no frame gave."""
+
+
 def _unseen_legs(part: Part, floor_z: float) -> bool:
-    return board_on_unseen_legs(part.top - part.bottom, part.width, part.bottom - floor_z)
+    """True for a piece that nothing holds, under a metre tall and low enough to stand (its bottom under
+    a metre up): a thin board at table height (:func:`board_on_unseen_legs`), or a piece wider than
+    ``LEGLESS_MIN_WIDTH`` — a seat, an armchair's body, a thick table top whose legs a scan eroded or
+    fused into the floor. The dev split holds no wall-mounted objects; on its scan tier such pieces hung
+    at 0.3–0.6 m, boxed from their own bottom (a table top, 0.24 IoU) and scored as hanging."""
+    height = part.top - part.bottom
+    return board_on_unseen_legs(height, part.width, part.bottom - floor_z) or (
+        part.width >= LEGLESS_MIN_WIDTH and height <= 1.0 and part.bottom - floor_z < 1.0)
 
 
 def find_supports(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
