@@ -223,3 +223,27 @@ def test_open_tier_on_a_tier_below_joins_it(lower, upper, parts_left):
     labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
     merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
     assert len(np.unique(merged[merged >= 0])) == parts_left
+
+
+def test_flat_box_held_by_a_shelf_board_keeps_its_score():
+    """Dev one-sided s0: a 24 x 12 x 7 cm box on a shelf's board, seen by 43 frames, lay inside the
+    shelf's box and, being flat, counted as no solid item, so it was flagged as a piece of the shelf and
+    scored so twice over (0.56 -> 0.14) and left out. A small item that a board holds is an object of its
+    own: no fragment flag, and its score stays."""
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+    from backend.perception.pipeline import lower_pieces_inside
+
+    shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]
+    shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -y") for z in (0.05, 0.45, 0.85)]
+    item = box_surface([-0.12, 0.1, 0.47], [0.12, 0.22, 0.54], "+z -x +x -y +y")
+    points = np.concatenate([p for p, _ in shelf] + [item[0]])
+    normals = np.concatenate([n for _, n in shelf] + [item[1]])
+    labels = np.r_[np.zeros(len(points) - len(item[0]), int), np.ones(len(item[0]), int)]
+    merged, fragment = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged)) == 2 and not fragment[labels == 1].any(), "the box was flagged a shelf piece"
+    members = [np.flatnonzero(labels == 0), np.flatnonzero(labels == 1)]
+    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, None], strict=True)]
+    scores = lower_pieces_inside([1.0, 1.0], boxes, members, points, [False, True], PerceptionConfig())
+    assert scores == [1.0, 1.0], "the box on the shelf's board was scored as a piece of the shelf"

@@ -107,10 +107,15 @@ def test_shelf_item_one_frame_saw_is_an_object():
     assert np.allclose(item_box.center, truth.center, atol=0.05)
 
 
-def test_mug_on_a_shelf_board_rests_on_the_shelf():
+@pytest.mark.parametrize("mug_lo, mug_hi", [
+    ([-0.05, 0.1, 0.47], [0.05, 0.2, 0.57]),  # a mug
+    ([-0.12, 0.1, 0.47], [0.12, 0.22, 0.53]),  # a flat box, 24 x 12 x 6 cm
+], ids=["mug", "flat_box"])
+def test_mug_on_a_shelf_board_rests_on_the_shelf(mug_lo, mug_hi):
     """Dev one-sided s0: a mug on a shelf's middle board, seen by 40 frames, came out as its own
     segment but was scored as hanging in mid-air and left out: only what lies wholly below an item
-    could hold it, and the shelf's sides rise past the mug. The board at its foot holds it."""
+    could hold it, and the shelf's sides rise past the mug. The board at its foot holds it. So it does
+    a flat box (dev one-sided s0 and s2, sparse s2: three such boxes were left hanging)."""
     import numpy as np
 
     from backend.perception.config import PerceptionConfig
@@ -119,7 +124,7 @@ def test_mug_on_a_shelf_board_rests_on_the_shelf():
     shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
     shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
     shelf += [box_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
-    mug_lo, mug_hi = np.array([-0.05, 0.1, 0.47]), np.array([0.05, 0.2, 0.57])
+    mug_lo, mug_hi = np.array(mug_lo), np.array(mug_hi)
     mug = box_surface(mug_lo, mug_hi, "+z -x +x -y +y")
     points = np.concatenate([p for p, _ in shelf] + [mug[0]])
     normals = np.concatenate([n for _, n in shelf] + [mug[1]])
@@ -148,3 +153,14 @@ def test_narrow_box_between_shelf_boards_is_no_leg():
     labels = np.r_[np.zeros(len(points) - len(item[0]), int), np.ones(len(item[0]), int)]
     merged = merge_parts(points, normals, labels, 0.0, PerceptionConfig())
     assert len(np.unique(merged)) == 2, "the box on the shelf's board joined the shelf"
+
+
+def test_upright_slab_is_no_small_item():
+    """Dev noisy s0 and s3, scan s0: a chair's arm or back rail (26 x 8 x 21 cm) cut from its chair
+    and resting on the seat came out as an item held by the chair. A long upright slab is no item a
+    board holds; the same footprint lying flat is."""
+    from backend.geometry import OBB
+    from backend.perception.support import small_item
+
+    assert not small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.21]), 400, 0.02)
+    assert small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.06]), 400, 0.02)

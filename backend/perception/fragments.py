@@ -17,7 +17,7 @@ from backend.box_iou import footprint_overlap
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 from backend.perception.segmentation import neighbour_edges
-from backend.perception.support import board_on_unseen_legs, covered, solid_item
+from backend.perception.support import board_on_unseen_legs, covered, small_item, solid_item
 
 
 def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
@@ -194,7 +194,8 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
             continue
         if holder is not None:
             rests_on[a] = holder
-            inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
+            inside_holder[a] = holder in inside and not (solid_item(box, sizes[a], config.voxel_size)
+                                                          or small_item(box, sizes[a], config.voxel_size))
             continue  # rests on something: an object of its own (an item, a stacked box)
         # An item on a shelf's bottom board (the floor plane takes the board) stands inside the
         # shelf's box, but on its own: solid, with nothing right over it.

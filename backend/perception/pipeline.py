@@ -26,6 +26,7 @@ from backend.perception.support import (
     find_supports,
     merge_parts,
     on_bottom_board,
+    small_item,
     solid_item,
     split_items_off_surfaces,
 )
@@ -169,7 +170,7 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     chair, three mugs merged along a shelf's bottom board); with ``LOOSE_PIECE_INSIDE`` and touching that
     object when it is solid but nothing holds it (``held``: a desk's drawer pedestal, a stool's legs). On
     the dev split the seven pieces so found at the default threshold were all false positives; solid
-    items on a shelf (held), a keyboard on its desk (0.46 inside) and a box standing clear under a table
+    or small (:func:`~backend.perception.support.small_item`) items on a shelf (held), a keyboard on its desk (0.46 inside) and a box standing clear under a table
     are left as they are. A piece already scored as a fragment is lowered again, below the default
     threshold: sparing it cost one more false positive on the dev scan tier (precision 0.925 -> 0.902)."""
     from scipy.spatial import cKDTree
@@ -179,7 +180,7 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     reach = config.neighbour_radius_voxels * config.voxel_size
     for k, index in enumerate(members):
         solid = solid_item(boxes[k], len(index), config.voxel_size)
-        if solid and held[k]:
+        if held[k] and (solid or small_item(boxes[k], len(index), config.voxel_size)):
             continue
         part = points[index]
         for j in kept:

@@ -142,9 +142,17 @@ def _free_standing(points: np.ndarray, labels: np.ndarray, part: Part, floor_z: 
 
 
 def small_item(box, n_points: int, voxel: float) -> bool:
-    """True for a :func:`solid_item` under 30 cm across, which a shelf's board can hold: a larger
-    solid piece inside a shelf's box is a compartment of it, inside a sofa's a cushion."""
-    return bool(box.extents[:2].max() <= 0.3 and solid_item(box, n_points, voxel))
+    """True for an item under 30 cm across, which a shelf's board can hold: wider than a leg, taller
+    than a plate, with at least as much surface as footprint, squarish or lying flat. Unlike a
+    :func:`solid_item` it may be flat and long (a 24 × 8 × 6 cm box: on the dev split three such boxes
+    on shelf boards were scored as pieces of their shelves), but not a long upright slab (a chair's arm
+    or back rail, 26 × 8 × 21 cm); a larger piece inside a shelf's box is a compartment of it, inside a
+    sofa's a cushion."""
+    footprint = np.sort(box.extents[:2])
+    height = box.extents[2]
+    return bool(footprint[1] <= 0.3 and footprint[0] > 0.06 and 0.04 <= height <= 2 * footprint[1]
+                and (footprint[0] >= 0.5 * footprint[1] or height <= footprint[0])
+                and n_points * voxel * voxel >= footprint[0] * footprint[1])
 
 
 def on_bottom_board(box, n_points: int, boxes: list, k: int, voxel: float) -> bool:
