@@ -247,3 +247,20 @@ def test_flat_box_held_by_a_shelf_board_keeps_its_score():
     boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, None], strict=True)]
     scores = lower_pieces_inside([1.0, 1.0], boxes, members, points, [False, True], PerceptionConfig())
     assert scores == [1.0, 1.0], "the box on the shelf's board was scored as a piece of the shelf"
+
+
+def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
+    """Dev cluttered s0: a chair's back, cut from its seat with the joint unseen, floated 4 cm over the
+    seat's rear edge, its centre just behind the seat's footprint, so nothing held it up and it was
+    scored as an object (the seat as another). A thin upright panel a few centimetres over the edge of
+    what is about as wide joins it (a screen hung 25 cm over its stand stays apart: the test above)."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    seat = box_surface([-0.26, -0.25, 0.0], [0.26, 0.24, 0.59], faces="+z +x -x +y -y")
+    back = box_surface([-0.235, 0.28, 0.63], [0.235, 0.33, 1.14], faces="+z +x -x +y -y")
+    points = np.concatenate([seat[0], back[0]])
+    normals = np.concatenate([seat[1], back[1]])
+    labels = np.r_[np.zeros(len(seat[0]), int), np.ones(len(back[0]), int)]
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 1, "the chair's back stayed apart from its seat"

@@ -138,7 +138,11 @@ def _holds_up(lower, upper, gap: float) -> bool:
         return False
     a = np.r_[upper.center[:2], lower.center[2]][None]
     b = np.r_[lower.center[:2], upper.center[2]][None]
-    return bool(lower.contains(a)[0] or upper.contains(b)[0])
+    if lower.contains(a)[0] or upper.contains(b)[0]:
+        return True
+    # A chair back cut from its seat stands on the seat's rear edge, its centre just behind it, a few
+    # centimetres up; a screen hung 25 cm over its stand, its centre as near, stays apart.
+    return bool(panel and lower_top >= upper_bottom - 0.05 and lower.contains(a, margin=0.1)[0])
 
 
 def same_footprint(upper, lower, share: float = 0.8) -> bool:
