@@ -169,10 +169,11 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     sparsely (no :func:`~backend.perception.support.solid_item`: a shelf's board, a seat cut from its
     chair, three mugs merged along a shelf's bottom board); with ``LOOSE_PIECE_INSIDE`` and touching that
     object when it is solid but nothing holds it (``held``: a desk's drawer pedestal, a stool's legs). On
-    the dev split the seven pieces so found at the default threshold were all false positives; solid
-    or small (:func:`~backend.perception.support.small_item`) items on a shelf (held), a keyboard on its desk (0.46 inside) and a box standing clear under a table
-    are left as they are. A piece already scored as a fragment is lowered again, below the default
-    threshold: sparing it cost one more false positive on the dev scan tier (precision 0.925 -> 0.902)."""
+    the dev split the seven pieces so found at the default threshold were all false positives; solid or
+    small (:func:`~backend.perception.support.small_item`) items on a shelf (held), a keyboard on its
+    desk (0.46 inside) and a box standing clear under a table are left as they are. A piece already
+    scored as a fragment is lowered again, below the default threshold: sparing it cost one more false
+    positive on the dev scan tier (precision 0.925 -> 0.902)."""
     from scipy.spatial import cKDTree
 
     kept = [j for j, s in enumerate(scores) if s >= config.min_score]
