@@ -264,3 +264,19 @@ def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
     labels = np.r_[np.zeros(len(seat[0]), int), np.ones(len(back[0]), int)]
     merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
     assert len(np.unique(merged[merged >= 0])) == 1, "the chair's back stayed apart from its seat"
+
+
+def test_row_of_mugs_on_a_bottom_board_stays_apart():
+    """Dev noisy s3: three mugs in a row on a shelf's bottom board (the floor plane takes the board), 2 cm
+    apart, each narrower than a leg, were joined one into the next as slivers on the floor (a castor, a
+    foot disc) and came out as one 42 cm object. A solid item is no sliver: the three stay three."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    mugs = [box_surface([x, 0.0, 0.0], [x + 0.09, 0.08, h], faces="+z +x -x +y -y")
+            for x, h in ((0.0, 0.09), (0.11, 0.11), (0.22, 0.13))]
+    points = np.concatenate([p for p, _ in mugs])
+    normals = np.concatenate([n for _, n in mugs])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in enumerate(mugs)])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 3, "the row of mugs came out as fewer objects"

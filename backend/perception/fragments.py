@@ -211,8 +211,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
             target[a] = max(inside, key=lambda b: contact[a, b])  # a piece inside a bigger neighbour's box
         elif not grounded:
             target[a] = best  # floats: hangs off what it touches
-        elif (width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]:
-            target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc
+        elif ((width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]
+              and not solid_item(box, sizes[a], config.voxel_size)):
+            target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc; not a mug by a mug
         elif sizes[best] > sizes[a] and not stands_alone(points[members[a]], box, 2 * config.voxel_size):
             target[a] = best  # its weight is not over its feet: a corner of a seat on one leg
     return target, inside_holder
