@@ -195,3 +195,88 @@ def test_pieces_inside_a_bigger_object_score_low():
     assert scores[:2] == [1.0, 1.0], "the table or the box standing clear under it lost its score"
     assert scores[2] == config.fragment_score, "the loose board inside the table's box kept its score"
     assert scores[3] == config.fragment_score, "the pedestal touching the table inside its box kept its score"
+
+
+def _tier(z0, z1, half=0.34):
+    """One open tier of a shelf ``2 * half`` × 0.30 m: two side panels, a back panel and its top board."""
+    return [box_surface([-half, -0.15, z0], [-half + 0.02, 0.15, z1], faces="+x -x +y -y"),
+            box_surface([half - 0.02, -0.15, z0], [half, 0.15, z1], faces="+x -x +y -y"),
+            box_surface([-half + 0.02, 0.13, z0], [half - 0.02, 0.15, z1], faces="-y +y"),
+            box_surface([-half + 0.02, -0.15, z1 - 0.02], [half - 0.02, 0.13, z1], faces="+z")]
+
+
+@pytest.mark.parametrize("lower, upper, parts_left", [
+    (_tier(0.0, 0.42), _tier(0.42, 0.64), 1),  # a shelf's open tier on the tier below
+    (_tier(0.0, 0.42, 0.2), [box_surface([-0.2, -0.15, 0.42], [0.2, 0.15, 0.72])], 2),  # a box flush on one
+], ids=["open_tier", "solid_box"])
+def test_open_tier_on_a_tier_below_joins_it(lower, upper, parts_left):
+    """Dev scan s0: a shelf came out as four pieces stacked tier on tier, each resting on the board of
+    the one below, so each stood as an item on a surface. A piece that is no solid item (a long, open
+    tier) resting on one with the same footprint is the next tier of it, and joins it; a solid box of
+    the same footprint stacked on it stays an object of its own."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    parts = [(0, p) for p in lower] + [(1, p) for p in upper]
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == parts_left
+
+
+def test_flat_box_held_by_a_shelf_board_keeps_its_score():
+    """Dev one-sided s0: a 24 x 12 x 7 cm box on a shelf's board, seen by 43 frames, lay inside the
+    shelf's box and, being flat, counted as no solid item, so it was flagged as a piece of the shelf and
+    scored so twice over (0.56 -> 0.14) and left out. A small item that a board holds is an object of its
+    own: no fragment flag, and its score stays."""
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+    from backend.perception.pipeline import lower_pieces_inside
+
+    shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]
+    shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -y") for z in (0.05, 0.45, 0.85)]
+    item = box_surface([-0.12, 0.1, 0.47], [0.12, 0.22, 0.54], "+z -x +x -y +y")
+    points = np.concatenate([p for p, _ in shelf] + [item[0]])
+    normals = np.concatenate([n for _, n in shelf] + [item[1]])
+    labels = np.r_[np.zeros(len(points) - len(item[0]), int), np.ones(len(item[0]), int)]
+    merged, fragment = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged)) == 2 and not fragment[labels == 1].any(), "the box was flagged a shelf piece"
+    members = [np.flatnonzero(labels == 0), np.flatnonzero(labels == 1)]
+    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, [0.0, None], strict=True)]
+    scores = lower_pieces_inside([1.0, 1.0], boxes, members, points, [False, True], PerceptionConfig())
+    assert scores == [1.0, 1.0], "the box on the shelf's board was scored as a piece of the shelf"
+
+
+def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
+    """Dev cluttered s0: a chair's back, cut from its seat with the joint unseen, floated 4 cm over the
+    seat's rear edge, its centre just behind the seat's footprint, so nothing held it up and it was
+    scored as an object (the seat as another). A thin upright panel a few centimetres over the edge of
+    what is about as wide joins it (a screen hung 25 cm over its stand stays apart: the test above)."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    seat = box_surface([-0.26, -0.25, 0.0], [0.26, 0.24, 0.59], faces="+z +x -x +y -y")
+    back = box_surface([-0.235, 0.28, 0.63], [0.235, 0.33, 1.14], faces="+z +x -x +y -y")
+    points = np.concatenate([seat[0], back[0]])
+    normals = np.concatenate([seat[1], back[1]])
+    labels = np.r_[np.zeros(len(seat[0]), int), np.ones(len(back[0]), int)]
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 1, "the chair's back stayed apart from its seat"
+
+
+def test_row_of_mugs_on_a_bottom_board_stays_apart():
+    """Dev noisy s3: three mugs in a row on a shelf's bottom board (the floor plane takes the board), 2 cm
+    apart, each narrower than a leg, were joined one into the next as slivers on the floor (a castor, a
+    foot disc) and came out as one 42 cm object. A solid item is no sliver: the three stay three."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    mugs = [box_surface([x, 0.0, 0.0], [x + 0.09, 0.08, h], faces="+z +x -x +y -y")
+            for x, h in ((0.0, 0.09), (0.11, 0.11), (0.22, 0.13))]
+    points = np.concatenate([p for p, _ in mugs])
+    normals = np.concatenate([n for _, n in mugs])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in enumerate(mugs)])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    assert len(np.unique(merged[merged >= 0])) == 3, "the row of mugs came out as fewer objects"

@@ -54,6 +54,21 @@ def test_table_top_with_unseen_legs_stands_on_the_floor():
     assert instances.objects[0].support == "background"
 
 
+def test_wide_piece_with_eroded_legs_stands_on_the_floor():
+    """Dev scan s2: a scan eroded the legs of a table and of chairs, so their tops hung at 0.3-0.6 m,
+    boxed from their own bottom (the table top, 18 cm thick, too thick for a board: 0.24 IoU) and scored
+    as hanging. A piece that nothing holds, wider than 35 cm and under a metre tall and up, stands on
+    unseen legs: its box reaches the floor. A narrow piece hanging high (a lamp's shade) keeps its own."""
+    objects = [([box_mesh([0.3, 0.2, 0.66], [1.0, 0.8, 0.18])], [0.5, 0.35, 0.2]),
+               ([box_mesh([-1.0, -0.8, 1.4], [0.2, 0.2, 0.2])], [0.2, 0.5, 0.7])]
+    capture, gt = render_room(objects, n_frames=16)
+    instances = perceive(capture)
+    top, shade = _owner(instances, gt[0]), _owner(instances, gt[1])
+    assert top.obb.center[2] - top.obb.extents[2] / 2 < 0.03, "the thick top kept its own bottom"
+    assert top.support == "background"
+    assert shade.obb.center[2] - shade.obb.extents[2] / 2 > 1.25, "the hanging shade's box went to the floor"
+
+
 def test_shelf_item_one_frame_saw_is_an_object():
     """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
     filter left nothing of it. On clean depth those voxels come back: the box is an object of its
@@ -92,10 +107,15 @@ def test_shelf_item_one_frame_saw_is_an_object():
     assert np.allclose(item_box.center, truth.center, atol=0.05)
 
 
-def test_mug_on_a_shelf_board_rests_on_the_shelf():
+@pytest.mark.parametrize("mug_lo, mug_hi", [
+    ([-0.05, 0.1, 0.47], [0.05, 0.2, 0.57]),  # a mug
+    ([-0.12, 0.1, 0.47], [0.12, 0.22, 0.53]),  # a flat box, 24 x 12 x 6 cm
+], ids=["mug", "flat_box"])
+def test_mug_on_a_shelf_board_rests_on_the_shelf(mug_lo, mug_hi):
     """Dev one-sided s0: a mug on a shelf's middle board, seen by 40 frames, came out as its own
     segment but was scored as hanging in mid-air and left out: only what lies wholly below an item
-    could hold it, and the shelf's sides rise past the mug. The board at its foot holds it."""
+    could hold it, and the shelf's sides rise past the mug. The board at its foot holds it. So it does
+    a flat box (dev one-sided s0 and s2, sparse s2: three such boxes were left hanging)."""
     import numpy as np
 
     from backend.perception.config import PerceptionConfig
@@ -104,7 +124,7 @@ def test_mug_on_a_shelf_board_rests_on_the_shelf():
     shelf = [box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x") for x in (-0.4, 0.38)]  # side panels
     shelf += [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z -z -y") for z in (0.05, 0.45, 0.85, 1.18)]
     shelf += [box_surface([-0.38, 0.3, 0], [0.38, 0.32, 1.2], "-y")]  # the back
-    mug_lo, mug_hi = np.array([-0.05, 0.1, 0.47]), np.array([0.05, 0.2, 0.57])
+    mug_lo, mug_hi = np.array(mug_lo), np.array(mug_hi)
     mug = box_surface(mug_lo, mug_hi, "+z -x +x -y +y")
     points = np.concatenate([p for p, _ in shelf] + [mug[0]])
     normals = np.concatenate([n for _, n in shelf] + [mug[1]])
@@ -133,3 +153,14 @@ def test_narrow_box_between_shelf_boards_is_no_leg():
     labels = np.r_[np.zeros(len(points) - len(item[0]), int), np.ones(len(item[0]), int)]
     merged = merge_parts(points, normals, labels, 0.0, PerceptionConfig())
     assert len(np.unique(merged)) == 2, "the box on the shelf's board joined the shelf"
+
+
+def test_upright_slab_is_no_small_item():
+    """Dev noisy s0 and s3, scan s0: a chair's arm or back rail (26 x 8 x 21 cm) cut from its chair
+    and resting on the seat came out as an item held by the chair. A long upright slab is no item a
+    board holds; the same footprint lying flat is."""
+    from backend.geometry import OBB
+    from backend.perception.support import small_item
+
+    assert not small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.21]), 400, 0.02)
+    assert small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.06]), 400, 0.02)

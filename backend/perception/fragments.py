@@ -13,10 +13,11 @@ box stacked on a box are each stable, so they stay apart.
 import numpy as np
 from scipy.spatial import cKDTree
 
+from backend.box_iou import footprint_overlap
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
 from backend.perception.segmentation import neighbour_edges
-from backend.perception.support import board_on_unseen_legs, covered, solid_item
+from backend.perception.support import board_on_unseen_legs, covered, small_item, solid_item
 
 
 def contact_counts(labels: np.ndarray, edges: np.ndarray, n: int) -> np.ndarray:
@@ -137,7 +138,19 @@ def _holds_up(lower, upper, gap: float) -> bool:
         return False
     a = np.r_[upper.center[:2], lower.center[2]][None]
     b = np.r_[lower.center[:2], upper.center[2]][None]
-    return bool(lower.contains(a)[0] or upper.contains(b)[0])
+    if lower.contains(a)[0] or upper.contains(b)[0]:
+        return True
+    # A chair back cut from its seat stands on the seat's rear edge, its centre just behind it, a few
+    # centimetres up; a screen hung 25 cm over its stand, its centre as near, stays apart.
+    return bool(panel and lower_top >= upper_bottom - 0.05 and lower.contains(a, margin=0.1)[0])
+
+
+def same_footprint(upper, lower, share: float = 0.8) -> bool:
+    """True when boxes ``upper`` and ``lower`` cover the same footprint: each shares at least
+    ``share`` of its footprint area with the other (a shelf's tier over the tier below it)."""
+    overlap = footprint_overlap(upper, lower)
+    return bool(overlap >= share * upper.extents[0] * upper.extents[1]
+                and overlap >= share * lower.extents[0] * lower.extents[1])
 
 
 def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
@@ -179,9 +192,14 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
         if holder is not None and on_a_stalk(piece, box) and its_pot(boxes[holder], piece, box):
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
+        if holder is not None and same_footprint(box, boxes[holder]) and not solid_item(
+                box, sizes[a], config.voxel_size):
+            target[a] = holder  # an open tier on the one below, flush with it: a shelf's compartments
+            continue
         if holder is not None:
             rests_on[a] = holder
-            inside_holder[a] = holder in inside and not solid_item(box, sizes[a], config.voxel_size)
+            inside_holder[a] = holder in inside and not (solid_item(box, sizes[a], config.voxel_size)
+                                                          or small_item(box, sizes[a], config.voxel_size))
             continue  # rests on something: an object of its own (an item, a stacked box)
         # An item on a shelf's bottom board (the floor plane takes the board) stands inside the
         # shelf's box, but on its own: solid, with nothing right over it.
@@ -193,8 +211,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
             target[a] = max(inside, key=lambda b: contact[a, b])  # a piece inside a bigger neighbour's box
         elif not grounded:
             target[a] = best  # floats: hangs off what it touches
-        elif (width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]:
-            target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc
+        elif ((width <= config.thin_part or height < config.base_height) and sizes[best] > sizes[a]
+              and not solid_item(box, sizes[a], config.voxel_size)):
+            target[a] = best  # a sliver on the floor: a castor, a star arm, a foot disc; not a mug by a mug
         elif sizes[best] > sizes[a] and not stands_alone(points[members[a]], box, 2 * config.voxel_size):
             target[a] = best  # its weight is not over its feet: a corner of a seat on one leg
     return target, inside_holder
