@@ -117,6 +117,11 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     progress shown stays the baking's). ``vhacd``: V-HACD children the job started ahead of time."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
+    if vhacd is not None and physics.decompose_overlapping and physics.decomposition == "vhacd" and settle:
+        # V-HACD is the plan's longest step: the children start on the objects that need pieces as
+        # placed while settling moves them (by millimetres, so mostly the same objects)
+        as_placed = overlapping_concave(assets, {a.id: np.zeros(3) for a in assets}, welded)
+        vhacd.start([welded[i] for i in as_placed], physics.decomposition_resolution)
     settled = settle_scene(assets, welded=welded) if settle else None
     offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     pieces = {}
