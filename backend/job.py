@@ -23,6 +23,15 @@ STAGE_SHARE = {"capture": (0.0, 0.1), "perception": (0.1, 0.25), "reconstruction
 """Where each stage's own 0–1 progress falls in the job's overall fraction."""
 
 
+def job_cores() -> int:
+    """How many cores a job's thread pools and child processes use: the native module's OpenMP
+    thread count, which a batch worker sets to its share of the machine (``OMP_NUM_THREADS``), else
+    every core."""
+    import fire3d_native
+
+    return max(1, fire3d_native.get_num_threads())
+
+
 class CancelToken:
     """Set once, from any thread; checked by the job between units of work."""
 

@@ -12,7 +12,6 @@ cameras coloured by frame quality).
 
 import concurrent.futures
 import json
-import os
 import textwrap
 import threading
 from dataclasses import asdict, dataclass, field
@@ -22,6 +21,7 @@ import cv2
 import numpy as np
 
 from backend.capture.types import Capture, Frame
+from backend.job import job_cores
 
 ANALYSIS_WIDTH = 320
 """Frames are measured at this width, so thresholds do not depend on the recording's resolution."""
@@ -275,7 +275,7 @@ def check_capture(capture: Capture) -> CaptureCheck:
             local.orb = cv2.ORB_create(nfeatures=1000)
         return measure_frame(capture.frames[i], i, local.orb)
 
-    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:  # OpenCV releases the GIL
+    with concurrent.futures.ThreadPoolExecutor(max_workers=job_cores()) as pool:  # OpenCV releases the GIL
         frames = list(pool.map(measure, range(len(capture.frames))))
     rgb_only = not (capture.has_depth and capture.has_poses)
     check = CaptureCheck(source=capture.source, format=capture.source_format, frames=frames,

@@ -8,7 +8,6 @@ same for every format.
 
 import concurrent.futures
 import logging
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from backend.capture import image_io
 from backend.capture.image_io import ImagePath
 from backend.capture.types import Capture, CaptureConfig, Frame
 from backend.errors import Fire3DError
+from backend.job import job_cores
 
 log = logging.getLogger("backend.capture")
 
@@ -269,7 +269,7 @@ def load(source: CaptureSource, options: CaptureConfig) -> Capture:
 
     # Image decoding releases the GIL: frames decode on every core, in order (the first bad
     # frame's error is the one raised).
-    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=job_cores()) as pool:
         decoded = list(pool.map(decode, chosen))
     frames = [frame for frame, _ in decoded]
     resized = sum(r for _, r in decoded)

@@ -33,6 +33,7 @@ import numpy as np
 import trimesh
 
 from backend.geometry import transform_points
+from backend.job import job_cores
 from backend.meshing.types import ObjectAsset
 
 CONCAVE_RATIO = 1.3
@@ -289,9 +290,7 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
         return []
     if workers is not None:
         return workers.decompose(meshes, resolution, job)
-    import fire3d_native
-
-    with VhacdWorkers(min(fire3d_native.get_num_threads(), len(meshes))) as own:
+    with VhacdWorkers(min(job_cores(), len(meshes))) as own:
         return own.decompose(meshes, resolution, job)
 
 
@@ -318,9 +317,7 @@ class VhacdWorkers:
 
     def __init__(self, count: int | None = None):
         """``count`` children; by default one per core the job may use (a batch worker's share)."""
-        import fire3d_native
-
-        self.count = max(1, count or fire3d_native.get_num_threads())
+        self.count = max(1, count or job_cores())
         self._workers: list[subprocess.Popen] = []
         self._answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
         self._tmp = tempfile.TemporaryDirectory(prefix="fire3d-vhacd-")

@@ -19,6 +19,7 @@ import numpy as np
 
 from backend.errors import Fire3DError
 from backend.geometry import vertex_normals
+from backend.job import job_cores
 
 Z_UP_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 """Rotation taking +Z-up coordinates (x, y, z) to glTF's +Y-up (x, z, −y)."""
@@ -111,7 +112,7 @@ class PngCache:
         from concurrent.futures import ThreadPoolExecutor
 
         todo = [im for im in images if id(im) not in self._by_id]
-        with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        with ThreadPoolExecutor(max_workers=job_cores()) as pool:
             for image, data in zip(todo, pool.map(lambda im: _encode_png(im, "texture"), todo)):
                 self._by_id[id(image)] = (image, data)
 

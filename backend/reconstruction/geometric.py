@@ -25,7 +25,6 @@ The background is the room's closed shell (see :mod:`backend.reconstruction.room
 """
 
 import concurrent.futures
-import os
 from dataclasses import dataclass
 
 import fire3d_native
@@ -35,6 +34,7 @@ from scipy import ndimage
 from backend.capture.observations import DepthMargin, count_visibility
 from backend.capture.types import Capture
 from backend.geometry import transform_points
+from backend.job import job_cores
 from backend.perception.types import Instances
 from backend.reconstruction.config import ReconstructionConfig
 from backend.reconstruction.types import ObjectFields
@@ -287,7 +287,7 @@ def reconstruct_objects(capture: Capture, instances: Instances, config: Reconstr
 
     # Objects are independent in steps 2 and 3, and NumPy and SciPy's filters release the GIL: each
     # step works on the objects one thread per core.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+    with concurrent.futures.ThreadPoolExecutor(max_workers=job_cores()) as pool:
         list(pool.map(shape_priors, range(len(grids))))
         list(pool.map(signed_distance, range(len(grids))))
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from backend.capture.rgb.config import EstimateConfig
 from backend.errors import Fire3DError
+from backend.job import job_cores
 
 
 @dataclass
@@ -275,13 +276,12 @@ def sift_features(rgb: np.ndarray, max_features: int) -> tuple[np.ndarray, np.nd
 def write_features(db_path, images: dict[str, np.ndarray], max_features: int) -> None:
     """SIFT keypoints and descriptors of ``images`` (by database image name) into the COLMAP database,
     the frames in parallel (OpenCV releases the GIL; each frame's result does not depend on the others)."""
-    import os
     from concurrent.futures import ThreadPoolExecutor
 
     import pycolmap
 
     names = list(images)
-    with ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1)) as pool:
+    with ThreadPoolExecutor(max_workers=job_cores()) as pool:
         features = dict(zip(names, pool.map(lambda name: sift_features(images[name], max_features), names)))
     db = pycolmap.Database.open(db_path)
     try:
