@@ -74,30 +74,52 @@ def test_a_surface_hidden_from_most_sources_still_gets_depth():
     assert (cost[40:80, 60:100].numpy() < config.strong_match_cost).mean() > 0.9
 
 
-def render_square_before_wall(T_world_cam: np.ndarray, wall: np.ndarray, square: np.ndarray,
-                              size=(160, 120)) -> tuple[np.ndarray, np.ndarray]:
-    """Grey image and true depth of a 0.4 m textured square at 1.2 m in front of a textured wall at 2.5 m."""
+def render_before_wall(T_world_cam: np.ndarray, wall: np.ndarray, front: np.ndarray, half_width: float = 0.2,
+                       half_height: float = 0.2, size=(160, 120)) -> tuple[np.ndarray, np.ndarray]:
+    """Grey image and true depth of a textured rectangle (0.4 m square by default) at 1.2 m in front of a textured
+    wall at 2.5 m."""
     w, h = size
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     x = (u - K[0, 2]) / K[0, 0] * 1.2 + T_world_cam[0, 3]
     y = (v - K[1, 2]) / K[1, 1] * 1.2 + T_world_cam[1, 3]
-    inside = (np.abs(x) < 0.2) & (np.abs(y) < 0.2)
-    grey = np.where(inside, render_plane(square, T_world_cam, 1.2), render_plane(wall, T_world_cam, 2.5))
+    inside = (np.abs(x) < half_width) & (np.abs(y) < half_height)
+    grey = np.where(inside, render_plane(front, T_world_cam, 1.2), render_plane(wall, T_world_cam, 2.5))
     return grey, np.where(inside, 1.2, 2.5)
+
+
+def sweep_before_wall(**rectangle) -> tuple[np.ndarray, np.ndarray]:
+    """(depth, truth) of the reference view of :func:`render_before_wall`, from four sources beside it."""
+    wall, front = texture(600, 600), texture(200, 200, seed=3)
+    ref, truth = render_before_wall(at(0.0), wall, front, **rectangle)
+    sources = [view(render_before_wall(at(x), wall, front, **rectangle)[0], at(x)) for x in (-0.2, -0.1, 0.1, 0.2)]
+    depth, _ = stereo.sweep(view(ref, at(0.0)), sources, EstimateConfig(stereo_depths=48))
+    return depth.numpy(), truth
+
+
+def fattened(depth: np.ndarray, truth: np.ndarray) -> int:
+    """Wall pixels given a depth nearer than the wall."""
+    return int(np.sum((depth > 0) & (truth == 2.5) & (depth < 0.9 * 2.5)))
 
 
 def test_an_object_does_not_bleed_onto_the_wall_behind_it():
     # A matching window that straddles the square's silhouette takes the square's depth, so without care the
     # square grows by a rim of pixels at its depth over the wall (and the edge gets depths in between):
-    # perception then joins it to whatever stands behind it.
-    wall, square = texture(600, 600), texture(200, 200, seed=3)
-    ref, truth = render_square_before_wall(at(0.0), wall, square)
-    sources = [view(render_square_before_wall(at(x), wall, square)[0], at(x)) for x in (-0.2, -0.1, 0.1, 0.2)]
-    depth, _ = stereo.sweep(view(ref, at(0.0)), sources, EstimateConfig(stereo_depths=48))
-    depth = depth.numpy()
+    # perception then joins it to whatever stands behind it. A stray pixel on its outline is no rim.
+    depth, truth = sweep_before_wall()
     got = depth > 0
-    assert not np.any(got & (truth == 2.5) & (depth < 0.9 * 2.5))  # no wall pixel nearer than the wall
+    assert fattened(depth, truth) < 0.01 * np.sum(truth == 1.2)
     assert got[truth == 2.5].mean() > 0.95 and got[truth == 1.2].mean() > 0.7  # both surfaces keep their depth
+
+
+def test_a_pole_narrower_than_the_matching_window_keeps_its_depth():
+    # Every pixel of a thin pole (a lamp's, a chair leg) is beside the farther wall, where the sweep's window
+    # straddles the edge: dropping them all left 1 % of a 4 px pole and 38 % of an 8 px one at the right depth.
+    # A smaller window matched again on each decides for the pole without bringing the wall-side rim back.
+    for half_width, share in ((0.02, 0.3), (0.05, 0.7)):  # 4 and 8 px wide
+        depth, truth = sweep_before_wall(half_width=half_width, half_height=1.0)
+        pole = truth == 1.2
+        assert (np.abs(depth[pole] - 1.2) < 0.05).mean() > share
+        assert fattened(depth, truth) < 0.1 * pole.sum()
 
 
 def test_depth_is_checked_against_the_nearest_frames_beyond_the_stereo_sources():

@@ -6,8 +6,10 @@ over the range of the sparse points in its view. The photometric cost of each pl
 a small window (robust to exposure changes), computed with box filters so every pixel and plane
 costs the same; per plane the two cheapest sources count (occlusions), the cost volume is aggregated
 over a small neighbourhood, the cheapest plane wins and a parabola through its neighbours gives
-sub-plane depth. Finally each depth must agree with the depth maps of enough nearby frames
-(forward-backward reprojection) to be kept. The cost volume comes from the native CPU kernel
+sub-plane depth. Beside a farther surface, where the window straddles the edge, a pixel keeps its
+depth only when a smaller window matched again there prefers it to the farther surface's depth.
+Finally each depth must agree with the depth maps of enough nearby frames (forward-backward
+reprojection) to be kept. The cost volume comes from the native CPU kernel
 (``fire3d_native.plane_sweep_cost``, fused, no temporaries) or, on a GPU, from the same arithmetic in
 torch; the rest is torch on either device.
 """
@@ -34,13 +36,21 @@ CONSISTENT_PIXELS = 2.0
 CONSISTENT_DEPTH = 0.03
 """Relative depth difference for two depth maps to agree."""
 EDGE_BAND = 0.5
-"""Pixels (stereo size) within this many matching windows of a farther surface are dropped: a window that straddles
+"""Pixels (stereo size) within this many matching windows of a farther surface are suspect: a window that straddles
 a depth edge takes the nearer surface's depth (foreground fattening), so an object's silhouette bleeds onto what is
-behind it by up to half a window, and pixels on the edge itself get depths between the two (flying pixels). It also
-takes the true rim of the nearer surface: a part narrower than a window (a thin leg, a lamp's pole) loses all its
-depth."""
+behind it by up to half a window, and pixels on the edge itself get depths between the two (flying pixels). Dropping
+them all also takes the true rim of the nearer surface (a part narrower than a window, a thin leg or a lamp's pole,
+loses all its depth), so a suspect pixel keeps its depth where a smaller window decides for it
+(:func:`nearer_surface_matches`)."""
 EDGE_STEP = 0.1
 """Relative depth step that counts as an edge for :data:`EDGE_BAND`."""
+RIM_WINDOW = 3
+"""Side of the window that re-matches a suspect pixel (:data:`EDGE_BAND`): mostly on the pixel's own surface where
+the sweep's (5, aggregated over 3 × 3) straddles the edge."""
+RIM_MARGIN = 0.2
+"""A suspect pixel keeps its depth when its own depth matches by this much better (1 − ZNCC) than the farther
+surface's beside it. 0.1 let more fattening through (dev objects merged again: mean AP25 0.57), 0.3 recovered less
+(object completeness 75 instead of 77 %)."""
 
 
 @dataclass
@@ -254,15 +264,62 @@ def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
     depth = (1.0 / inv_depth).to(torch.float32)
     valid = (cost < MAX_COST) & (sd_r >= config.min_texture) & (index > 0) & (index < n_planes - 1)
     depth = torch.where(valid, depth, torch.zeros_like(depth))
-    edge = near_side_of_edge(depth, int(EDGE_BAND * window))
+    edge, farther = near_side_of_edge(depth, int(EDGE_BAND * window))
+    edge &= ~nearer_surface_matches(ref, sources, depth, farther, edge, min(KEEP_SOURCES, len(sources)))
     return torch.where(edge, torch.zeros_like(depth), depth), cost
 
 
-def near_side_of_edge(depth: torch.Tensor, band: int, step: float = EDGE_STEP) -> torch.Tensor:
+def nearer_surface_matches(ref: StereoView, sources: list[StereoView], depth: torch.Tensor, farther: torch.Tensor,
+                           where: torch.Tensor, keep: int) -> torch.Tensor:
+    """(H, W) bool, at pixels ``where`` (beside a farther surface): a :data:`RIM_WINDOW` window centred on the pixel
+    matches its own depth well, and better by :data:`RIM_MARGIN` than the ``farther`` depth beside it.
+
+    Both depths are tried as fronto-parallel patches, as in the sweep, with the mean of the ``keep`` cheapest sources
+    each. On the nearer surface's true rim the small window lies mostly on that surface; on a fattened pixel, mostly
+    on the farther one. Only the suspect pixels are matched again, so this costs a small share of a sweep.
+    """
+    out = torch.zeros_like(where)
+    v, u = torch.nonzero(where, as_tuple=True)
+    if not len(v):
+        return out
+    h, w = ref.grey.shape
+    r = RIM_WINDOW // 2
+    offsets = torch.arange(-r, r + 1, device=v.device)
+    dv, du = torch.meshgrid(offsets, offsets, indexing="ij")
+    pv = (v[:, None] + dv.reshape(1, -1)).clamp(0, h - 1)  # (N, window²) neighbourhoods, clamped at the border
+    pu = (u[:, None] + du.reshape(1, -1)).clamp(0, w - 1)
+    ref_patch = ref.grey[pv, pu]
+    ref_patch = ref_patch - ref_patch.mean(1, keepdim=True)
+    ref_sd = ref_patch.pow(2).mean(1).sqrt()
+    pix = torch.stack([pu, pv, torch.ones_like(pu)]).to(torch.float64)
+    rays = torch.einsum("ij,jnk->ink", torch.linalg.inv(ref.K), pix)  # (3, N, window²), z = 1
+    centre = r * RIM_WINDOW + r
+    costs = []
+    for z in (depth[v, u], farther[v, u]):
+        points = rays * z.to(torch.float64)[None, :, None]
+        per_source = []
+        for src in sources:
+            rel = torch.linalg.inv(src.T_world_cam) @ ref.T_world_cam
+            q = torch.einsum("ij,jnk->ink", src.K @ rel[:3, :3], points) + (src.K @ rel[:3, 3])[:, None, None]
+            qz = q[2].clamp_min(1e-9)
+            gx = (q[0] / qz + 0.5) / w * 2 - 1
+            gy = (q[1] / qz + 0.5) / h * 2 - 1
+            inside = (q[2, :, centre] > 1e-6) & (gx[:, centre].abs() <= 1) & (gy[:, centre].abs() <= 1)
+            patch = F.grid_sample(src.grey[None, None], torch.stack([gx, gy], -1).to(torch.float32)[None],
+                                  mode="bilinear", padding_mode="border", align_corners=False)[0, 0]
+            patch = patch - patch.mean(1, keepdim=True)
+            ncc = (patch * ref_patch).mean(1) / (patch.pow(2).mean(1).sqrt() * ref_sd + 1e-3)
+            per_source.append(torch.where(inside, (1 - ncc).clamp(0, 2), torch.full_like(ncc, 2.0)))
+        costs.append(torch.topk(torch.stack(per_source), keep, dim=0, largest=False).values.mean(0))
+    out[v, u] = (costs[0] < costs[1] - RIM_MARGIN) & (costs[0] < MAX_COST)
+    return out
+
+
+def near_side_of_edge(depth: torch.Tensor, band: int, step: float = EDGE_STEP) -> tuple[torch.Tensor, torch.Tensor]:
     """(H, W) bool: pixels with a depth that have a farther one (by more than ``step`` relative) within ``band``
-    pixels (see :data:`EDGE_BAND`)."""
+    pixels (see :data:`EDGE_BAND`), and (H, W) the farthest depth within ``band`` pixels."""
     farthest = F.max_pool2d(depth[None, None], 2 * band + 1, stride=1, padding=band)[0, 0]
-    return (depth > 0) & (farthest > depth * (1 + step))
+    return (depth > 0) & (farthest > depth * (1 + step)), farthest
 
 
 def consistent_views(r: int, depth: list[torch.Tensor], views: list[StereoView],
