@@ -88,7 +88,6 @@ def test_a_cancelled_decomposition_stops_and_leaves_no_child_process():
 
 @pytest.mark.skipif(sys.platform != "linux", reason="finds the children through /proc")
 def test_children_started_ahead_give_the_same_pieces_replace_one_that_died_and_are_gone_after():
-    """Children started with the job, and objects handed to them ahead of the call that asks for them."""
     desk_asset = scene(stool_x=0.05)[1]
     desk_mesh = welded_mesh(desk_asset.vertices, desk_asset.faces)
     (expected,) = convex_pieces([desk_mesh])
@@ -100,11 +99,7 @@ def test_children_started_ahead_give_the_same_pieces_replace_one_that_died_and_a
         while Path(f"/proc/{started[0]}/stat").read_text().split(") ")[1][0] != "Z":
             time.sleep(0.01)
         second = workers.decompose([desk_mesh, desk_mesh], 50000)
-        # objects started ahead: the one asked for comes back the same; the other is dropped
-        stool_asset = scene(stool_x=0.05)[2]
-        workers.start([welded_mesh(stool_asset.vertices, stool_asset.faces), desk_mesh], 50000)
-        third = workers.decompose([desk_mesh], 50000)
-    for pieces in [first[0], *second, *third]:
+    for pieces in [first[0], *second]:
         assert [p.vertices.tolist() for p in pieces] == [p.vertices.tolist() for p in expected]
     assert decomposing_processes() == []
 

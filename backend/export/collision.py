@@ -19,14 +19,12 @@ four objects that need pieces it took 0.16-0.37 s each against V-HACD's 0.75-1.2
 """
 
 import contextlib
-import itertools
 import os
 import queue
 import subprocess
 import sys
 import tempfile
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -294,26 +292,12 @@ def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=No
         return own.decompose(meshes, resolution, job)
 
 
-@dataclass(eq=False)
-class _Decomposition:
-    """One mesh given to the children: its pieces once a child answers (None if it failed)."""
-
-    mesh: trimesh.Trimesh
-    resolution: int
-    key: int
-    done: bool = False
-    pieces: list[trimesh.Trimesh] | None = None
-    retried: bool = False  # a mesh whose child died gets one other child, then its hull
-    wanted: bool = False  # asked for by ``decompose`` (not only started ahead)
-
-
 class VhacdWorkers:
     """Child processes that run V-HACD (``backend.export.vhacd_child``), each taking the next object
     when it is done. Starting one costs about 0.15 s of CPU (Python and pybullet), so a job starts
     them when it starts, while perception leaves a core idle, instead of after meshing, when baking
-    keeps both cores busy. ``start`` hands them objects ahead of the ``decompose`` call that asks for
-    them. Leaving the ``with`` block kills and reaps every child: a job done, failed or cancelled
-    leaves none behind."""
+    keeps both cores busy. Leaving the ``with`` block kills and reaps every child: a job done,
+    failed or cancelled leaves none behind."""
 
     def __init__(self, count: int | None = None):
         """``count`` children; by default one per core the job may use (a batch worker's share)."""
@@ -321,10 +305,7 @@ class VhacdWorkers:
         self._workers: list[subprocess.Popen] = []
         self._answers: queue.Queue = queue.Queue()  # (worker, its answer line; "" once it has exited)
         self._tmp = tempfile.TemporaryDirectory(prefix="fire3d-vhacd-")
-        self._keys = itertools.count()
-        self._waiting: list[_Decomposition] = []
-        self._busy: dict[subprocess.Popen, _Decomposition] = {}
-        self._started: list[_Decomposition] = []  # handed over by ``start``, not yet asked for
+        self._calls = 0
 
     def __enter__(self) -> "VhacdWorkers":
         try:
@@ -352,21 +333,6 @@ class VhacdWorkers:
             self._answers.put((worker, line))
         self._answers.put((worker, ""))
 
-    def start(self, meshes: list[trimesh.Trimesh], resolution: int) -> None:
-        """Begin decomposing ``meshes`` (the objects a later ``decompose`` will probably ask for) on
-        idle children, and return at once; ``decompose`` takes up what it asks for and drops the rest."""
-        try:
-            if meshes:
-                self._top_up()
-            for mesh in meshes:
-                item = _Decomposition(mesh, resolution, next(self._keys))
-                self._started.append(item)
-                self._waiting.append(item)
-            self._give_idle()
-        except BaseException:
-            self.close()
-            raise
-
     def decompose(self, meshes: list[trimesh.Trimesh], resolution: int, job=None) -> list[list[trimesh.Trimesh]]:
         """:func:`convex_pieces` of ``meshes`` on these children (a child that died is replaced first)."""
         try:
@@ -376,60 +342,55 @@ class VhacdWorkers:
             raise
 
     def _decompose(self, meshes: list[trimesh.Trimesh], resolution: int, job) -> list[list[trimesh.Trimesh]]:
-        wanted = []
-        for mesh in meshes:
-            ahead = next((d for d in self._started if d.mesh is mesh and d.resolution == resolution), None)
-            if ahead is not None:
-                self._started.remove(ahead)
-            wanted.append(ahead or _Decomposition(mesh, resolution, next(self._keys)))
-            wanted[-1].wanted = True
-        # what was started but not asked for is not needed: the objects still waiting are not given out
-        self._waiting = [d for d in wanted if not d.done and d not in self._busy.values()]
-        self._started = []
-        if self._waiting:
+        pieces: list[list[trimesh.Trimesh] | None] = [None] * len(meshes)
+        if meshes:
             self._top_up()
-        self._give_idle()
-        while not all(d.done for d in wanted):
+        self._calls += 1
+        tmp = Path(self._tmp.name)
+        waiting = list(range(len(meshes)))
+        busy: dict[subprocess.Popen, int] = {}
+        retried: set[int] = set()  # an object whose child died gets one other child, then its hull
+
+        def give(worker: subprocess.Popen) -> None:
+            k = waiting.pop(0)
+            source, target = tmp / f"{self._calls}_{k}.obj", tmp / f"{self._calls}_{k}_pieces.obj"
+            _write_obj(source, meshes[k])
+            try:
+                worker.stdin.write(f"{source}\t{target}\t{resolution}\n")
+                worker.stdin.flush()
+            except OSError:  # it died since its last answer: another child takes the object
+                waiting.insert(0, k)
+                return
+            busy[worker] = k
+
+        for worker in self._workers[:len(meshes)]:
+            give(worker)
+        while busy:
             try:
                 worker, answer = self._answers.get(timeout=0.05)
             except queue.Empty:
                 worker, answer = None, None
-            if worker in self._busy:  # an idle child that exits has nothing to report
-                self._answered(self._busy.pop(worker), answer)
-                self._give_idle()
-            if self._waiting and not self._busy:  # every child died
+            if worker in busy:  # an idle child that exits has nothing to report
+                k = busy.pop(worker)
+                out = tmp / f"{self._calls}_{k}_pieces.obj"
+                if answer == "done\n" and out.is_file():
+                    # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
+                    # or a desk would stand on pieces poking through the floor
+                    low, high = meshes[k].bounds
+                    pieces[k] = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
+                elif not answer and k not in retried:  # it died, perhaps before taking the object: once more
+                    retried.add(k)
+                    waiting.insert(0, k)
+                if answer and waiting:
+                    give(worker)
+                idle = [w for w in self._workers if w not in busy and w is not worker and w.poll() is None]
+                while waiting and idle:  # an object put back, and a child with nothing to do
+                    give(idle.pop())
+            if waiting and not busy:  # every child died
                 break
             if job is not None:
                 job.check()
-        return [d.pieces or [d.mesh.convex_hull] for d in wanted]
-
-    def _answered(self, item: _Decomposition, answer: str) -> None:
-        out = Path(self._tmp.name) / f"{item.key}_pieces.obj"
-        if answer == "done\n" and out.is_file():
-            # V-HACD's pieces overshoot by up to a voxel: keep them inside the object's bounds,
-            # or a desk would stand on pieces poking through the floor
-            low, high = item.mesh.bounds
-            item.pieces = [trimesh.convex.convex_hull(np.clip(p, low, high)) for p in _read_pieces(out)]
-        elif not answer and not item.retried and item.wanted:  # it died, perhaps before taking it: once more
-            item.retried = True
-            self._waiting.insert(0, item)
-            return
-        item.done = True
-
-    def _give_idle(self) -> None:
-        """Give the waiting objects, first come first, to the children that have nothing to do."""
-        idle = [w for w in self._workers if w not in self._busy and w.poll() is None]
-        while self._waiting and idle:
-            worker, item = idle.pop(0), self._waiting.pop(0)
-            source, target = Path(self._tmp.name) / f"{item.key}.obj", Path(self._tmp.name) / f"{item.key}_pieces.obj"
-            _write_obj(source, item.mesh)
-            try:
-                worker.stdin.write(f"{source}\t{target}\t{item.resolution}\n")
-                worker.stdin.flush()
-            except OSError:  # it died since its last answer: another child takes the object
-                self._waiting.insert(0, item)
-                continue
-            self._busy[worker] = item
+        return [found or [mesh.convex_hull] for found, mesh in zip(pieces, meshes, strict=True)]
 
     def close(self) -> None:
         """Kill and reap every child and remove the working folder (safe to call twice)."""
@@ -439,5 +400,5 @@ class VhacdWorkers:
             worker.wait()
             with contextlib.suppress(OSError):  # a pipe to a child that died holding unsent bytes
                 worker.stdin.close()
-        self._workers, self._busy, self._waiting, self._started = [], {}, [], []
+        self._workers = []
         self._tmp.cleanup()

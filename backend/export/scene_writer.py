@@ -110,10 +110,6 @@ class PhysicsPlan:
     """Per object id, the ids it is held to by a fixed joint (``physics.glue``)."""
 
 
-DEEP_OVERLAP_M = 0.1
-"""Hull overlap, as placed, beyond which an object's convex pieces are started before settling."""
-
-
 def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None, settle: bool = True,
                  job=None, report: bool = True, vhacd: VhacdWorkers | None = None) -> PhysicsPlan:
     """Settle the assets and choose their collision shapes. Reads only their closed surfaces, so it can
@@ -121,13 +117,6 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     progress shown stays the baking's). ``vhacd``: V-HACD children the job started ahead of time."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
-    if vhacd is not None and physics.decompose_overlapping and physics.decomposition == "vhacd" and settle:
-        # V-HACD is the plan's longest step: the children start while settling runs, on the objects
-        # whose hulls reach so deep into a neighbour as placed that settling (which moves objects by a
-        # few cm) cannot undo it (a chair tucked under a desk); shallower overlaps wait for the settled poses
-        as_placed = overlapping_concave(assets, {a.id: np.zeros(3) for a in assets}, welded,
-                                        tolerance_m=DEEP_OVERLAP_M)
-        vhacd.start([welded[i] for i in as_placed], physics.decomposition_resolution)
     settled = settle_scene(assets, welded=welded) if settle else None
     offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     pieces = {}
