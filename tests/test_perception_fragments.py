@@ -208,12 +208,14 @@ def _tier(z0, z1, half=0.34):
 @pytest.mark.parametrize("lower, upper, parts_left", [
     (_tier(0.0, 0.42), _tier(0.42, 0.64), 1),  # a shelf's open tier on the tier below
     (_tier(0.0, 0.42, 0.2), [box_surface([-0.2, -0.15, 0.42], [0.2, 0.15, 0.72])], 2),  # a box flush on one
-], ids=["open_tier", "solid_box"])
+    ([box_surface([-0.2, -0.15, 0.0], [0.2, 0.15, 0.4])], [box_surface([-0.2, -0.15, 0.4], [0.2, 0.15, 0.5])], 2),
+], ids=["open_tier", "solid_box", "flat_box_on_a_box"])
 def test_open_tier_on_a_tier_below_joins_it(lower, upper, parts_left):
     """Dev scan s0: a shelf came out as four pieces stacked tier on tier, each resting on the board of
     the one below, so each stood as an item on a surface. A piece that is no solid item (a long, open
     tier) resting on one with the same footprint is the next tier of it, and joins it; a solid box of
-    the same footprint stacked on it stays an object of its own."""
+    the same footprint stacked on it stays an object of its own, and so does a flat box (no solid item)
+    on a solid box."""
     from backend.perception.config import PerceptionConfig
     from backend.perception.fragments import merge_fragments
 

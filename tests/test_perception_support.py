@@ -69,6 +69,17 @@ def test_wide_piece_with_eroded_legs_stands_on_the_floor():
     assert shade.obb.center[2] - shade.obb.extents[2] / 2 > 1.25, "the hanging shade's box went to the floor"
 
 
+def test_shade_over_a_side_table_keeps_its_own_bottom():
+    """The unseen-legs rule above must not take a lamp's 40 cm shade whose stem no frame gave, over a
+    side table, for a piece standing on the floor: its box would swallow the table. What lies under
+    most of its footprint is not the floor it would stand on."""
+    objects = [([box_mesh([0.6, 0.3, 0.275], [0.5, 0.5, 0.55])], [0.6, 0.5, 0.3]),
+               ([box_mesh([0.6, 0.3, 1.0], [0.4, 0.4, 0.3])], [0.9, 0.9, 0.7])]
+    capture, gt = render_room(objects, n_frames=16)
+    shade = _owner(perceive(capture), gt[1])
+    assert shade.obb.center[2] - shade.obb.extents[2] / 2 > 0.75, "its box went down to the floor"
+
+
 def test_shelf_item_one_frame_saw_is_an_object():
     """Dev sparse s3: a box deep in a shelf was seen by one frame only, so the fusion's two-view
     filter left nothing of it. On clean depth those voxels come back: the box is an object of its
@@ -158,7 +169,7 @@ def test_narrow_box_between_shelf_boards_is_no_leg():
 def test_upright_slab_is_no_small_item():
     """Dev noisy s0 and s3, scan s0: a chair's arm or back rail (26 x 8 x 21 cm) cut from its chair
     and resting on the seat came out as an item held by the chair. A long upright slab is no item a
-    board holds; the same footprint lying flat is."""
+    board holds; a flat piece of the same footprint (a book, a flat box) is."""
     from backend.geometry import OBB
     from backend.perception.support import small_item
 

@@ -193,8 +193,9 @@ def _decide(points, labels, edges, up, up_tree, floor_z, drop, config,
             target[a] = holder  # rests on its stalk: a plant's foliage on its stems, in its pot
             continue
         if holder is not None and same_footprint(box, boxes[holder]) and not solid_item(
-                box, sizes[a], config.voxel_size):
-            target[a] = holder  # an open tier on the one below, flush with it: a shelf's compartments
+                box, sizes[a], config.voxel_size) and not solid_item(boxes[holder], sizes[holder], config.voxel_size):
+            target[a] = holder  # an open tier on an open tier below, flush with it: a shelf's compartments
+            # (a laptop or a flat box on a box of its footprint stays an item: the box under it is solid)
             continue
         if holder is not None:
             rests_on[a] = holder

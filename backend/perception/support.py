@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import coo_matrix
 
+from backend.box_iou import footprint_overlap
 from backend.geometry import OBB
 from backend.perception.boxes import fit_yaw_box
 from backend.perception.config import PerceptionConfig
@@ -254,6 +255,15 @@ def _unseen_legs(part: Part, floor_z: float) -> bool:
         part.width >= LEGLESS_MIN_WIDTH and height <= 1.0 and part.bottom - floor_z < 1.0)
 
 
+def _over_another(part: Part, parts: list[Part], tol: float, share: float = 0.5) -> bool:
+    """True when another piece, all of it below ``part``, covers at least ``share`` of its footprint (a
+    side table under a lamp's shade whose stem no frame gave): ``part`` does not stand on the floor
+    there. A chair tucked under a table covers a small share of the table's footprint."""
+    area = part.box.extents[0] * part.box.extents[1]
+    return any(other is not part and other.top <= part.bottom + tol
+               and footprint_overlap(part.box, other.box) >= share * area for other in parts)
+
+
 def find_supports(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
                   config: PerceptionConfig) -> tuple[list[int | None], list[float]]:
     """Per segment: the segment it rests on (None = the floor or nothing) and the height its box
@@ -292,7 +302,8 @@ def find_supports(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, f
         if best is not None:
             supports.append(best)
             bottoms.append(pa.bottom)
-        elif pa.bottom - floor_z < HIDDEN_UNDERSIDE or _unseen_legs(pa, floor_z):
+        elif pa.bottom - floor_z < HIDDEN_UNDERSIDE or (
+                _unseen_legs(pa, floor_z) and not _over_another(pa, parts, tol)):
             supports.append(None)  # its underside is hidden; it stands on the floor
             bottoms.append(floor_z)
         else:
