@@ -24,12 +24,19 @@ STAGE_SHARE = {"capture": (0.0, 0.1), "perception": (0.1, 0.25), "reconstruction
 
 
 def job_cores() -> int:
-    """How many cores a job's thread pools and child processes use: the native module's OpenMP
-    thread count, which a batch worker sets to its share of the machine (``OMP_NUM_THREADS``), else
-    every core."""
-    import fire3d_native
+    """How many cores a job's thread pools and child processes use: ``OMP_NUM_THREADS``, which a batch
+    worker sets to its share of the machine (the native kernels and torch read it too), else the cores
+    this process may run on. Read from the environment, not from the OpenMP runtime, whose count is per
+    thread and changes while torch holds it at one thread."""
+    import os
 
-    return max(1, fire3d_native.get_num_threads())
+    try:
+        return max(1, int(os.environ.get("OMP_NUM_THREADS", "")))
+    except ValueError:
+        pass
+    if hasattr(os, "sched_getaffinity"):  # Linux: honours taskset and container CPU sets
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
 
 
 class CancelToken:

@@ -273,10 +273,10 @@ def _read_pieces(path: Path) -> list[np.ndarray]:
 
 def _write_obj(path: Path, mesh: trimesh.Trimesh) -> None:
     """The mesh as a Wavefront OBJ for V-HACD: vertices and triangles only, written in one formatting
-    pass (trimesh's exporter takes ten times as long on a 5000-face mesh)."""
+    pass (trimesh's exporter takes three to five times as long on a 5000-face mesh)."""
     vertices, faces = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64) + 1
     path.write_text(("v %.8f %.8f %.8f\n" * len(vertices)) % tuple(vertices.ravel())
-                    + ("f %d %d %d\n" * len(faces)) % tuple(faces.ravel()), encoding="ascii")
+                    + ("f %d %d %d\n" * len(faces)) % tuple(faces.ravel()), encoding="ascii", newline="\n")
 
 
 def convex_pieces(meshes: list[trimesh.Trimesh], resolution: int = 50000, job=None,

@@ -46,7 +46,7 @@ EDGE_STEP = 0.1
 """Relative depth step that counts as an edge for :data:`EDGE_BAND`."""
 RIM_WINDOW = 3
 """Side of the window that re-matches a suspect pixel (:data:`EDGE_BAND`): mostly on the pixel's own surface where
-the sweep's (5, aggregated over 3 × 3) straddles the edge."""
+the sweep's (``stereo_window``, aggregated over 3 × 3) straddles the edge."""
 RIM_MARGIN = 0.2
 """A suspect pixel keeps its depth when its own depth matches by this much better (1 − ZNCC) than the farther
 surface's beside it. 0.1 let more fattening through (dev objects merged again: mean AP25 0.57), 0.3 recovered less
@@ -240,8 +240,8 @@ def _aggregate(volume: torch.Tensor) -> torch.Tensor:
 
 def sweep(ref: StereoView, sources: list[StereoView], config: EstimateConfig,
           threads: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched and beside a farther
-    surface (:data:`EDGE_BAND`) (``threads``: see :func:`cost_volume`)."""
+    """(depth, cost) of ``ref`` at stereo size from ``sources``; depth 0 where nothing matched, and beside a farther
+    surface (:data:`EDGE_BAND`) unless :func:`nearer_surface_matches` keeps it. ``threads``: see :func:`cost_volume`."""
     window = config.stereo_window | 1
     n_planes = config.stereo_depths
     near, far = ref.depth_range
