@@ -19,6 +19,19 @@ def _objects_over(instances, gt_box, min_overlap=0.02):
     return [o for o in instances.objects if box_iou_3d(o.obb, gt_box) > min_overlap]
 
 
+def _segments_left(parts) -> int:
+    """How many segments :func:`merge_fragments` leaves of ``parts``, (label, (points, normals)) each,
+    over a floor at z = 0."""
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.fragments import merge_fragments
+
+    points = np.concatenate([p for _, (p, _) in parts])
+    normals = np.concatenate([n for _, (_, n) in parts])
+    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
+    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
+    return len(np.unique(merged[merged >= 0]))
+
+
 def _chair_scene(model, pushed: bool):
     objects = [(model_meshes(model, (0.0, -0.1), 0.0), [0.3, 0.3, 0.6])]
     if pushed:  # the chair faces +Y; the table's near edge 5 mm from its front
@@ -69,8 +82,6 @@ def test_seat_corner_on_one_leg_joins_its_chair():
     """Dev sparse s0: a chair's seat was seen only in part, so the crease cut left a corner of the seat
     on one front leg apart from the back, the rear legs and the seat's rear strip. The corner touches
     the floor, but its weight is not over its one foot: it cannot stand alone, so it joins the rest."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     parts = [  # label 0: back, rear legs, seat's rear strip; label 1: a seat corner on its leg
         (0, box_surface([-0.24, -0.2, 0.42], [0.24, -0.16, 0.84])),
@@ -80,11 +91,7 @@ def test_seat_corner_on_one_leg_joins_its_chair():
         (1, box_surface([-0.24, -0.08, 0.42], [-0.06, 0.2, 0.45], faces="+z")),
         (1, box_surface([-0.22, 0.14, 0.03], [-0.18, 0.18, 0.42], faces="+x -x +y -y")),
     ]
-    points = np.concatenate([p for _, (p, _) in parts])
-    normals = np.concatenate([n for _, (_, n) in parts])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 1, "the seat corner stayed apart from its chair"
+    assert _segments_left(parts) == 1, "the seat corner stayed apart from its chair"
 
 
 def test_box_seen_from_the_front_stands_alone():
@@ -105,16 +112,10 @@ def test_floating_table_top_does_not_hang_off_its_mug():
     """Dev scan s2: a table top whose legs no frame saw floats, and the only piece it touched was the mug
     standing on it, so it 'hung off' the mug and took it (and then the bottle and a toy) in. What rests
     on a piece cannot hold it up: the top and the mug stay two."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     top = box_surface([-0.5, -0.4, 0.56], [0.5, 0.4, 0.75], faces="+z +x -x +y -y")
     mug = box_surface([0.1, -0.1, 0.75], [0.2, 0.0, 0.85], faces="+z +x -x +y -y")
-    points = np.concatenate([top[0], mug[0]])
-    normals = np.concatenate([top[1], mug[1]])
-    labels = np.r_[np.zeros(len(top[0]), int), np.ones(len(mug[0]), int)]
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 2, "the table top took in the mug standing on it"
+    assert _segments_left([(0, top), (1, mug)]) == 2, "the table top took in the mug standing on it"
 
 
 def test_plant_foliage_on_its_stems_joins_its_pot():
@@ -134,19 +135,13 @@ def test_table_lamp_whose_base_the_table_top_took_stays_apart():
     unseen): the table top's segment took a table lamp's base, and the lamp's pole and shade, standing
     on the base on a stalk, joined the table. A stalk's holder is its pot, not a table many times its
     footprint: the table and the lamp stay two."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     top = box_surface([-0.6, -0.4, 0.71], [0.6, 0.4, 0.75], faces="+z +x -x +y -y")
     base = box_surface([0.1, -0.1, 0.75], [0.3, 0.1, 0.78], faces="+z +x -x +y -y")
     pole = box_surface([0.19, -0.01, 0.78], [0.21, 0.01, 1.15], faces="+x -x +y -y")
     shade = box_surface([0.05, -0.15, 1.15], [0.35, 0.15, 1.35], faces="+z +x -x +y -y")
     parts = [(0, top), (0, base), (1, pole), (1, shade)]
-    points = np.concatenate([p for _, (p, _) in parts])
-    normals = np.concatenate([n for _, (_, n) in parts])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 2, "the lamp on its stalk joined the table under it"
+    assert _segments_left(parts) == 2, "the lamp on its stalk joined the table under it"
 
 
 @pytest.mark.parametrize("below, panel", [
@@ -157,15 +152,9 @@ def test_a_panel_hung_on_the_wall_over_furniture_stays_apart_from_it(below, pane
     """The wall (y = 0) is taken out before the merge, so a hung panel touches nothing; the furniture
     under it stands a few centimetres off the wall. Joining a floating panel to what lies within a few
     centimetres of its middle (once tried for chair backs over a seat's edge) merged both; they stay two."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     parts = [(0, box_surface(*below, faces="+z +x -x -y")), (1, box_surface(*panel, faces="+z -z +x -x -y"))]
-    points = np.concatenate([p for _, (p, _) in parts])
-    normals = np.concatenate([n for _, (_, n) in parts])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 2
+    assert _segments_left(parts) == 2
 
 
 def test_pieces_inside_a_bigger_object_score_low():
@@ -216,15 +205,9 @@ def test_open_tier_on_a_tier_below_joins_it(lower, upper, parts_left):
     tier) resting on one with the same footprint is the next tier of it, and joins it; a solid box of
     the same footprint stacked on it stays an object of its own, and so does a flat box (no solid item)
     on a solid box."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     parts = [(0, p) for p in lower] + [(1, p) for p in upper]
-    points = np.concatenate([p for _, (p, _) in parts])
-    normals = np.concatenate([n for _, (_, n) in parts])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in parts])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == parts_left
+    assert _segments_left(parts) == parts_left
 
 
 def test_flat_box_held_by_a_shelf_board_keeps_its_score():
@@ -256,29 +239,17 @@ def test_chair_back_floating_over_its_seats_rear_edge_joins_it():
     seat's rear edge, its centre just behind the seat's footprint, so nothing held it up and it was
     scored as an object (the seat as another). A thin upright panel a few centimetres over the edge of
     what is about as wide joins it (a screen hung 25 cm over its stand stays apart: the test above)."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     seat = box_surface([-0.26, -0.25, 0.0], [0.26, 0.24, 0.59], faces="+z +x -x +y -y")
     back = box_surface([-0.235, 0.28, 0.63], [0.235, 0.33, 1.14], faces="+z +x -x +y -y")
-    points = np.concatenate([seat[0], back[0]])
-    normals = np.concatenate([seat[1], back[1]])
-    labels = np.r_[np.zeros(len(seat[0]), int), np.ones(len(back[0]), int)]
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 1, "the chair's back stayed apart from its seat"
+    assert _segments_left([(0, seat), (1, back)]) == 1, "the chair's back stayed apart from its seat"
 
 
 def test_row_of_mugs_on_a_bottom_board_stays_apart():
     """Dev noisy s3: three mugs in a row on a shelf's bottom board (the floor plane takes the board), 2 cm
     apart, each narrower than a leg, were joined one into the next as slivers on the floor (a castor, a
     foot disc) and came out as one 42 cm object. A solid item is no sliver: the three stay three."""
-    from backend.perception.config import PerceptionConfig
-    from backend.perception.fragments import merge_fragments
 
     mugs = [box_surface([x, 0.0, 0.0], [x + 0.09, 0.08, h], faces="+z +x -x +y -y")
             for x, h in ((0.0, 0.09), (0.11, 0.11), (0.22, 0.13))]
-    points = np.concatenate([p for p, _ in mugs])
-    normals = np.concatenate([n for _, n in mugs])
-    labels = np.concatenate([np.full(len(p), k) for k, (p, _) in enumerate(mugs)])
-    merged, _ = merge_fragments(points, normals, labels, 0.0, 0.05, PerceptionConfig())
-    assert len(np.unique(merged[merged >= 0])) == 3, "the row of mugs came out as fewer objects"
+    assert _segments_left(list(enumerate(mugs))) == 3, "the row of mugs came out as fewer objects"
