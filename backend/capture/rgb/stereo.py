@@ -294,13 +294,16 @@ def nearer_surface_matches(ref: StereoView, sources: list[StereoView], depth: to
     pix = torch.stack([pu, pv, torch.ones_like(pu)]).to(torch.float64)
     rays = torch.einsum("ij,jnk->ink", torch.linalg.inv(ref.K), pix)  # (3, N, window²), z = 1
     centre = r * RIM_WINDOW + r
+    projections = []  # per source, (3, 3) and (3,): reference camera coordinates to its pixels (times depth)
+    for src in sources:
+        rel = torch.linalg.inv(src.T_world_cam) @ ref.T_world_cam
+        projections.append((src.K @ rel[:3, :3], src.K @ rel[:3, 3]))
     costs = []
     for z in (depth[v, u], farther[v, u]):
         points = rays * z.to(torch.float64)[None, :, None]
         per_source = []
-        for src in sources:
-            rel = torch.linalg.inv(src.T_world_cam) @ ref.T_world_cam
-            q = torch.einsum("ij,jnk->ink", src.K @ rel[:3, :3], points) + (src.K @ rel[:3, 3])[:, None, None]
+        for src, (M, t) in zip(sources, projections, strict=True):
+            q = torch.einsum("ij,jnk->ink", M, points) + t[:, None, None]
             qz = q[2].clamp_min(1e-9)
             gx = (q[0] / qz + 0.5) / w * 2 - 1
             gy = (q[1] / qz + 0.5) / h * 2 - 1
