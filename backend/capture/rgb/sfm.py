@@ -106,8 +106,9 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
 
     # COLMAP's progress and solver warnings would bury the job's own messages; its errors still show.
     pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), int(pycolmap.logging.Level.ERROR.value))
-    # The same clip always gives the same cameras: one seed, every two-view RANSAC seeded on its own (so the
-    # threads of extraction and matching cannot reorder its draws), and one thread for the mapper (threads reorder
+    # The same clip always gives the same cameras: one seed, every two-view RANSAC seeded on its own, one thread
+    # for matching and verification (with several, 1 run in 8 of a 24-frame test room verified other inliers and
+    # moved cameras by 1 cm; one thread costs about 1 s on 60 keyframes) and one for the mapper (threads reorder
     # bundle-adjustment sums, and on a small clip that changes which frames register).
     pycolmap.set_random_seed(0)
     timings: dict[str, float] = {}
@@ -146,7 +147,7 @@ def solve(frames, sources: list[str], is_video: bool, config: EstimateConfig, jo
         t = time.perf_counter()
         matcher = pycolmap.FeatureMatchingOptions()
         matcher.use_gpu = False
-        matcher.num_threads = -1
+        matcher.num_threads = 1
         verification = pycolmap.TwoViewGeometryOptions()
         verification.ransac.random_seed = 0
         # A pair of far-apart frames with few, mostly wrong matches runs RANSAC to its trial limit (10000 by
