@@ -131,9 +131,12 @@ def stopped_by(exc: BaseException) -> Stopped | None:
 @contextmanager
 def stop_on_signals(token: CancelToken) -> Iterator[None]:
     """While the block runs, SIGTERM and SIGHUP cancel ``token`` and interrupt the main thread with
-    :class:`Stopped`, so the entry's output folder is cleaned up as on Ctrl-C; the previous
-    handlers come back afterwards. Only the main thread may install handlers; elsewhere this only
-    yields.
+    :class:`Stopped`, so the entry's output folder is cleaned up as on Ctrl-C; Ctrl-C (SIGINT) also
+    cancels ``token`` before it raises KeyboardInterrupt. The token is what makes a signal stick: a
+    library may swallow the exception (trimesh catches BaseException around its imports, so a
+    Ctrl-C during one was lost and the job wrote its scene), and the job's next check raises
+    Cancelled instead. The previous handlers come back afterwards. Only the main thread may install
+    handlers; elsewhere this only yields.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -143,7 +146,13 @@ def stop_on_signals(token: CancelToken) -> Iterator[None]:
         token.cancel(f"stopped by {signal.Signals(signum).name}")
         raise Stopped(signum)
 
+    def interrupt(signum, frame):
+        token.cancel("interrupted; no output was written")
+        raise KeyboardInterrupt
+
     previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # one that ignores Ctrl-C keeps doing so
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
     try:
         yield
     finally:
