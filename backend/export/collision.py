@@ -252,12 +252,29 @@ def _voxel_pieces(mesh: trimesh.Trimesh, resolution: int, concave_ratio: float, 
             done.append(voxels)  # no cut helps
             continue
         queue += components(voxels[best[1]]) + components(voxels[~best[1]])
-    pieces = []
-    for k, voxels in enumerate(done):
-        points = points_of(voxels, -2 - k)
-        if _hull_volume(points) > 0:
-            pieces.append(trimesh.convex.convex_hull(points))
-    return pieces
+    pieces = [_hull_mesh(points_of(voxels, -2 - k)) for k, voxels in enumerate(done)]
+    return [p for p in pieces if p is not None]
+
+
+def _hull_mesh(points: np.ndarray) -> trimesh.Trimesh | None:
+    """The points' convex hull as a closed mesh with outward faces, or None when it is flat. Built
+    from Qhull's facets directly: ``trimesh.convex.convex_hull`` spends ten times as long repairing
+    a hull that needs no repair."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = ConvexHull(points)
+    except (QhullError, ValueError):
+        return None
+    if hull.volume <= 0:
+        return None
+    used, faces = np.unique(hull.simplices, return_inverse=True)
+    faces = faces.reshape(-1, 3)
+    corners = hull.points[used]
+    normals = np.cross(corners[faces[:, 1]] - corners[faces[:, 0]], corners[faces[:, 2]] - corners[faces[:, 0]])
+    inward = np.einsum("ij,ij->i", normals, hull.equations[:, :3]) < 0  # Qhull's facet normals point out
+    faces[inward] = faces[inward][:, ::-1]
+    return trimesh.Trimesh(corners, faces, process=False)
 
 
 def _read_pieces(path: Path) -> list[np.ndarray]:
