@@ -129,5 +129,5 @@ def run_reconstruction(input_path: str | Path, output: str | Path, config: Recon
     with output_folder(output, "scene", overwrite=overwrite, inputs=[input_path]) as tmp:
         reconstruct_scene(input_path, tmp, config, job)
         if job is not None:
-            job.check()  # a signal a library swallowed after the last check still leaves nothing behind
+            job.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
     return Path(output).absolute() / "scene.json"

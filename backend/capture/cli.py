@@ -51,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
         capture = read_capture(args.input, settings.capture, Job(token=token))
         t1 = time.perf_counter()
         write_capture(capture, tmp)
+        token.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
     t2 = time.perf_counter()
     estimated = ""
     if capture.estimated is not None:
