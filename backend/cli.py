@@ -43,9 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except Cancelled as exc:
+    except Cancelled as exc:  # by the server's cancel, or by a signal a library swallowed (see stop_on_signals)
         print(f"cancelled: {exc}", file=sys.stderr)
-        return 130
+        return 128 + (exc.signum or 2)
     except Fire3DError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -19,7 +19,8 @@ class Fire3DError(Exception):
 
 
 class Cancelled(Fire3DError):
-    """The job was cancelled by the user (Ctrl-C or a ``cancel`` message)."""
+    """The job was cancelled by the user (Ctrl-C or a ``cancel`` message), or by the signal ``signum``."""
 
-    def __init__(self, message: str = "cancelled by the user"):
+    def __init__(self, message: str = "cancelled by the user", signum: int | None = None):
         super().__init__(message, code="cancelled")
+        self.signum = signum

@@ -45,10 +45,12 @@ class CancelToken:
     def __init__(self) -> None:
         self._event = threading.Event()
         self.reason = "cancelled by the user"
+        self.signum: int | None = None
+        """The signal that cancelled it, if one did (the CLI exits 128 + it)."""
 
-    def cancel(self, reason: str = "cancelled by the user") -> None:
+    def cancel(self, reason: str = "cancelled by the user", signum: int | None = None) -> None:
         if not self._event.is_set():
-            self.reason = reason
+            self.reason, self.signum = reason, signum
         self._event.set()
 
     @property
@@ -57,7 +59,7 @@ class CancelToken:
 
     def check(self) -> None:
         if self._event.is_set():
-            raise Cancelled(self.reason)
+            raise Cancelled(self.reason, self.signum)
 
 
 class Job:
@@ -143,11 +145,11 @@ def stop_on_signals(token: CancelToken) -> Iterator[None]:
         return
 
     def handler(signum, frame):
-        token.cancel(f"stopped by {signal.Signals(signum).name}")
+        token.cancel(f"stopped by {signal.Signals(signum).name}; no output was written", signum)
         raise Stopped(signum)
 
     def interrupt(signum, frame):
-        token.cancel("interrupted; no output was written")
+        token.cancel("interrupted; no output was written", signum)
         raise KeyboardInterrupt
 
     previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}

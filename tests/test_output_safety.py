@@ -125,23 +125,26 @@ def test_a_signal_during_reconstruct_leaves_no_partial_folder(tmp_path, signum):
     assert json.loads((capture / "capture.json").read_text())["frames"]
 
 
-def test_a_ctrl_c_that_a_library_swallows_still_cancels_the_job_and_leaves_no_folder(tmp_path):
-    """trimesh catches BaseException around its imports: a Ctrl-C that lands in one is lost, and the job
-    used to go on and write its scene (exit 0). The cancelled token ends it at the next check."""
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_that_a_library_swallows_still_cancels_the_job_and_leaves_no_folder(tmp_path, signum):
+    """trimesh catches BaseException around its imports: a Ctrl-C that landed in one was lost, and the
+    job went on and wrote its scene (exit 0). The cancelled token ends it at the next check, and the
+    CLI's exit status still names the signal (128 + its number)."""
     from backend.errors import Cancelled
     from backend.job import CancelToken, Job, stop_on_signals
     from backend.output import output_folder
 
     token = CancelToken()
     job = Job(token=token)
-    with pytest.raises(Cancelled, match="interrupted"):
+    with pytest.raises(Cancelled, match="no output was written") as raised:
         with stop_on_signals(token), output_folder(tmp_path / "scene", "scene") as partial:
             (partial / "scene.json").write_text("{}")
             try:  # what a library's import guard does
-                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), signum)
                 time.sleep(0.5)
             except BaseException:  # noqa: BLE001, S110
                 pass
             job.check()
+    assert raised.value.signum == signum
     assert list(tmp_path.iterdir()) == []
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
