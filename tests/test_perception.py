@@ -216,3 +216,21 @@ def test_a_tall_thin_slab_is_structure_whatever_its_width_and_furniture_is_not()
     assert not tall_and_narrow(lamp)
     assert not tall_and_narrow(box((0, 0, 0), (0.8, 0.3, 1.8)))  # a bookshelf
     assert not tall_and_narrow(box((0, 0, 0), (1.0, 0.05, 1.0)))  # a screen, not that tall
+
+
+def test_a_box_mostly_inside_a_better_one_is_a_duplicate_unless_it_is_an_item():
+    """A shelf's compartment boxed apart overlaps the shelf's box by less than the NMS IoU (0.47) but
+    lies wholly inside it: a duplicate. A mug on the shelf's bottom board lies inside it too and stays."""
+    from backend.geometry import OBB
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import nms_3d
+
+    shelf = OBB.from_yaw([0.0, 0.0, 0.5], 0.0, [0.7, 0.4, 1.0])
+    compartment = OBB.from_yaw([0.1, 0.0, 0.45], 0.0, [0.42, 0.35, 0.9])
+    mug = OBB.from_yaw([-0.2, 0.0, 0.06], 0.0, [0.1, 0.1, 0.12])
+    scores, items = np.array([1.0, 0.9, 0.8]), np.array([False, False, True])
+    assert box_iou_3d(shelf, compartment) < PerceptionConfig().nms_iou
+    config = PerceptionConfig()
+    kept = nms_3d([shelf, compartment, mug], scores, config.nms_iou, config.nested_share, items)
+    assert sorted(kept.tolist()) == [0, 2]
+    assert len(nms_3d([shelf, compartment, mug], scores, config.nms_iou)) == 3  # IoU alone keeps it

@@ -273,7 +273,9 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         scores.append(score)
         held_by.append(held)
     scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
-    kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
+    items = np.array([small_item(box, len(index), config.voxel_size)
+                      for box, index in zip(boxes, members, strict=True)])
+    kept = nms_3d(boxes, np.array(scores), config.nms_iou, config.nested_share, items) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     if free is not None and len(kept):
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
