@@ -175,3 +175,25 @@ def test_upright_slab_is_no_small_item():
 
     assert not small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.21]), 400, 0.02)
     assert small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.06]), 400, 0.02)
+
+
+def test_shade_on_a_stem_left_out_takes_the_stem_in():
+    """Dev scan s2: a lamp's shade rested on its stem, which the crease cut left apart and scored as a
+    pole that cannot stand; the shade alone hung 1.3 m up. The shade takes its stem in, down to its foot."""
+    import numpy as np
+
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.pipeline import take_in_stems
+
+    rng = np.random.default_rng(0)
+    shade = rng.uniform([0.0, 0.0, 1.34], [0.33, 0.29, 1.57], (400, 3))
+    stem = rng.uniform([0.15, 0.14, 0.3], [0.18, 0.16, 1.3], (200, 3))
+    points = np.vstack([shade, stem])
+    members = [np.arange(400), np.arange(400, 600)]
+    boxes = [fit_yaw_box(points[m]) for m in members]
+    supports, bottoms = [1, None], [1.34, 0.3]
+    take_in_stems(np.array([0]), supports, bottoms, boxes, members, points, PerceptionConfig())
+    assert len(members[0]) == 600 and supports == [None, None]
+    bottom = boxes[0].center[2] - boxes[0].extents[2] / 2
+    assert bottom == pytest.approx(0.3, abs=0.02) and boxes[0].extents[2] == pytest.approx(1.27, abs=0.03)

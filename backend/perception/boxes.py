@@ -57,6 +57,13 @@ def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float =
     return OBB.from_yaw([mid[0], mid[1], (top + bottom) / 2], yaw, extents)
 
 
+def thin_upright(box: OBB) -> bool:
+    """True for a slab or a pole narrower than 8 cm and more than twice as tall as wide: it cannot stand
+    on its own."""
+    width = float(box.extents[:2].min())
+    return bool(width < 0.08 and box.extents[2] > 2 * width)
+
+
 def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float, held: bool = False,
                    floating: bool = False) -> float:
     """Validity in [0, 1] from size (points), shape (a flat sheet is more likely a stray surface
@@ -73,8 +80,7 @@ def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: fl
     shape = 1.0 if thin >= 0.04 else 0.4 + 15.0 * thin
     coverage = float(np.clip(mean_views / max(typical_views, 1e-9), 0.0, 1.0)) ** 0.5
     score = size * shape * (0.6 + 0.4 * coverage)
-    width = float(box.extents[:2].min())
-    if not held and width < 0.08 and box.extents[2] > 2 * width:
+    if not held and thin_upright(box):
         score *= 0.3  # a thin upright slab or pole cannot stand on its own: a piece of something
     if floating and box.extents.max() > 0.25:
         score *= 0.5  # a seat or a board in mid-air lost what holds it; a small item sits on something unseen

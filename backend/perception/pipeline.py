@@ -8,7 +8,7 @@ import numpy as np
 from backend.capture.observations import FusedCloud, fuse_point_cloud
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
-from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
+from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance, thin_upright
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.freespace import FreeSpace, grow_into_unseen, seen_under
@@ -196,6 +196,20 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     return out
 
 
+def take_in_stems(kept: np.ndarray, supports: list, bottoms: list[float], boxes: list, members: list[np.ndarray],
+                  points: np.ndarray, config: PerceptionConfig) -> None:
+    """In place: each kept object that rests on a :func:`~backend.perception.boxes.thin_upright` piece
+    left out (scored as a piece that cannot stand) takes that piece in as its stem, boxed down to the
+    stem's bottom: a lamp's shade whose stem a scan cut off. On the dev split the one such shade,
+    boxed alone, hung 1.3 m up as a false positive and its lamp went unfound."""
+    for k in kept:
+        stem = supports[k]
+        if stem is not None and stem not in kept and thin_upright(boxes[stem]):
+            members[k] = np.r_[members[k], members[stem]]
+            boxes[k] = fit_yaw_box(points[members[k]], bottoms[stem], config.box_trim_quantile)
+            supports[k], supports[stem] = supports[stem], None
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                    timings: dict[str, float] | None = None, free: FreeSpace | None = None,
                    floor_z: float | None = None, single_view: FusedCloud | None = None) -> Instances:
@@ -277,6 +291,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                       for box, index in zip(boxes, members, strict=True)])
     kept = nms_3d(boxes, np.array(scores), config.nms_iou, config.nested_share, items) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
+    take_in_stems(kept, supports, bottoms, boxes, members, points, config)
     if free is not None and len(kept):
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
         for k in kept:
