@@ -28,6 +28,7 @@ from backend.perception.support import (
     on_bottom_board,
     small_item,
     solid_item,
+    spans_its_holder,
     split_items_off_surfaces,
 )
 from backend.perception.types import Instance, Instances
@@ -281,6 +282,9 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
             score *= config.fragment_score  # may be a piece of what holds it
         if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
+        if (supports[k] is not None and spans_its_holder(box, boxes[supports[k]])
+                and not solid_item(box, len(index), config.voxel_size)):
+            score *= config.fragment_score  # an open piece along all of what holds it: a sofa's back on its seat
         if (floating and box.extents.max() > 0.25 and multi_view is not None
                 and np.mean(~multi_view[index]) > 0.5):
             score *= SEEN_ONCE_FLOATING_SCORE
