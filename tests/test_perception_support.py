@@ -217,3 +217,26 @@ def test_open_piece_along_all_of_its_holder_is_a_piece_of_it():
     lower = OBB.from_yaw([0.0, 0.0, 0.25], 0.0, [0.5, 0.4, 0.5])
     upper = OBB.from_yaw([0.0, 0.0, 0.65], 0.0, [0.45, 0.35, 0.3])
     assert spans_its_holder(upper, lower) and solid_item(upper, 900, 0.02)
+
+
+def test_foot_block_under_a_chair_leg_is_no_item_on_a_bottom_board():
+    """Dev noisy s0: the foot blocks of a chair's legs, cut apart and standing inside the chair's box,
+    were taken for items on a shelf's bottom board (held, so scored as items). A mug on a shelf's bottom
+    board stands clear of the shelf; a foot block touches the leg over it."""
+    import numpy as np
+
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.support import on_bottom_board
+
+    legs = [box_surface([x, y, 0.1], [x + 0.03, y + 0.03, 0.45], "-x +x -y +y") for x in (0, 0.47) for y in (0, 0.47)]
+    chair = np.concatenate([p for p, _ in legs] + [box_surface([0, 0, 0.45], [0.5, 0.5, 0.48], "+z")[0],
+                                                   box_surface([0, 0.47, 0.48], [0.5, 0.5, 1.0], "-y")[0]])
+    foot = box_surface([-0.03, -0.03, 0.0], [0.07, 0.06, 0.1], "+z -x +x -y +y")[0]
+    shelf = np.concatenate([box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x")[0] for x in (-0.4, 0.38)]
+                           + [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z")[0] for z in (0.45, 0.85)])
+    mug = box_surface([-0.05, 0.1, 0.0], [0.05, 0.2, 0.1], "+z -x +x -y +y")[0]
+    for holder, item, expected in ((chair, foot, False), (shelf, mug, True)):
+        points = np.concatenate([holder, item])
+        members = [np.arange(len(holder)), np.arange(len(holder), len(points))]
+        boxes = [fit_yaw_box(points[m], 0.0) for m in members]
+        assert on_bottom_board(1, boxes, members, points, 0.02, 0.05) == expected

@@ -274,8 +274,8 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     for k, index in enumerate(members):
         box = boxes[k]
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
-        held = supports[k] is not None or (bottoms[k] == structure.floor_z
-                                           and on_bottom_board(box, len(index), boxes, k, config.voxel_size))
+        held = supports[k] is not None or (bottoms[k] == structure.floor_z and on_bottom_board(
+            k, boxes, members, points, config.voxel_size, config.neighbour_radius_voxels * config.voxel_size))
         score = score_instance(len(index), box, float(view_count[index].mean()), typical_views,
                                held=held, floating=floating)
         if fragment[seg == k].mean() > 0.5:

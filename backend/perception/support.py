@@ -166,14 +166,32 @@ def spans_its_holder(box, holder, share: float = 0.75) -> bool:
     return bool(share * holder_length <= length <= holder_length)
 
 
-def on_bottom_board(box, n_points: int, boxes: list, k: int, voxel: float) -> bool:
-    """True when ``box`` (``boxes[k]``, of ``n_points`` points) is a :func:`small_item` standing inside
-    a taller neighbour's box: an item on a shelf's bottom board, which the floor plane takes, so it
-    rests on the shelf as an item on a higher board does."""
-    if not small_item(box, n_points, voxel):
+BOTTOM_BOARD_CONTACT = 0.2
+"""Share of an item's points within touching reach of the taller object around it above which it is a
+piece of that object, not an item on its bottom board (see :func:`on_bottom_board`)."""
+
+
+def on_bottom_board(k: int, boxes: list, members: list[np.ndarray], points: np.ndarray, voxel: float,
+                    reach: float) -> bool:
+    """True when ``boxes[k]`` (of the points ``members[k]``) is a :func:`small_item` standing inside a
+    taller neighbour's box, clear of it (at most ``BOTTOM_BOARD_CONTACT`` of its points within ``reach``
+    of that neighbour's): an item on a shelf's bottom board, which the floor plane takes, so it rests on
+    the shelf as an item on a higher board does. On the dev split the items on shelves' bottom boards had
+    at most 7 % of their points so near their shelf; two blocks inside a chair's box, the feet of its legs
+    (a reviewer's find), 35 %."""
+    from scipy.spatial import cKDTree
+
+    box = boxes[k]
+    if not small_item(box, len(members[k]), voxel):
         return False
-    return any(j != k and other.extents[2] > 2 * box.extents[2] and other.volume > 4 * box.volume
-               and other.contains(box.center[None])[0] for j, other in enumerate(boxes))
+    part = points[members[k]]
+    for j, other in enumerate(boxes):
+        if (j != k and other.extents[2] > 2 * box.extents[2] and other.volume > 4 * box.volume
+                and other.contains(box.center[None])[0]):
+            near = np.isfinite(cKDTree(points[members[j]]).query(part, distance_upper_bound=reach)[0])
+            if np.mean(near) <= BOTTOM_BOARD_CONTACT:
+                return True
+    return False
 
 
 def merge_parts(points: np.ndarray, normals: np.ndarray, labels: np.ndarray, floor_z: float,
