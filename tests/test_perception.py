@@ -234,3 +234,19 @@ def test_a_box_mostly_inside_a_better_one_is_a_duplicate_unless_it_is_an_item():
     kept = nms_3d([shelf, compartment, mug], scores, config.nms_iou, config.nested_share, items)
     assert sorted(kept.tolist()) == [0, 2]
     assert len(nms_3d([shelf, compartment, mug], scores, config.nms_iou)) == 3  # IoU alone keeps it
+
+
+def test_flat_item_on_a_shelf_board_scores_like_a_compact_one():
+    """Dev sparse s2: a flat 24 × 8 × 6 cm box on a shelf's board, 65 points as few frames saw it, scored
+    0.31 (not compact: its height is a quarter of its length) and was left out. A small item the board
+    holds is real with few points, flat or not; the same piece that nothing holds is not."""
+    from backend.geometry import OBB
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import score_instance
+    from backend.perception.support import small_item
+
+    box = OBB.from_yaw([0.0, 0.0, 0.45], 0.0, [0.24, 0.08, 0.06])
+    assert small_item(box, 65, 0.02)
+    threshold = PerceptionConfig().min_score
+    assert score_instance(65, box, 3.0, 4.0, held=True, item=True) >= threshold
+    assert score_instance(65, box, 3.0, 4.0, held=False, item=True) < threshold

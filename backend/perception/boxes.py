@@ -65,16 +65,18 @@ def thin_upright(box: OBB) -> bool:
 
 
 def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float, held: bool = False,
-                   floating: bool = False) -> float:
+                   floating: bool = False, item: bool = False) -> float:
     """Validity in [0, 1] from size (points), shape (a flat sheet is more likely a stray surface
     than an object), view coverage (how often the points were observed) and stability.
 
     ``held``: it rests on another object; ``floating``: nothing holds it and it hangs well above
     the floor. On the dev split a thin upright piece that nothing holds (a chair back cut from its
     seat, a lamp's pole, a leg) was never a real object, and a large floating piece rarely; a
-    compact item resting on a surface is real even when the voxel grid leaves it few points.
+    compact item resting on a surface is real even when the voxel grid leaves it few points, and so
+    is an ``item`` (:func:`~backend.perception.support.small_item`) lying flat: a 24 × 8 × 6 cm box on a
+    dev sparse shelf's board, 65 points, scored 0.31 as a non-compact piece.
     """
-    compact = float(box.extents.min()) >= 0.3 * float(box.extents.max())
+    compact = item or float(box.extents.min()) >= 0.3 * float(box.extents.max())
     size = 1.0 - np.exp(-n_points / (50.0 if held and compact else 150.0))
     thin = float(np.min(box.extents))
     shape = 1.0 if thin >= 0.04 else 0.4 + 15.0 * thin
