@@ -216,3 +216,37 @@ def test_a_tall_thin_slab_is_structure_whatever_its_width_and_furniture_is_not()
     assert not tall_and_narrow(lamp)
     assert not tall_and_narrow(box((0, 0, 0), (0.8, 0.3, 1.8)))  # a bookshelf
     assert not tall_and_narrow(box((0, 0, 0), (1.0, 0.05, 1.0)))  # a screen, not that tall
+
+
+def test_a_box_mostly_inside_a_better_one_is_a_duplicate_unless_it_is_an_item():
+    """A shelf's compartment boxed apart overlaps the shelf's box by less than the NMS IoU (0.47) but
+    lies wholly inside it: a duplicate. A mug on the shelf's bottom board lies inside it too and stays."""
+    from backend.geometry import OBB
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import nms_3d
+
+    shelf = OBB.from_yaw([0.0, 0.0, 0.5], 0.0, [0.7, 0.4, 1.0])
+    compartment = OBB.from_yaw([0.1, 0.0, 0.45], 0.0, [0.42, 0.35, 0.9])
+    mug = OBB.from_yaw([-0.2, 0.0, 0.06], 0.0, [0.1, 0.1, 0.12])
+    scores, items = np.array([1.0, 0.9, 0.8]), np.array([False, False, True])
+    assert box_iou_3d(shelf, compartment) < PerceptionConfig().nms_iou
+    config = PerceptionConfig()
+    kept = nms_3d([shelf, compartment, mug], scores, config.nms_iou, config.nested_share, items)
+    assert sorted(kept.tolist()) == [0, 2]
+    assert len(nms_3d([shelf, compartment, mug], scores, config.nms_iou)) == 3  # IoU alone keeps it
+
+
+def test_flat_item_on_a_shelf_board_scores_like_a_compact_one():
+    """Dev sparse s2: a flat 24 × 8 × 6 cm box on a shelf's board, 65 points as few frames saw it, scored
+    0.31 (not compact: its height is a quarter of its length) and was left out. A small item the board
+    holds is real with few points, flat or not; the same piece that nothing holds is not."""
+    from backend.geometry import OBB
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import score_instance
+    from backend.perception.support import small_item
+
+    box = OBB.from_yaw([0.0, 0.0, 0.45], 0.0, [0.24, 0.08, 0.06])
+    assert small_item(box, 65, 0.02)
+    threshold = PerceptionConfig().min_score
+    assert score_instance(65, box, 3.0, 4.0, held=True, item=True) >= threshold
+    assert score_instance(65, box, 3.0, 4.0, held=False, item=True) < threshold

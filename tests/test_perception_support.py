@@ -175,3 +175,68 @@ def test_upright_slab_is_no_small_item():
 
     assert not small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.21]), 400, 0.02)
     assert small_item(OBB.from_yaw([0, 0, 0.6], 0.0, [0.26, 0.08, 0.06]), 400, 0.02)
+
+
+def test_shade_on_a_stem_left_out_takes_the_stem_in():
+    """Dev scan s2: a lamp's shade rested on its stem, which the crease cut left apart and scored as a
+    pole that cannot stand; the shade alone hung 1.3 m up. The shade takes its stem in, down to its foot."""
+    import numpy as np
+
+    from backend.perception import PerceptionConfig
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.pipeline import take_in_stems
+
+    rng = np.random.default_rng(0)
+    shade = rng.uniform([0.0, 0.0, 1.34], [0.33, 0.29, 1.57], (400, 3))
+    stem = rng.uniform([0.15, 0.14, 0.3], [0.18, 0.16, 1.3], (200, 3))
+    points = np.vstack([shade, stem])
+    members = [np.arange(400), np.arange(400, 600)]
+    boxes = [fit_yaw_box(points[m]) for m in members]
+    supports, bottoms = [1, None], [1.34, 0.3]
+    take_in_stems(np.array([0]), supports, bottoms, boxes, members, points, PerceptionConfig())
+    assert len(members[0]) == 600 and supports == [None, None]
+    bottom = boxes[0].center[2] - boxes[0].extents[2] / 2
+    assert bottom == pytest.approx(0.3, abs=0.02) and boxes[0].extents[2] == pytest.approx(1.27, abs=0.03)
+
+
+def test_open_piece_along_all_of_its_holder_is_a_piece_of_it():
+    """Replica office0: a sofa's back (2.1 × 0.3 m) came out resting on its seat (2.7 m long) and scored as
+    an object. A piece resting along nearly all of what holds it is a piece of it; a mug on a table and a
+    monitor standing on its keyboard (longer than it) are not, and a box stacked on a box is solid."""
+    from backend.geometry import OBB
+    from backend.perception.support import solid_item, spans_its_holder
+
+    seat = OBB.from_yaw([0.0, 0.0, 0.2], 0.0, [2.71, 0.90, 0.40])
+    back = OBB.from_yaw([0.0, 0.3, 0.56], 0.0, [2.13, 0.33, 0.33])
+    assert spans_its_holder(back, seat)
+    assert not solid_item(back, 3266, 0.02)
+    table = OBB.from_yaw([0.0, 0.0, 0.37], 0.0, [1.2, 0.7, 0.74])
+    assert not spans_its_holder(OBB.from_yaw([0.2, 0.1, 0.8], 0.0, [0.1, 0.1, 0.12]), table)
+    keyboard = OBB.from_yaw([0.0, 0.0, 0.75], 0.0, [0.42, 0.16, 0.03])
+    assert not spans_its_holder(OBB.from_yaw([0.0, 0.05, 1.0], 0.0, [0.63, 0.16, 0.47]), keyboard)
+    lower = OBB.from_yaw([0.0, 0.0, 0.25], 0.0, [0.5, 0.4, 0.5])
+    upper = OBB.from_yaw([0.0, 0.0, 0.65], 0.0, [0.45, 0.35, 0.3])
+    assert spans_its_holder(upper, lower) and solid_item(upper, 900, 0.02)
+
+
+def test_foot_block_under_a_chair_leg_is_no_item_on_a_bottom_board():
+    """Dev noisy s0: the foot blocks of a chair's legs, cut apart and standing inside the chair's box,
+    were taken for items on a shelf's bottom board (held, so scored as items). A mug on a shelf's bottom
+    board stands clear of the shelf; a foot block touches the leg over it."""
+    import numpy as np
+
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.support import on_bottom_board
+
+    legs = [box_surface([x, y, 0.1], [x + 0.03, y + 0.03, 0.45], "-x +x -y +y") for x in (0, 0.47) for y in (0, 0.47)]
+    chair = np.concatenate([p for p, _ in legs] + [box_surface([0, 0, 0.45], [0.5, 0.5, 0.48], "+z")[0],
+                                                   box_surface([0, 0.47, 0.48], [0.5, 0.5, 1.0], "-y")[0]])
+    foot = box_surface([-0.03, -0.03, 0.0], [0.07, 0.06, 0.1], "+z -x +x -y +y")[0]
+    shelf = np.concatenate([box_surface([x, 0, 0], [x + 0.02, 0.3, 1.2], "-x +x")[0] for x in (-0.4, 0.38)]
+                           + [box_surface([-0.38, 0, z], [0.38, 0.3, z + 0.02], "+z")[0] for z in (0.45, 0.85)])
+    mug = box_surface([-0.05, 0.1, 0.0], [0.05, 0.2, 0.1], "+z -x +x -y +y")[0]
+    for holder, item, expected in ((chair, foot, False), (shelf, mug, True)):
+        points = np.concatenate([holder, item])
+        members = [np.arange(len(holder)), np.arange(len(holder), len(points))]
+        boxes = [fit_yaw_box(points[m], 0.0) for m in members]
+        assert on_bottom_board(1, boxes, members, points, 0.02, 0.05) == expected

@@ -57,38 +57,62 @@ def fit_yaw_box(points: np.ndarray, bottom_z: float | None = None, trim: float =
     return OBB.from_yaw([mid[0], mid[1], (top + bottom) / 2], yaw, extents)
 
 
+def thin_upright(box: OBB) -> bool:
+    """True for a slab or a pole narrower than 8 cm and more than twice as tall as wide: it cannot stand
+    on its own."""
+    width = float(box.extents[:2].min())
+    return bool(width < 0.08 and box.extents[2] > 2 * width)
+
+
 def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: float, held: bool = False,
-                   floating: bool = False) -> float:
+                   floating: bool = False, item: bool = False) -> float:
     """Validity in [0, 1] from size (points), shape (a flat sheet is more likely a stray surface
     than an object), view coverage (how often the points were observed) and stability.
 
     ``held``: it rests on another object; ``floating``: nothing holds it and it hangs well above
     the floor. On the dev split a thin upright piece that nothing holds (a chair back cut from its
     seat, a lamp's pole, a leg) was never a real object, and a large floating piece rarely; a
-    compact item resting on a surface is real even when the voxel grid leaves it few points.
+    compact item resting on a surface is real even when the voxel grid leaves it few points, and so
+    is an ``item`` (:func:`~backend.perception.support.small_item`) lying flat: a 24 × 8 × 6 cm box on a
+    dev sparse shelf's board, 65 points, scored 0.31 as a non-compact piece.
     """
-    compact = float(box.extents.min()) >= 0.3 * float(box.extents.max())
+    compact = item or float(box.extents.min()) >= 0.3 * float(box.extents.max())
     size = 1.0 - np.exp(-n_points / (50.0 if held and compact else 150.0))
     thin = float(np.min(box.extents))
     shape = 1.0 if thin >= 0.04 else 0.4 + 15.0 * thin
     coverage = float(np.clip(mean_views / max(typical_views, 1e-9), 0.0, 1.0)) ** 0.5
     score = size * shape * (0.6 + 0.4 * coverage)
-    width = float(box.extents[:2].min())
-    if not held and width < 0.08 and box.extents[2] > 2 * width:
+    if not held and thin_upright(box):
         score *= 0.3  # a thin upright slab or pole cannot stand on its own: a piece of something
     if floating and box.extents.max() > 0.25:
         score *= 0.5  # a seat or a board in mid-air lost what holds it; a small item sits on something unseen
     return float(np.clip(score, 0.0, 1.0))
 
 
-def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+def share_inside(box: OBB, other: OBB) -> float:
+    """Share of ``box``'s volume that lies inside ``other``."""
+    from backend.box_iou import footprint_overlap
+
+    z_overlap = (min(box.center[2] + box.extents[2] / 2, other.center[2] + other.extents[2] / 2)
+                 - max(box.center[2] - box.extents[2] / 2, other.center[2] - other.extents[2] / 2))
+    if z_overlap <= 0:
+        return 0.0
+    return footprint_overlap(box, other) * z_overlap / max(box.volume, 1e-12)
+
+
+def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float, nested_share: float = 1.0,
+           may_nest: np.ndarray | None = None) -> np.ndarray:
     """Indices of the boxes kept, best first: a box overlapping a better one by more than
-    ``iou_threshold`` 3D IoU is a duplicate."""
+    ``iou_threshold`` 3D IoU is a duplicate; so is one with more than ``nested_share`` of its volume
+    inside a better one (a part of it boxed apart, which IoU alone keeps when the part is small),
+    unless ``may_nest`` says it may lie inside another object (an item on a shelf's board)."""
     from backend.box_iou import box_iou_3d
 
     order = np.argsort(-np.asarray(scores), kind="stable")
     kept: list[int] = []
     for i in order:
-        if all(box_iou_3d(boxes[i], boxes[k]) <= iou_threshold for k in kept):
+        nests = may_nest is not None and may_nest[i]
+        if all(box_iou_3d(boxes[i], boxes[k]) <= iou_threshold
+               and (nests or share_inside(boxes[i], boxes[k]) <= nested_share) for k in kept):
             kept.append(int(i))
     return np.array(kept, dtype=int)

@@ -8,7 +8,7 @@ import numpy as np
 from backend.capture.observations import FusedCloud, fuse_point_cloud
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
-from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance
+from backend.perception.boxes import fit_yaw_box, nms_3d, score_instance, thin_upright
 from backend.perception.config import PerceptionConfig
 from backend.perception.fragments import merge_fragments
 from backend.perception.freespace import FreeSpace, grow_into_unseen, seen_under
@@ -28,6 +28,7 @@ from backend.perception.support import (
     on_bottom_board,
     small_item,
     solid_item,
+    spans_its_holder,
     split_items_off_surfaces,
 )
 from backend.perception.types import Instance, Instances
@@ -196,6 +197,20 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     return out
 
 
+def take_in_stems(kept: np.ndarray, supports: list, bottoms: list[float], boxes: list, members: list[np.ndarray],
+                  points: np.ndarray, config: PerceptionConfig) -> None:
+    """In place: each kept object that rests on a :func:`~backend.perception.boxes.thin_upright` piece
+    left out (scored as a piece that cannot stand) takes that piece in as its stem, boxed down to the
+    stem's bottom: a lamp's shade whose stem a scan cut off. On the dev split the one such shade,
+    boxed alone, hung 1.3 m up as a false positive and its lamp went unfound."""
+    for k in kept:
+        stem = supports[k]
+        if stem is not None and stem not in kept and thin_upright(boxes[stem]):
+            members[k] = np.r_[members[k], members[stem]]
+            boxes[k] = fit_yaw_box(points[members[k]], bottoms[stem], config.box_trim_quantile)
+            supports[k], supports[stem] = supports[stem], None
+
+
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
                    timings: dict[str, float] | None = None, free: FreeSpace | None = None,
                    floor_z: float | None = None, single_view: FusedCloud | None = None) -> Instances:
@@ -255,26 +270,32 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     if free is not None and raised and not structure.floor_unseen:  # where no frame saw the floor, none saw under
         under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
         hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
+    items = np.array([small_item(box, len(index), config.voxel_size)
+                      for box, index in zip(boxes, members, strict=True)])
     scores, held_by = [], []
     for k, index in enumerate(members):
         box = boxes[k]
         floating = supports[k] is None and bottoms[k] - structure.floor_z > HIDDEN_UNDERSIDE  # hangs
-        held = supports[k] is not None or (bottoms[k] == structure.floor_z
-                                           and on_bottom_board(box, len(index), boxes, k, config.voxel_size))
+        held = supports[k] is not None or (bottoms[k] == structure.floor_z and on_bottom_board(
+            k, boxes, members, points, config.voxel_size, config.neighbour_radius_voxels * config.voxel_size))
         score = score_instance(len(index), box, float(view_count[index].mean()), typical_views,
-                               held=held, floating=floating)
+                               held=held, floating=floating, item=bool(items[k]))
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
         if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
+        if (supports[k] is not None and spans_its_holder(box, boxes[supports[k]])
+                and not solid_item(box, len(index), config.voxel_size)):
+            score *= config.fragment_score  # an open piece along all of what holds it: a sofa's back on its seat
         if (floating and box.extents.max() > 0.25 and multi_view is not None
                 and np.mean(~multi_view[index]) > 0.5):
             score *= SEEN_ONCE_FLOATING_SCORE
         scores.append(score)
         held_by.append(held)
     scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
-    kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
+    kept = nms_3d(boxes, np.array(scores), config.nms_iou, config.nested_share, items) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
+    take_in_stems(kept, supports, bottoms, boxes, members, points, config)
     if free is not None and len(kept):
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
         for k in kept:
