@@ -156,3 +156,25 @@ def test_the_native_cost_volume_runs_on_every_thread_while_the_rest_of_stereo_ho
         torch.set_num_threads(before)
     assert seen == [2, 2, 2]
     assert (np.abs(depth[0][40:80, 60:100] - 2.0) < 0.04).mean() > 0.9
+
+
+def test_smoothing_calms_matching_noise_on_a_slanted_floor_and_keeps_an_object_edge():
+    # Matching noise comes in blobs a few pixels wide (a far wall scattered by ±10 cm and made slabs in front of it).
+    # Averaging inverse depth over neighbours of about the same depth must calm it without moving the plane
+    # (inverse depth is affine on a plane, even a slanted one) or smearing an object's edge onto what is behind.
+    v, u = np.mgrid[0:120, 0:160].astype(np.float64)
+    floor = 1 / (0.2 + 0.004 * v + 0.0005 * u)  # 1.6 to 5 m, slanted both ways
+    rng = np.random.default_rng(0)
+    blobs = cv2.resize(rng.normal(0, 0.02, (40, 54)), (160, 120), interpolation=cv2.INTER_LINEAR)
+    box = (np.abs(u - 80) < 15) & (np.abs(v - 60) < 15)
+    truth = np.where(box, 1.2, floor)
+    noisy = truth * (1 + blobs)
+    noisy[::7, ::5] = 0  # pixels without depth stay without
+    out = stereo.smooth_depth(torch.from_numpy(noisy.astype(np.float32)), 3).numpy()
+    assert np.array_equal(out > 0, noisy > 0)
+    on_floor = (out > 0) & ~box
+    before, after = (noisy - truth) / truth, (out - truth) / truth
+    assert np.sqrt(np.mean(after[on_floor] ** 2)) < 0.7 * np.sqrt(np.mean(before[on_floor] ** 2))
+    assert abs(np.median(after[on_floor])) < 0.002  # the floor stays where it is
+    rim = on_floor & (np.abs(u - 80) < 19) & (np.abs(v - 60) < 19)  # floor pixels within 4 px of the box
+    assert np.all(np.abs(after[rim]) < 0.08) and np.all(np.abs(after[box & (out > 0)]) < 0.08)

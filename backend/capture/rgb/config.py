@@ -59,6 +59,10 @@ class EstimateConfig:
     strong_match_cost: float = bounded(0.3, 0.0, 2.0)
     """...or when one neighbour agrees and its matching cost (1 − ZNCC) is below this (0: never): a sure match
     on a surface few views see."""
+    smooth_radius: int = bounded(3, 0, 8)
+    """Each kept depth is averaged (in inverse depth) with its neighbours of about the same depth within this many
+    pixels (stereo size) either side (0: not at all): matching noise on a far wall, ±10 cm, made slabs in front of
+    it. Radius 3 gave dev AP25 (estimated depth) 0.655, radius 2 0.644, none 0.629."""
     plane_fill: bool = False
     """Fill textureless areas of large planes (walls, floor) from the plane fitted to their estimated depth."""
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -8,8 +8,9 @@ costs the same; per plane the two cheapest sources count (occlusions), the cost 
 over a small neighbourhood, the cheapest plane wins and a parabola through its neighbours gives
 sub-plane depth. Beside a farther surface, where the window straddles the edge, a pixel keeps its
 depth only when a smaller window matched again there prefers it to the farther surface's depth.
-Finally each depth must agree with the depth maps of enough nearby frames (forward-backward
-reprojection) to be kept. The cost volume comes from the native CPU kernel
+Each depth must agree with the depth maps of enough nearby frames (forward-backward
+reprojection) to be kept, and is finally averaged with its neighbours of about the same depth
+(matching noise). The cost volume comes from the native CPU kernel
 (``fire3d_native.plane_sweep_cost``, fused, no temporaries) or, on a GPU, from the same arithmetic in
 torch; the rest is torch on either device.
 """
@@ -51,6 +52,9 @@ RIM_MARGIN = 0.2
 """A suspect pixel keeps its depth when its own depth matches by this much better (1 − ZNCC) than the farther
 surface's beside it. 0.1 let more fattening through (dev objects merged again: mean AP25 0.57), 0.3 recovered less
 (object completeness 75 instead of 77 %)."""
+
+SMOOTH_TOLERANCE = 0.05
+"""Relative inverse-depth difference within which neighbours are averaged by :func:`smooth_depth`."""
 
 
 @dataclass
@@ -400,7 +404,26 @@ def _estimate_depth(views, neighbours, config, progress, threads: int) -> list[n
                 need = min(config.min_consistent_views, len(checks[r]))
                 # A sure match (low cost) needs one confirming neighbour only: an object seen by few views.
                 keep = (agree >= need) | ((agree >= 1) & (costs[r] < config.strong_match_cost))
-                out.append(torch.where(keep, raw[r], torch.zeros_like(raw[r])).cpu().numpy())
+                kept = torch.where(keep, raw[r], torch.zeros_like(raw[r]))
             else:
-                out.append(raw[r].cpu().numpy())
+                kept = raw[r]
+            out.append(smooth_depth(kept, config.smooth_radius).cpu().numpy())
     return out
+
+
+def smooth_depth(depth: torch.Tensor, radius: int, tolerance: float = SMOOTH_TOLERANCE) -> torch.Tensor:
+    """(H, W) depth with each pixel's inverse depth replaced by the mean over the (2 radius + 1)² pixels around it
+    whose inverse depth is within ``tolerance`` (relative) of its own; pixels without depth stay without.
+
+    Matching noise comes in blobs about a window wide, a few per cent of the depth (a far wall scatters by
+    ±10 cm). Inverse depth is affine in the pixel coordinates on any plane, so a mean over a symmetric window
+    keeps walls, floors and slanted table tops where they are; the tolerance keeps depth edges sharp."""
+    if radius <= 0:
+        return depth
+    inv = torch.where(depth > 0, 1 / depth.clamp_min(1e-9), torch.zeros_like(depth))
+    h, w = depth.shape
+    patches = F.unfold(inv[None, None], 2 * radius + 1, padding=radius)[0]  # ((2r + 1)², H*W)
+    centre = inv.reshape(1, -1)
+    near = (patches > 0) & ((patches - centre).abs() < tolerance * centre)
+    mean = ((patches * near).sum(0) / near.sum(0).clamp_min(1)).reshape(h, w)
+    return torch.where(depth > 0, 1 / mean.clamp_min(1e-9), torch.zeros_like(depth))
