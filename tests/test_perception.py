@@ -218,22 +218,25 @@ def test_a_tall_thin_slab_is_structure_whatever_its_width_and_furniture_is_not()
     assert not tall_and_narrow(box((0, 0, 0), (1.0, 0.05, 1.0)))  # a screen, not that tall
 
 
-def test_a_box_mostly_inside_a_better_one_is_a_duplicate_unless_it_is_an_item():
-    """A shelf's compartment boxed apart overlaps the shelf's box by less than the NMS IoU (0.47) but
-    lies wholly inside it: a duplicate. A mug on the shelf's bottom board lies inside it too and stays."""
-    from backend.geometry import OBB
-    from backend.perception import PerceptionConfig
-    from backend.perception.boxes import nms_3d
+@pytest.mark.parametrize("under", ["stool", "bin", "chair"])
+def test_an_object_standing_under_a_table_is_no_piece_of_it(under):
+    """A reviewer's find: with nested boxes suppressed, a stool or a bin standing free under a table, or a
+    chair tucked under it, lay mostly inside the table's box and was dropped as a duplicate. They touch
+    nothing of the table and nothing of it is built right over them: they stay objects."""
+    from backend.eval.synth import furniture
 
-    shelf = OBB.from_yaw([0.0, 0.0, 0.5], 0.0, [0.7, 0.4, 1.0])
-    compartment = OBB.from_yaw([0.1, 0.0, 0.45], 0.0, [0.42, 0.35, 0.9])
-    mug = OBB.from_yaw([-0.2, 0.0, 0.06], 0.0, [0.1, 0.1, 0.12])
-    scores, items = np.array([1.0, 0.9, 0.8]), np.array([False, False, True])
-    assert box_iou_3d(shelf, compartment) < PerceptionConfig().nms_iou
-    config = PerceptionConfig()
-    kept = nms_3d([shelf, compartment, mug], scores, config.nms_iou, config.nested_share, items)
-    assert sorted(kept.tolist()) == [0, 2]
-    assert len(nms_3d([shelf, compartment, mug], scores, config.nms_iou)) == 3  # IoU alone keeps it
+    things = {"stool": [box_mesh([0.35, -0.15, 0.225], [0.36, 0.36, 0.45])],
+              "bin": [box_mesh([0.4, -0.12, 0.2], [0.33, 0.33, 0.40])]}
+    if under == "chair":
+        from perception_scenes import model_meshes
+
+        things["chair"] = model_meshes(furniture.chair(np.random.default_rng(1)), (0.3, -0.3))
+    objects = [(table_meshes([0.0, 0.0], [1.4, 0.8], 0.75), [0.5, 0.35, 0.2]), (things[under], [0.2, 0.5, 0.8])]
+    capture, gt = render_room(objects, n_frames=10)
+    instances = perceive(capture)
+    found = [owner(instances, g) for g in gt]
+    assert found[0].id != found[1].id
+    assert box_iou_3d(found[1].obb, gt[1]) > 0.5
 
 
 def test_flat_item_on_a_shelf_board_scores_like_a_compact_one():

@@ -197,26 +197,21 @@ def test_shade_on_a_stem_left_out_takes_the_stem_in():
     assert len(members[0]) == 600 and supports == [None, None]
     bottom = boxes[0].center[2] - boxes[0].extents[2] / 2
     assert bottom == pytest.approx(0.3, abs=0.02) and boxes[0].extents[2] == pytest.approx(1.27, abs=0.03)
-
-
-def test_open_piece_along_all_of_its_holder_is_a_piece_of_it():
-    """Replica office0: a sofa's back (2.1 × 0.3 m) came out resting on its seat (2.7 m long) and scored as
-    an object. A piece resting along nearly all of what holds it is a piece of it; a mug on a table and a
-    monitor standing on its keyboard (longer than it) are not, and a box stacked on a box is solid."""
-    from backend.geometry import OBB
-    from backend.perception.support import solid_item, spans_its_holder
-
-    seat = OBB.from_yaw([0.0, 0.0, 0.2], 0.0, [2.71, 0.90, 0.40])
-    back = OBB.from_yaw([0.0, 0.3, 0.56], 0.0, [2.13, 0.33, 0.33])
-    assert spans_its_holder(back, seat)
-    assert not solid_item(back, 3266, 0.02)
-    table = OBB.from_yaw([0.0, 0.0, 0.37], 0.0, [1.2, 0.7, 0.74])
-    assert not spans_its_holder(OBB.from_yaw([0.2, 0.1, 0.8], 0.0, [0.1, 0.1, 0.12]), table)
-    keyboard = OBB.from_yaw([0.0, 0.0, 0.75], 0.0, [0.42, 0.16, 0.03])
-    assert not spans_its_holder(OBB.from_yaw([0.0, 0.05, 1.0], 0.0, [0.63, 0.16, 0.47]), keyboard)
-    lower = OBB.from_yaw([0.0, 0.0, 0.25], 0.0, [0.5, 0.4, 0.5])
-    upper = OBB.from_yaw([0.0, 0.0, 0.65], 0.0, [0.45, 0.35, 0.3])
-    assert spans_its_holder(upper, lower) and solid_item(upper, 900, 0.02)
+    # a reviewer's finds: a slab (a panel 1.2 m wide) is no stem, and two shades on one pole do not both take it
+    slab = rng.uniform([-0.45, 0.13, 0.3], [0.75, 0.17, 1.3], (200, 3))
+    points = np.vstack([shade, slab])
+    members = [np.arange(400), np.arange(400, 600)]
+    boxes = [fit_yaw_box(points[m]) for m in members]
+    supports = [1, None]
+    take_in_stems(np.array([0]), supports, [1.34, 0.3], boxes, members, points, PerceptionConfig())
+    assert len(members[0]) == 400 and supports == [1, None]
+    other = shade + [0.0, 0.0, 0.3]
+    points = np.vstack([shade, stem, other])
+    members = [np.arange(400), np.arange(400, 600), np.arange(600, 1000)]
+    boxes = [fit_yaw_box(points[m]) for m in members]
+    supports = [1, None, 1]
+    take_in_stems(np.array([0, 2]), supports, [1.34, 0.3, 1.64], boxes, members, points, PerceptionConfig())
+    assert (len(members[0]), len(members[2])) == (600, 400)
 
 
 def test_foot_block_under_a_chair_leg_is_no_item_on_a_bottom_board():

@@ -89,30 +89,14 @@ def score_instance(n_points: int, box: OBB, mean_views: float, typical_views: fl
     return float(np.clip(score, 0.0, 1.0))
 
 
-def share_inside(box: OBB, other: OBB) -> float:
-    """Share of ``box``'s volume that lies inside ``other``."""
-    from backend.box_iou import footprint_overlap
-
-    z_overlap = (min(box.center[2] + box.extents[2] / 2, other.center[2] + other.extents[2] / 2)
-                 - max(box.center[2] - box.extents[2] / 2, other.center[2] - other.extents[2] / 2))
-    if z_overlap <= 0:
-        return 0.0
-    return footprint_overlap(box, other) * z_overlap / max(box.volume, 1e-12)
-
-
-def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float, nested_share: float = 1.0,
-           may_nest: np.ndarray | None = None) -> np.ndarray:
+def nms_3d(boxes: list[OBB], scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Indices of the boxes kept, best first: a box overlapping a better one by more than
-    ``iou_threshold`` 3D IoU is a duplicate; so is one with more than ``nested_share`` of its volume
-    inside a better one (a part of it boxed apart, which IoU alone keeps when the part is small),
-    unless ``may_nest`` says it may lie inside another object (an item on a shelf's board)."""
+    ``iou_threshold`` 3D IoU is a duplicate."""
     from backend.box_iou import box_iou_3d
 
     order = np.argsort(-np.asarray(scores), kind="stable")
     kept: list[int] = []
     for i in order:
-        nests = may_nest is not None and may_nest[i]
-        if all(box_iou_3d(boxes[i], boxes[k]) <= iou_threshold
-               and (nests or share_inside(boxes[i], boxes[k]) <= nested_share) for k in kept):
+        if all(box_iou_3d(boxes[i], boxes[k]) <= iou_threshold for k in kept):
             kept.append(int(i))
     return np.array(kept, dtype=int)

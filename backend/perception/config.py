@@ -74,9 +74,5 @@ class PerceptionConfig:
     0 keeps every instance."""
     nms_iou: float = bounded(0.5, 0.0, 1.0)
     """Of two boxes overlapping by more than this 3D IoU, the lower-scored one is dropped."""
-    nested_share: float = bounded(0.5, 0.0, 1.0)
-    """A box with more than this share of its volume inside a better-scored one is dropped, unless it is
-    an item small enough for a shelf or a cabinet to hold: on the dev split the four such boxes were
-    duplicates or pieces of the box around them (a shelf's compartment, an armchair boxed twice)."""
     box_trim_quantile: float = bounded(0.01, 0.0, 0.49)
     """Footprint and height extents use this quantile from each end, so stray points do not inflate boxes."""

@@ -28,7 +28,6 @@ from backend.perception.support import (
     on_bottom_board,
     small_item,
     solid_item,
-    spans_its_holder,
     split_items_off_surfaces,
 )
 from backend.perception.types import Instance, Instances
@@ -199,16 +198,29 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
 
 def take_in_stems(kept: np.ndarray, supports: list, bottoms: list[float], boxes: list, members: list[np.ndarray],
                   points: np.ndarray, config: PerceptionConfig) -> None:
-    """In place: each kept object that rests on a :func:`~backend.perception.boxes.thin_upright` piece
-    left out (scored as a piece that cannot stand) takes that piece in as its stem, boxed down to the
-    stem's bottom: a lamp's shade whose stem a scan cut off. On the dev split the one such shade,
-    boxed alone, hung 1.3 m up as a false positive and its lamp went unfound."""
+    """In place: each kept object that rests on a pole left out (a :func:`~backend.perception.boxes.thin_upright`
+    piece, thin both ways, scored as a piece that cannot stand) standing under it takes that pole in as
+    its stem, boxed down to the stem's bottom: a lamp's shade whose stem a scan cut off. On the dev split
+    the one such shade, boxed alone, hung 1.3 m up as a false positive and its lamp went unfound. A slab
+    is no stem, and a stem goes to one object only."""
+    taken = set()
     for k in kept:
         stem = supports[k]
-        if stem is not None and stem not in kept and thin_upright(boxes[stem]):
-            members[k] = np.r_[members[k], members[stem]]
-            boxes[k] = fit_yaw_box(points[members[k]], bottoms[stem], config.box_trim_quantile)
-            supports[k], supports[stem] = supports[stem], None
+        if stem is None or stem in kept or stem in taken or not _pole_under(boxes[stem], boxes[k]):
+            continue
+        taken.add(stem)
+        members[k] = np.r_[members[k], members[stem]]
+        boxes[k] = fit_yaw_box(points[members[k]], bottoms[stem], config.box_trim_quantile)
+        supports[k], supports[stem] = supports[stem], None
+
+
+def _pole_under(piece, box) -> bool:
+    """Is ``piece`` a pole (:func:`~backend.perception.boxes.thin_upright`, under 8 cm both ways) standing
+    under ``box``, within 10 cm of its footprint (the dev scan lamp's pole stood 3.5 cm out from under the
+    edge of its shade)?"""
+    if not thin_upright(piece) or piece.extents[:2].max() >= 0.08:
+        return False
+    return bool(box.contains(np.r_[piece.center[:2], box.center[2]][None], margin=0.1)[0])
 
 
 def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
@@ -284,16 +296,13 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
             score *= config.fragment_score  # may be a piece of what holds it
         if k in hidden_below:
             score *= HIDDEN_BELOW_SCORE
-        if (supports[k] is not None and spans_its_holder(box, boxes[supports[k]])
-                and not solid_item(box, len(index), config.voxel_size)):
-            score *= config.fragment_score  # an open piece along all of what holds it: a sofa's back on its seat
         if (floating and box.extents.max() > 0.25 and multi_view is not None
                 and np.mean(~multi_view[index]) > 0.5):
             score *= SEEN_ONCE_FLOATING_SCORE
         scores.append(score)
         held_by.append(held)
     scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
-    kept = nms_3d(boxes, np.array(scores), config.nms_iou, config.nested_share, items) if boxes else np.zeros(0, int)
+    kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
     take_in_stems(kept, supports, bottoms, boxes, members, points, config)
     if free is not None and len(kept):

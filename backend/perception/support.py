@@ -156,16 +156,6 @@ def small_item(box, n_points: int, voxel: float) -> bool:
                 and n_points * voxel * voxel >= footprint[0] * footprint[1])
 
 
-def spans_its_holder(box, holder, share: float = 0.75) -> bool:
-    """True when ``box``'s longer side is at least ``share`` of the longer side of ``holder``, what it rests
-    on, and no longer: it runs along nearly all of it, as a sofa's back along its seat; an item stands on
-    a part of a table, and a monitor standing on its keyboard overhangs it. On the dev split and Replica
-    office0 the two open (not :func:`solid_item`) pieces that did so were a sofa's back and a chair's
-    piece, no objects; a stacked box is solid."""
-    length, holder_length = box.extents[:2].max(), holder.extents[:2].max()
-    return bool(share * holder_length <= length <= holder_length)
-
-
 BOTTOM_BOARD_CONTACT = 0.2
 """Share of an item's points within touching reach of the taller object around it above which it is a
 piece of that object, not an item on its bottom board (see :func:`on_bottom_board`)."""
