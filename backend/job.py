@@ -110,6 +110,12 @@ class Job:
 STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None)
 
 
+def not_ignored(signals) -> list[int]:
+    """Those of ``signals`` whose handler is not SIG_IGN: whoever started this process ignored the
+    others on purpose (``nohup`` ignores SIGHUP, so the job must outlive the terminal)."""
+    return [s for s in signals if signal.getsignal(s) is not signal.SIG_IGN]
+
+
 class Stopped(KeyboardInterrupt):
     """SIGTERM or SIGHUP arrived: unwinds like Ctrl-C (no ``except Exception`` swallows it)."""
 
@@ -133,7 +139,8 @@ def stopped_by(exc: BaseException) -> Stopped | None:
 @contextmanager
 def stop_on_signals(token: CancelToken) -> Iterator[None]:
     """While the block runs, SIGTERM and SIGHUP cancel ``token`` and interrupt the main thread with
-    :class:`Stopped`, so the entry's output folder is cleaned up as on Ctrl-C; Ctrl-C (SIGINT) also
+    :class:`Stopped`, so the entry's output folder is cleaned up as on Ctrl-C (a signal that was ignored
+    when the block began stays ignored, as under ``nohup``); Ctrl-C (SIGINT) also
     cancels ``token`` before it raises KeyboardInterrupt. The token is what makes a signal stick: a
     library may swallow the exception (trimesh catches BaseException around its imports, so a
     Ctrl-C during one was lost and the job wrote its scene), and the job's next check raises
@@ -152,7 +159,7 @@ def stop_on_signals(token: CancelToken) -> Iterator[None]:
         token.cancel("interrupted; no output was written", signum)
         raise KeyboardInterrupt
 
-    previous = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    previous = {s: signal.signal(s, handler) for s in not_ignored(STOP_SIGNALS)}
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # one that ignores Ctrl-C keeps doing so
         previous[signal.SIGINT] = signal.signal(signal.SIGINT, interrupt)
     try:

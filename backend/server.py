@@ -14,8 +14,10 @@ or ``error``. The output folder follows :mod:`backend.output`: checked
 before the job starts, filled in a temporary sibling, renamed into place only when complete.
 
 Every line gets an answer or is ignored with a logged reason; no input makes the server exit.
-SIGTERM, SIGHUP or stdin closing cancel the running job, wait for it to remove its temporary
-folder, and exit.
+SIGTERM, SIGHUP, SIGINT or stdin closing cancel the running job, wait for it to remove its temporary
+folder, and exit (128 + the signal's number; 0 for stdin). SIGINT counts: Blender starts the server in
+Blender's process group, so a Ctrl-C on ``blender -b`` reaches it too. A signal that was ignored when
+the server started (``nohup``) stays ignored.
 
 Stdout carries protocol lines only: at start-up the real stdout file descriptor is kept for
 the protocol and descriptor 1 (and ``sys.stdout``) is pointed at stderr, so prints from any
@@ -34,7 +36,7 @@ import traceback
 from pathlib import Path
 
 from backend.errors import Cancelled, Fire3DError
-from backend.job import STOP_SIGNALS, CancelToken, Job
+from backend.job import STOP_SIGNALS, CancelToken, Job, not_ignored
 
 PROTOCOL_VERSION = 1
 
@@ -288,7 +290,8 @@ def main() -> int:
     def on_signal(signum, frame):
         raise SystemExit(128 + signum)
 
-    for s in STOP_SIGNALS:
+    stop_signals = not_ignored((*STOP_SIGNALS, signal.SIGINT))
+    for s in stop_signals:
         signal.signal(s, on_signal)
     code = 0
     try:
@@ -305,9 +308,9 @@ def main() -> int:
                 continue
             if not server.handle(message):
                 return 0
-    except SystemExit as exc:  # SIGTERM / SIGHUP
+    except SystemExit as exc:  # a stop signal
         code = int(exc.code or 0)
-        for s in STOP_SIGNALS:
+        for s in stop_signals:
             signal.signal(s, signal.SIG_IGN)  # a second signal must not interrupt the clean-up
         server.stop_jobs("the backend was stopped")
         # Every job has cleaned up and said so: skip the interpreter's teardown, which native thread pools

@@ -125,6 +125,24 @@ def test_a_signal_during_reconstruct_leaves_no_partial_folder(tmp_path, signum):
     assert json.loads((capture / "capture.json").read_text())["frames"]
 
 
+@pytest.mark.slow
+def test_reconstruct_started_with_sighup_ignored_outlives_a_sighup(tmp_path):
+    """``nohup python -m backend ...``: SIGHUP is ignored, so logging out must not stop the job (it exited 129)."""
+    capture = capture_folder(tmp_path / "cap", frames=20, size=(64, 48))
+    process = subprocess.Popen([sys.executable, "-m", "backend", "reconstruct", str(capture), "-o",
+                                str(tmp_path / "scene")], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".scene.partial-*")):  # the job has started writing
+        assert process.poll() is None and time.monotonic() < deadline, process.stderr.read().decode()
+        time.sleep(0.05)
+    process.send_signal(signal.SIGHUP)
+    assert process.wait(300) == 0, process.stderr.read().decode()
+    assert (tmp_path / "scene/scene.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cap", "scene"]
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_that_a_library_swallows_still_cancels_the_job_and_leaves_no_folder(tmp_path, signum):
     """trimesh catches BaseException around its imports: a Ctrl-C that landed in one was lost, and the

@@ -25,12 +25,13 @@ REPO = Path(__file__).resolve().parents[1]
 class ServerProcess:
     """``python -m backend.server`` as Blender starts it, with a line reader that never blocks for ever."""
 
-    def __init__(self, cwd: Path = REPO):
+    def __init__(self, cwd: Path = REPO, ignored: tuple[int, ...] = ()):
         # stderr into a file, not a pipe: nobody drains a pipe while a job runs, and a server whose stderr
         # pipe is full blocks in its next log line (then it cannot even stop when signalled).
         self._stderr = tempfile.TemporaryFile()
         self.process = subprocess.Popen([sys.executable, "-m", "backend.server"], cwd=REPO, stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, stderr=self._stderr)
+                                        stdout=subprocess.PIPE, stderr=self._stderr,
+                                        preexec_fn=lambda: [signal.signal(s, signal.SIG_IGN) for s in ignored])
         self._buffer = b""
 
     def stderr(self) -> str:
@@ -157,8 +158,10 @@ def small_capture(folder: Path, frames: int = 20) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["SIGTERM", "SIGHUP", "stdin closed"])
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGHUP", "SIGINT", "stdin closed"])
 def test_an_interrupted_server_job_leaves_no_partial_folder(tmp_path, how):
+    """SIGINT too: a Ctrl-C on ``blender -b`` reaches the server in Blender's process group (it exited -2
+    and left ``.scene.partial-*``)."""
     capture = small_capture(tmp_path / "cap")
     proc = ServerProcess()
     try:
@@ -180,6 +183,18 @@ def test_an_interrupted_server_job_leaves_no_partial_folder(tmp_path, how):
             proc.process.kill()
     assert code == (0 if how == "stdin closed" else 128 + getattr(signal, how))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cap"]  # no scene, no .scene.partial-*
+
+
+def test_a_server_started_with_sighup_ignored_keeps_serving_after_one(tmp_path):
+    """Under ``nohup`` SIGHUP is ignored: the server must not turn it into a stop at logout."""
+    proc = ServerProcess(ignored=(signal.SIGHUP,))
+    try:
+        assert proc.alive_after(1)[-1]["event"] == "version"
+        proc.process.send_signal(signal.SIGHUP)
+        time.sleep(0.5)
+        assert proc.alive_after(2)[-1]["event"] == "version"
+    finally:
+        assert proc.close() == 0
 
 
 def test_a_server_job_refuses_an_output_holding_user_files(server, tmp_path):
