@@ -26,23 +26,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from backend import config
     from backend.batch import BatchProgress, clips_from, run_batch, summary_table
-    from backend.errors import Fire3DError
+    from backend.errors import Cancelled, Fire3DError
     from backend.job import CancelToken, stop_on_signals
     from backend.settings import to_dict
 
     settings = config.from_arguments(args, {"perception": {"engine": "ground_truth"}} if args.gt_perception else None)
     clips = clips_from(args.clips, args.list_file)
     progress = BatchProgress(len(clips))
+    token = CancelToken()
+
+    def events(kind: str, name: str, data: dict) -> None:
+        token.check()  # a signal a library swallowed still stops the batch: no clip handed out after it
+        progress(kind, name, data)
+
     try:
-        with stop_on_signals(CancelToken()):  # SIGTERM/SIGHUP unwind like Ctrl-C: workers stopped, partials removed
+        with stop_on_signals(token):  # SIGTERM/SIGHUP unwind like Ctrl-C: workers stopped, partials removed
             results = run_batch(clips, args.output, to_dict(settings), workers=args.workers, ray_address=args.ray,
-                                events=progress)
-    except KeyboardInterrupt as exc:
+                                events=events)
+            token.check()  # one swallowed after the last event: the exit status still says so
+    except (KeyboardInterrupt, Cancelled) as exc:
         progress.close()
-        what = f"stopped by {signal.Signals(exc.signum).name}" if hasattr(exc, "signum") else "interrupted"
+        signum = getattr(exc, "signum", None) or signal.SIGINT
+        what = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
         print(f"cancelled ({what}): finished scenes are kept, the clips that were running left "
               "nothing behind; run the same command again to go on.", file=sys.stderr)
-        return 128 + getattr(exc, "signum", 2)
+        return 128 + signum
     finally:
         progress.close()
     print(summary_table(results))

@@ -1,6 +1,8 @@
 """Shared fixtures. Kept free of heavy imports: it is loaded in both environments."""
 
 import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -64,3 +66,16 @@ def decomposing_processes() -> list[int]:
         except (OSError, IndexError, ValueError):  # ended while we looked
             pass
     return found
+
+
+def swallowing_a_ctrl_c(function):
+    """``function`` as a library that catches BaseException around its work makes it: a Ctrl-C while it
+    runs is lost (trimesh does this around its imports)."""
+    def wrapped(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        except BaseException:  # noqa: BLE001, S110
+            pass
+        return function(*args, **kwargs)
+    return wrapped

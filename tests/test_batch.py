@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import swallowing_a_ctrl_c
 
 from backend.batch import SUMMARY_NAME, Clip, clips_from, run_batch, scene_files
 from backend.cli import main
@@ -77,6 +78,17 @@ def test_rerun_skips_finished_clips_and_redoes_a_half_written_one(local_batch, c
     assert rows["room_0"]["status"] == "skipped" and rows["room_1"]["status"] == "done"
     assert scene_files(out / "room_0") == before
     assert sorted(p.name for p in out.iterdir()) == [SUMMARY_NAME, "room_0", "room_1"]
+
+
+def test_a_ctrl_c_the_batch_parent_swallows_still_stops_the_batch(clips, tmp_path, monkeypatch, capsys):
+    """The batch threw its token away: after a swallowed Ctrl-C the parent went on handing out clips."""
+    import backend.batch
+
+    monkeypatch.setattr(backend.batch, "wait", swallowing_a_ctrl_c(backend.batch.wait))
+    out = tmp_path / "out"
+    assert main(["batch", str(clips[0]), str(clips[1]), "-o", str(out), "--workers", "1", *SMALL]) == 130
+    assert "cancelled (interrupted)" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == [SUMMARY_NAME]  # no scene, no partial folder
 
 
 def test_clip_lists_and_names(tmp_path):

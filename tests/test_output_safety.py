@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import swallowing_a_ctrl_c
 
 from backend.capture.types import Capture, Frame
 from backend.capture.writer import write_capture
@@ -166,3 +167,14 @@ def test_a_signal_that_a_library_swallows_still_cancels_the_job_and_leaves_no_fo
     assert raised.value.signum == signum
     assert list(tmp_path.iterdir()) == []
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_swallowed_while_the_capture_check_is_written_leaves_no_check_folder(room, monkeypatch, capsys):
+    """``capture --check -o`` threw its token away: the swallowed Ctrl-C let it write the folder, exit 0."""
+    import cv2
+
+    monkeypatch.setattr(cv2, "imwrite", swallowing_a_ctrl_c(cv2.imwrite))
+    assert main(["capture", str(room / "cap"), "--check", "-o", str(room / "check"), "--no-level"]) == 130
+    assert "cancelled" in capsys.readouterr().err
+    assert not (room / "check").exists() and not list(room.glob(".check.partial-*"))
+

@@ -68,26 +68,28 @@ def _run_check(args, settings) -> int:
 
     from backend.capture import read_capture
     from backend.capture.check import check_capture, write_check
-    from backend.job import CancelToken, stop_on_signals
+    from backend.job import CancelToken, Job, stop_on_signals
     from backend.output import check_output_target, output_folder
 
     if args.output:
         check_output_target(args.output, "check", overwrite=args.overwrite, inputs=[args.input])  # before reading
     # The check is quick and comes before any long step: RGB-only frames are checked as read, not estimated.
     frames_as_read = replace(settings.capture, estimate=replace(settings.capture.estimate, enabled=False))
-    capture = read_capture(args.input, frames_as_read)
-    check = check_capture(capture)
-    print(f"{capture.source}: {len(capture.frames)} frames from {capture.source_format}"
-          + (f", camera travel {check.camera_travel_m:.2f} m, turn {check.camera_turn_deg:.0f} deg"
-             if check.camera_travel_m is not None else "")
-          + (f", floor seen {100 * check.floor_seen_share:.0f}%" if check.floor_seen_share is not None else ""))
-    for finding in check.findings:
-        print(finding.sentence())
-    if not check.findings:
-        print("No problems found: the capture looks good to reconstruct.")
-    if args.output:
-        with stop_on_signals(CancelToken()), output_folder(args.output, "check", overwrite=args.overwrite,
-                                                           inputs=[args.input]) as tmp:
-            write_check(capture, check, tmp)
-        print(f"wrote {args.output}/capture_check.json and capture_check.png")
+    token = CancelToken()
+    with stop_on_signals(token):
+        capture = read_capture(args.input, frames_as_read, Job(token=token))
+        check = check_capture(capture)
+        print(f"{capture.source}: {len(capture.frames)} frames from {capture.source_format}"
+              + (f", camera travel {check.camera_travel_m:.2f} m, turn {check.camera_turn_deg:.0f} deg"
+                 if check.camera_travel_m is not None else "")
+              + (f", floor seen {100 * check.floor_seen_share:.0f}%" if check.floor_seen_share is not None else ""))
+        for finding in check.findings:
+            print(finding.sentence())
+        if not check.findings:
+            print("No problems found: the capture looks good to reconstruct.")
+        if args.output:
+            with output_folder(args.output, "check", overwrite=args.overwrite, inputs=[args.input]) as tmp:
+                write_check(capture, check, tmp)
+                token.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
+            print(f"wrote {args.output}/capture_check.json and capture_check.png")
     return 0
