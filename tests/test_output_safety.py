@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import swallowing_a_ctrl_c
 
 from backend.capture.types import Capture, Frame
 from backend.capture.writer import write_capture
@@ -125,6 +126,24 @@ def test_a_signal_during_reconstruct_leaves_no_partial_folder(tmp_path, signum):
     assert json.loads((capture / "capture.json").read_text())["frames"]
 
 
+@pytest.mark.slow
+def test_reconstruct_started_with_sighup_ignored_outlives_a_sighup(tmp_path):
+    """``nohup python -m backend ...``: SIGHUP is ignored, so logging out must not stop the job (it exited 129)."""
+    capture = capture_folder(tmp_path / "cap", frames=20, size=(64, 48))
+    process = subprocess.Popen([sys.executable, "-m", "backend", "reconstruct", str(capture), "-o",
+                                str(tmp_path / "scene")], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".scene.partial-*")):  # the job has started writing
+        assert process.poll() is None and time.monotonic() < deadline, process.stderr.read().decode()
+        time.sleep(0.05)
+    process.send_signal(signal.SIGHUP)
+    assert process.wait(300) == 0, process.stderr.read().decode()
+    assert (tmp_path / "scene/scene.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cap", "scene"]
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_that_a_library_swallows_still_cancels_the_job_and_leaves_no_folder(tmp_path, signum):
     """trimesh catches BaseException around its imports: a Ctrl-C that landed in one was lost, and the
@@ -148,3 +167,14 @@ def test_a_signal_that_a_library_swallows_still_cancels_the_job_and_leaves_no_fo
     assert raised.value.signum == signum
     assert list(tmp_path.iterdir()) == []
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_swallowed_while_the_capture_check_is_written_leaves_no_check_folder(room, monkeypatch, capsys):
+    """``capture --check -o`` threw its token away: the swallowed Ctrl-C let it write the folder, exit 0."""
+    import cv2
+
+    monkeypatch.setattr(cv2, "imwrite", swallowing_a_ctrl_c(cv2.imwrite))
+    assert main(["capture", str(room / "cap"), "--check", "-o", str(room / "check"), "--no-level"]) == 130
+    assert "cancelled" in capsys.readouterr().err
+    assert not (room / "check").exists() and not list(room.glob(".check.partial-*"))
+
