@@ -282,8 +282,6 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     if free is not None and raised and not structure.floor_unseen:  # where no frame saw the floor, none saw under
         under = seen_under([boxes[k] for k in raised], structure.floor_z, free, config.voxel_size / 2)
         hidden_below = {k for k, seen in zip(raised, under) if seen < 0.1}
-    items = np.array([small_item(box, len(index), config.voxel_size)
-                      for box, index in zip(boxes, members, strict=True)])
     scores, held_by = [], []
     for k, index in enumerate(members):
         box = boxes[k]
@@ -291,7 +289,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
         held = supports[k] is not None or (bottoms[k] == structure.floor_z and on_bottom_board(
             k, boxes, members, points, config.voxel_size, config.neighbour_radius_voxels * config.voxel_size))
         score = score_instance(len(index), box, float(view_count[index].mean()), typical_views,
-                               held=held, floating=floating, item=bool(items[k]))
+                               held=held, floating=floating, item=small_item(box, len(index), config.voxel_size))
         if fragment[seg == k].mean() > 0.5:
             score *= config.fragment_score  # may be a piece of what holds it
         if k in hidden_below:
