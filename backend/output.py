@@ -110,11 +110,14 @@ def check_output_target(target: str | os.PathLike, kind: str, overwrite: bool = 
 
 @contextmanager
 def output_folder(target: str | os.PathLike, kind: str, *, overwrite: bool = False,
-                  inputs: Iterable[str | os.PathLike] = ()) -> Iterator[Path]:
+                  inputs: Iterable[str | os.PathLike] = (), token=None) -> Iterator[Path]:
     """Check ``target`` (see the module docstring) and yield an empty temporary sibling to fill.
 
     On success the sibling is renamed to ``target`` (replacing an empty folder or, with
     ``overwrite``, a previous output); on any exception, KeyboardInterrupt included, it is removed.
+    ``token`` (a :class:`backend.job.CancelToken`) is checked once more before the rename: a cancel that
+    came in during the last write, or a Ctrl-C a library swallowed (see ``stop_on_signals``), still
+    leaves nothing behind.
     """
     path = check_output_target(target, kind, overwrite, inputs)
     try:
@@ -126,6 +129,8 @@ def output_folder(target: str | os.PathLike, kind: str, *, overwrite: bool = Fal
     try:
         os.chmod(tmp, 0o777 & ~_UMASK)  # mkdtemp makes it private; outputs get normal permissions
         yield tmp
+        if token is not None:
+            token.check()
         if not (tmp / KINDS[kind].marker).is_file():
             raise RuntimeError(f"the {KINDS[kind].what} was not completed ({KINDS[kind].marker} is missing)")
         _move_into_place(tmp, path)

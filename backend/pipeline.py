@@ -126,8 +126,7 @@ def run_reconstruction(input_path: str | Path, output: str | Path, config: Recon
     """:func:`reconstruct_scene` into ``output``, atomically; return the final scene.json path."""
     from backend.output import output_folder
 
-    with output_folder(output, "scene", overwrite=overwrite, inputs=[input_path]) as tmp:
+    with output_folder(output, "scene", overwrite=overwrite, inputs=[input_path],
+                       token=job.token if job is not None else None) as tmp:
         reconstruct_scene(input_path, tmp, config, job)
-        if job is not None:
-            job.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
     return Path(output).absolute() / "scene.json"

@@ -164,11 +164,12 @@ class ServerJob:
             self.go_on.wait()
             self.token.check()
 
-        with output_folder(self.output, "scene", overwrite=self.overwrite, inputs=[self.input_path]) as partial:
+        # the token is checked before the rename: a cancel that came in during the last write still wins
+        with output_folder(self.output, "scene", overwrite=self.overwrite, inputs=[self.input_path],
+                           token=self.token) as partial:
             self._send("started", partial=str(partial), output=str(self.output))
             reconstruct_scene(self.input_path, partial, self.config,
                               Job(progress, self.token, on_object, on_check, confirm))
-            self.token.check()  # a cancel that came in during the last write still wins
         return self.output / "scene.json"
 
 

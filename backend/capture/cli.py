@@ -47,11 +47,10 @@ def run(args: argparse.Namespace) -> int:
                           "the capture's quality.")
     token = CancelToken()
     with stop_on_signals(token), output_folder(args.output, "capture", overwrite=args.overwrite,
-                                               inputs=[args.input]) as tmp:
+                                               inputs=[args.input], token=token) as tmp:
         capture = read_capture(args.input, settings.capture, Job(token=token))
         t1 = time.perf_counter()
         write_capture(capture, tmp)
-        token.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
     t2 = time.perf_counter()
     estimated = ""
     if capture.estimated is not None:
@@ -88,8 +87,8 @@ def _run_check(args, settings) -> int:
         if not check.findings:
             print("No problems found: the capture looks good to reconstruct.")
         if args.output:
-            with output_folder(args.output, "check", overwrite=args.overwrite, inputs=[args.input]) as tmp:
+            with output_folder(args.output, "check", overwrite=args.overwrite, inputs=[args.input],
+                               token=token) as tmp:
                 write_check(capture, check, tmp)
-                token.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
             print(f"wrote {args.output}/capture_check.json and capture_check.png")
     return 0

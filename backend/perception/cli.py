@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     engine = ENGINES.create(choice.perception, settings)
     token = CancelToken()
     with stop_on_signals(token), output_folder(args.output, "scene", overwrite=args.overwrite,
-                                               inputs=[args.input]) as tmp:
+                                               inputs=[args.input], token=token) as tmp:
         t0 = time.perf_counter()
         capture = read_capture(args.input, settings.capture)
         t1 = time.perf_counter()
@@ -108,7 +108,6 @@ def run(args: argparse.Namespace) -> int:
                     settle=False, config=to_dict(settings))
         write_instances_npz(instances, tmp / "instances.npz")
         draw_topdown(instances, tmp / "topdown.png")
-        token.check()  # a Ctrl-C a library swallowed (see stop_on_signals) still leaves nothing behind
     stages = "  ".join(f"{k} {v:.2f} s" for k, v in instances.timings_s.items())
     print(f"wrote {args.output}: {len(instances.objects)} objects + background ({stages})")
     return 0
