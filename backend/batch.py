@@ -108,6 +108,12 @@ def _object_count(scene_json: Path) -> int | None:
         return None
 
 
+def _remove_partials(out_root: Path, name: str) -> None:
+    """Remove the ``.NAME.partial-*`` folders a killed reconstruction of clip ``name`` left."""
+    for stale in out_root.glob(f".{name}.partial-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
 def plan(clips: list[Clip], out_root: Path) -> tuple[list[Clip], list[ClipResult]]:
     """The clips still to do and the results of those finished by an earlier run; stale partial
     folders of the clips to do are removed."""
@@ -117,8 +123,7 @@ def plan(clips: list[Clip], out_root: Path) -> tuple[list[Clip], list[ClipResult
         if scene_json.is_file():
             skipped.append(ClipResult(clip.name, str(clip.path), "skipped", _object_count(scene_json)))
             continue
-        for stale in out_root.glob(f".{clip.name}.partial-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        _remove_partials(out_root, clip.name)
         todo.append(clip)
     return todo, skipped
 
@@ -210,18 +215,19 @@ def _run_local(todo: list[Clip], out_root: Path, config: dict, workers: int, eve
                 if entry[1] is not None and not process.is_alive():
                     events("result", entry[1].name, {"status": "failed", "message": "the worker process died "
                                                      f"(exit code {process.exitcode}) while reconstructing it"})
-                    for stale in out_root.glob(f".{entry[1].name}.partial-*"):  # it could not clean up itself
-                        shutil.rmtree(stale, ignore_errors=True)
+                    _remove_partials(out_root, entry[1].name)  # it could not clean up itself
                     entry[0].close()
                     del running[process]
                     if queue:
                         hand_out(start_worker())
     finally:
-        for process, (conn, _) in running.items():
+        for process, (conn, clip) in running.items():
             if process.is_alive():
                 process.terminate()  # SIGTERM: the worker's output folder removes its partial scene
             process.join()
             conn.close()
+            if clip is not None:  # killed mid-clip before its own clean-up ran (a signal to the whole group)
+                _remove_partials(out_root, clip.name)
 
 
 def _ray_task(clip_path: str, target: str, config: dict) -> dict:

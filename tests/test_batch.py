@@ -91,6 +91,27 @@ def test_a_ctrl_c_the_batch_parent_swallows_still_stops_the_batch(clips, tmp_pat
     assert sorted(p.name for p in out.iterdir()) == [SUMMARY_NAME]  # no scene, no partial folder
 
 
+def test_a_batch_stopped_while_a_worker_lies_dead_leaves_no_partial_folder(clips, tmp_path):
+    """A worker killed outright (SIGKILL, the OOM killer) cannot remove its partial scene; when the
+    batch stops before it notices the death, the batch removes it."""
+    import multiprocessing
+    import os
+    import signal
+
+    config = to_dict(load_config({"perception": {"engine": "ground_truth"}, "texture_size": 512, "max_faces": 2000}))
+
+    def kill_the_worker_then_stop(kind, name, data):
+        if kind == "progress" and any((tmp_path / "out").glob(f".{name}.partial-*")):
+            (worker,) = multiprocessing.active_children()
+            os.kill(worker.pid, signal.SIGKILL)
+            worker.join()
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_batch([Clip(clips[0].name, clips[0])], tmp_path / "out", config, events=kill_the_worker_then_stop)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [SUMMARY_NAME]
+
+
 def test_clip_lists_and_names(tmp_path):
     (tmp_path / "a" / "room").mkdir(parents=True)
     (tmp_path / "b" / "room").mkdir(parents=True)
