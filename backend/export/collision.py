@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from backend.export.settle import MAX_SHAPE_PUSH_M
 from backend.geometry import transform_points
 from backend.job import job_cores
 from backend.meshing.types import ObjectAsset
@@ -39,41 +40,57 @@ CONCAVE_RATIO = 1.3
 hull to reach into a neighbour's space (a desk, a shelf); a box or a vase is not decomposed."""
 
 
+SURFACE_POINTS = 1000
+"""Surface samples per neighbour (besides its vertices) that a hull is tested against: a decimated desk
+top is two triangles, and its corners alone would never lie inside a chair's hull."""
+
+
 def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray], welded: dict[str, trimesh.Trimesh],
-                        tolerance_m: float = 0.005) -> list[str]:
-    """Ids of the concave objects whose convex hull, at its settled pose, reaches more than
-    ``tolerance_m`` into another object's hull; ``welded``: each object's welded mesh, by id."""
+                        tolerance_m: float = MAX_SHAPE_PUSH_M) -> list[str]:
+    """Ids of the concave objects whose convex hull, at its settled pose, holds a neighbour's surface
+    deeper than ``tolerance_m``: a desk's hull swallowing the chair under it. A hull that only grazes
+    a neighbour (a chair's hull reaching 8 mm into the desk top over it) keeps its hull: the collision
+    shapes' rest pass pushes such shallow overlaps apart, and pieces would not spare it that push.
+    ``welded``: each object's welded mesh, by id."""
     objects = [a for a in assets if a.kind == "object"]
     # hull vertices: the bounds and the convex shape pybullet collides are those of the whole mesh
     world = [transform_points(a.pose, np.asarray(welded[a.id].convex_hull.vertices, np.float64)) + offsets[a.id]
              for a in objects]
     bounds = np.array([[w.min(axis=0), w.max(axis=0)] for w in world]).reshape(-1, 2, 3)
-    pairs = [(i, j) for i in range(len(objects)) for j in range(i + 1, len(objects))
-             if np.all(bounds[i, 0] < bounds[j, 1]) and np.all(bounds[j, 0] < bounds[i, 1])]
-    concave = {}
-    for k in sorted({k for pair in pairs for k in pair}):
+    neighbours: dict[int, list[int]] = {}
+    for i in range(len(objects)):
+        for j in range(i + 1, len(objects)):
+            if np.all(bounds[i, 0] < bounds[j, 1]) and np.all(bounds[j, 0] < bounds[i, 1]):
+                neighbours.setdefault(i, []).append(j)
+                neighbours.setdefault(j, []).append(i)
+    surface: dict[int, np.ndarray] = {}  # world points of a neighbour's surface, sampled once
+
+    def surface_of(j: int) -> np.ndarray:
+        if j not in surface:
+            mesh = welded[objects[j].id]
+            points = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, SURFACE_POINTS, seed=0)[0]])
+            surface[j] = transform_points(objects[j].pose, points) + offsets[objects[j].id]
+        return surface[j]
+
+    chosen = []
+    for k in sorted(neighbours):
         mesh = welded[objects[k].id]
         volume = mesh.volume if mesh.is_watertight else 0.0
-        concave[k] = volume <= 0 or mesh.convex_hull.volume > CONCAVE_RATIO * volume
-    pairs = [(i, j) for i, j in pairs if concave[i] or concave[j]]
-    if not pairs:
-        return []
-    pybullet = _pybullet()
-    client = pybullet.connect(pybullet.DIRECT)
-    try:
-        bodies = {k: pybullet.createMultiBody(0, pybullet.createCollisionShape(
-                      pybullet.GEOM_MESH, vertices=world[k].tolist(), physicsClientId=client), physicsClientId=client)
-                  for k in sorted({k for pair in pairs for k in pair})}
-        chosen = set()
-        for i, j in pairs:
-            if all(k in chosen or not concave[k] for k in (i, j)):
-                continue
-            contacts = pybullet.getClosestPoints(bodies[i], bodies[j], 0.0, physicsClientId=client)
-            if contacts and -min(c[8] for c in contacts) > tolerance_m:
-                chosen.update(k for k in (i, j) if concave[k])
-        return [objects[k].id for k in sorted(chosen)]
-    finally:
-        pybullet.disconnect(physicsClientId=client)
+        hull = mesh.convex_hull
+        if volume > 0 and hull.volume <= CONCAVE_RATIO * volume:
+            continue
+        # depth inside the hull = the least distance below its face planes, in the object's own frame
+        normals = np.asarray(hull.face_normals)
+        levels = np.einsum("ij,ij->i", normals, np.asarray(hull.triangles)[:, 0])
+        to_local = np.linalg.inv(np.asarray(objects[k].pose, np.float64))
+        for j in neighbours[k]:
+            points = surface_of(j)
+            points = transform_points(to_local, points[np.all((points > bounds[k, 0]) & (points < bounds[k, 1]), axis=1)]
+                                      - offsets[objects[k].id])
+            if len(points) and float(np.min(levels - points @ normals.T, axis=1).max()) > tolerance_m:
+                chosen.append(objects[k].id)
+                break
+    return chosen
 
 
 def _pybullet():
