@@ -85,8 +85,8 @@ def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray
         to_local = np.linalg.inv(np.asarray(objects[k].pose, np.float64))
         for j in neighbours[k]:
             points = surface_of(j)
-            points = transform_points(to_local, points[np.all((points > bounds[k, 0]) & (points < bounds[k, 1]), axis=1)]
-                                      - offsets[objects[k].id])
+            points = points[np.all((points > bounds[k, 0]) & (points < bounds[k, 1]), axis=1)]
+            points = transform_points(to_local, points - offsets[objects[k].id])
             if len(points) and float(np.min(levels - points @ normals.T, axis=1).max()) > tolerance_m:
                 chosen.append(objects[k].id)
                 break

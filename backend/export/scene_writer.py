@@ -16,7 +16,7 @@ client can import it while the rest is still being written.
 import os
 import re
 import time
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,17 +117,30 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     progress shown stays the baking's). ``vhacd``: V-HACD children the job started ahead of time."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
-    settled = settle_scene(assets, welded=welded) if settle else None
-    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
-    pieces = {}
-    if physics.decompose_overlapping:
-        concave = overlapping_concave(assets, offsets, welded)
-        if concave and job is not None and report:
-            job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
-        meshes = [welded[i] for i in concave]
+    as_seen = {a.id: np.zeros(3) for a in assets}
+
+    def decompose(ids: list[str]) -> dict[str, list[trimesh.Trimesh]]:
+        if ids and job is not None and report:
+            job.report("export", 0.0, f"convex pieces for {len(ids)} objects whose hulls overlap a neighbour")
+        meshes = [welded[i] for i in ids]
         found = (voxel_pieces(meshes, physics.decomposition_resolution, job=job) if physics.decomposition == "voxel"
                  else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
-        pieces = dict(zip(concave, found, strict=True))
+        return dict(zip(ids, found, strict=True))
+
+    with ThreadPoolExecutor(max_workers=1) as beside:
+        # The objects that need pieces where they were seen are decomposed while settling moves them (by
+        # millimetres): pieces are in the object's frame, so only objects whose need settling changed
+        # wait for their pieces after it.
+        early = (beside.submit(decompose, overlapping_concave(assets, as_seen, welded))
+                 if physics.decompose_overlapping else None)
+        settled = settle_scene(assets, welded=welded) if settle else None
+        offsets = settled.offsets if settled else as_seen
+        found = early.result() if early is not None else {}
+    pieces = {}
+    if physics.decompose_overlapping:
+        concave = overlapping_concave(assets, offsets, welded) if settled else list(found)
+        found.update(decompose([i for i in concave if i not in found]))
+        pieces = {i: found[i] for i in concave}
     if physics.stand_on_footprint:
         mass = {a.id: object_physics(welded[a.id], a.obb.extents, physics).mass_kg for a in assets if a.id in welded}
         load = _load_on(assets, settled, mass) if settled else {}
@@ -212,26 +225,30 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
     folder = _existing_folder(out_dir)
-    # The textures are final: they encode while a plan made beside unwrapping and baking may still be running.
+    # The textures and meshes are final: their GLBs are written while a plan made beside unwrapping and
+    # baking may still be running (they are in the object frame: settling only moves their poses).
     pngs = PngCache()
     pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
+    (folder / "objects").mkdir()
+    meshes, mesh_paths = [], []
+    for asset in assets:
+        mesh = TexturedMesh(_display_name(asset), asset.vertices, asset.faces, asset.uvs, asset.base_color,
+                            asset.metallic_roughness, asset.normals, observed=asset.observed)
+        mesh_paths.append("objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb")
+        write_mesh_glb(folder / mesh_paths[-1], mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
+        meshes.append(mesh)
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
     plan = plan or plan_physics(assets, physics, settle, job=job)
     offsets, welded, pieces, glued = plan.offsets, plan.welded, plan.pieces, plan.glued
 
-    (folder / "objects").mkdir()
-    entries, meshes = [], []
-    for asset in assets:
+    entries = []
+    for asset, mesh_path in zip(assets, mesh_paths, strict=True):
         if job is not None:
             job.report("export", len(entries) / max(len(assets), 1), _display_name(asset))
         offset = offsets[asset.id]
         pose = np.asarray(asset.pose, dtype=np.float64).copy()
         pose[:3, 3] += offset
         name = _display_name(asset)
-        mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
-        mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
-                            asset.metallic_roughness, asset.normals, observed=asset.observed)
-        write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(welded[asset.id], asset.obb.extents, physics))
         body.glued_to = glued.get(asset.id)
@@ -247,7 +264,6 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                             observed_share=None if asset.observed is None else round(
                                 observed_share(asset.vertices, asset.faces, asset.observed), 4))
         entries.append(entry)
-        meshes.append(mesh)
         if job is not None:
             job.object_written(entry.to_json(), folder)
     if scene_glb:
