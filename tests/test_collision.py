@@ -59,6 +59,32 @@ def test_only_the_desk_whose_hull_holds_the_stool_is_decomposed():
     assert overlapping_concave(apart, zero_offsets(apart), welded(apart)) == []  # nothing to fight: every hull stays
 
 
+def box_in_front_of_desk(reach_m: float):
+    """A desk and a box on the floor in front of it, ``reach_m`` under its top (in its hull, not its mesh)."""
+    floor = asset_from_mesh(standing([6.0, 6.0, 0.1]), pose(), "background", kind="background")
+    floor.pose[2, 3] = -0.1
+    return [floor, asset_from_mesh(desk(), pose(), "obj_000"),
+            asset_from_mesh(standing([0.3, 0.3, 0.3]), pose(0.0, 0.3 + 0.15 - reach_m), "obj_001")]
+
+
+def test_a_desk_whose_hull_only_grazes_the_box_in_front_keeps_its_hull_and_the_box_is_nudged_out(tmp_path):
+    from backend.eval.physics_check import simulate_scene
+    from backend.export.scene_writer import read_scene, write_scene
+
+    deep = box_in_front_of_desk(0.05)
+    assert overlapping_concave(deep, zero_offsets(deep), welded(deep)) == ["obj_000"]
+    grazing = box_in_front_of_desk(0.007)
+    assert overlapping_concave(grazing, zero_offsets(grazing), welded(grazing)) == []
+    written = write_scene(grazing, tmp_path / "scene", engine="geometric", capture_info={"path": "x", "frames": 1},
+                          timings={}, scene_glb=False)
+    entries = {e.id: e for e in read_scene(written).objects}
+    assert entries["obj_000"].physics.collision == "convex_hull"
+    box = entries["obj_001"]
+    assert box.physics.glued_to is None and 0.007 <= box.settle_offset_m[1] < 0.012  # out of the hull, no further
+    moved = {k: m.displacement_m for k, m in simulate_scene(written, seconds=2.0).items()}
+    assert max(moved.values()) < 0.02, moved
+
+
 @pytest.mark.parametrize("decompose", [voxel_pieces, convex_pieces], ids=["voxel", "vhacd"])
 def test_the_desks_pieces_cover_it_and_leave_the_stools_space_free(decompose):
     assets = scene(stool_x=0.05)

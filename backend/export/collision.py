@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from backend.export.settle import MAX_SHAPE_PUSH_M
+from backend.export.settle import MAX_SHAPE_PUSH_M, SHAPE_MARGIN_M
 from backend.geometry import transform_points
 from backend.job import job_cores
 from backend.meshing.types import ObjectAsset
@@ -46,12 +46,12 @@ top is two triangles, and its corners alone would never lie inside a chair's hul
 
 
 def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray], welded: dict[str, trimesh.Trimesh],
-                        tolerance_m: float = MAX_SHAPE_PUSH_M) -> list[str]:
+                        tolerance_m: float = MAX_SHAPE_PUSH_M - 2 * SHAPE_MARGIN_M) -> list[str]:
     """Ids of the concave objects whose convex hull, at its settled pose, holds a neighbour's surface
-    deeper than ``tolerance_m``: a desk's hull swallowing the chair under it. A hull that only grazes
-    a neighbour (a chair's hull reaching 8 mm into the desk top over it) keeps its hull: the collision
-    shapes' rest pass pushes such shallow overlaps apart, and pieces would not spare it that push.
-    ``welded``: each object's welded mesh, by id."""
+    deeper than ``tolerance_m``: a desk's hull swallowing the chair under it. A hull that only grazes a
+    neighbour (a chair's hull reaching 7 mm into the desk top over it) keeps its hull: the collision
+    shapes' rest pass pushes that apart (by default up to the deepest overlap it pushes, less the
+    shapes' margins), and pieces would not spare the push. ``welded``: each object's welded mesh, by id."""
     objects = [a for a in assets if a.kind == "object"]
     # hull vertices: the bounds and the convex shape pybullet collides are those of the whole mesh
     world = [transform_points(a.pose, np.asarray(welded[a.id].convex_hull.vertices, np.float64)) + offsets[a.id]

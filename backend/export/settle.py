@@ -272,6 +272,9 @@ MAX_SHAPE_PUSH_M = 0.01
 """Overlaps up to this deep are pushed apart (a resting contact a few millimetres off); deeper ones
 are glued: two fragments of one object, or an item inside a shelf's convex piece, where a push
 would carry an object visibly away from where it was seen."""
+SHAPE_MARGIN_M = 0.001
+"""pybullet's collision margin around each convex shape: the depth it reports for two overlapping shapes
+is their overlap plus twice this (a box 8 mm into a hull comes back 10 mm deep)."""
 
 
 @dataclass
