@@ -53,7 +53,7 @@ def overlapping_concave(assets: list[ObjectAsset], offsets: dict[str, np.ndarray
     shapes' rest pass pushes that apart (by default up to the deepest overlap it pushes, less the
     shapes' margins), and pieces would not spare the push. ``welded``: each object's welded mesh, by id."""
     objects = [a for a in assets if a.kind == "object"]
-    # hull vertices: the bounds and the convex shape pybullet collides are those of the whole mesh
+    # neighbours: objects whose hulls' boxes overlap (a hull's vertices bound it as the whole mesh does)
     world = [transform_points(a.pose, np.asarray(welded[a.id].convex_hull.vertices, np.float64)) + offsets[a.id]
              for a in objects]
     bounds = np.array([[w.min(axis=0), w.max(axis=0)] for w in world]).reshape(-1, 2, 3)
