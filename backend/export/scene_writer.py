@@ -16,7 +16,7 @@ client can import it while the rest is still being written.
 import os
 import re
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -117,30 +117,17 @@ def plan_physics(assets: list[ObjectAsset], physics: PhysicsConfig | None = None
     progress shown stays the baking's). ``vhacd``: V-HACD children the job started ahead of time."""
     physics = physics or PhysicsConfig()
     welded = {a.id: welded_mesh(a.vertices, a.faces) for a in assets if a.kind == "object"}
-    as_seen = {a.id: np.zeros(3) for a in assets}
-
-    def decompose(ids: list[str]) -> dict[str, list[trimesh.Trimesh]]:
-        if ids and job is not None and report:
-            job.report("export", 0.0, f"convex pieces for {len(ids)} objects whose hulls overlap a neighbour")
-        meshes = [welded[i] for i in ids]
-        found = (voxel_pieces(meshes, physics.decomposition_resolution, job=job) if physics.decomposition == "voxel"
-                 else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
-        return dict(zip(ids, found, strict=True))
-
-    with ThreadPoolExecutor(max_workers=1) as beside:
-        # The objects that need pieces where they were seen are decomposed while settling moves them (by
-        # millimetres): pieces are in the object's frame, so only objects whose need settling changed
-        # wait for their pieces after it.
-        early = (beside.submit(decompose, overlapping_concave(assets, as_seen, welded))
-                 if physics.decompose_overlapping else None)
-        settled = settle_scene(assets, welded=welded) if settle else None
-        offsets = settled.offsets if settled else as_seen
-        found = early.result() if early is not None else {}
+    settled = settle_scene(assets, welded=welded) if settle else None
+    offsets = settled.offsets if settled else {a.id: np.zeros(3) for a in assets}
     pieces = {}
     if physics.decompose_overlapping:
-        concave = overlapping_concave(assets, offsets, welded) if settled else list(found)
-        found.update(decompose([i for i in concave if i not in found]))
-        pieces = {i: found[i] for i in concave}
+        concave = overlapping_concave(assets, offsets, welded)
+        if concave and job is not None and report:
+            job.report("export", 0.0, f"convex pieces for {len(concave)} objects whose hulls overlap a neighbour")
+        meshes = [welded[i] for i in concave]
+        found = (voxel_pieces(meshes, physics.decomposition_resolution, job=job) if physics.decomposition == "voxel"
+                 else convex_pieces(meshes, physics.decomposition_resolution, job=job, workers=vhacd))
+        pieces = dict(zip(concave, found, strict=True))
     if physics.stand_on_footprint:
         mass = {a.id: object_physics(welded[a.id], a.obb.extents, physics).mass_kg for a in assets if a.id in welded}
         load = _load_on(assets, settled, mass) if settled else {}
