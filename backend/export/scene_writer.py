@@ -212,26 +212,30 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
     if capture_info.get("estimated") is not None:  # RGB-only input: how poses, depth and scale were estimated
         capture["estimated"] = capture_info["estimated"]
     folder = _existing_folder(out_dir)
-    # The textures are final: they encode while a plan made beside unwrapping and baking may still be running.
+    # The textures and meshes are final: their GLBs are written while a plan made beside unwrapping and
+    # baking may still be running (they are in the object frame: settling only moves their poses).
     pngs = PngCache()
     pngs.encode_all([im for a in assets for im in (a.base_color, a.metallic_roughness)])
+    (folder / "objects").mkdir()
+    meshes, mesh_paths = [], []
+    for asset in assets:
+        mesh = TexturedMesh(_display_name(asset), asset.vertices, asset.faces, asset.uvs, asset.base_color,
+                            asset.metallic_roughness, asset.normals, observed=asset.observed)
+        mesh_paths.append("objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb")
+        write_mesh_glb(folder / mesh_paths[-1], mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
+        meshes.append(mesh)
     plan = physics_plan.result() if isinstance(physics_plan, Future) else physics_plan
     plan = plan or plan_physics(assets, physics, settle, job=job)
     offsets, welded, pieces, glued = plan.offsets, plan.welded, plan.pieces, plan.glued
 
-    (folder / "objects").mkdir()
-    entries, meshes = [], []
-    for asset in assets:
+    entries = []
+    for asset, mesh_path in zip(assets, mesh_paths, strict=True):
         if job is not None:
             job.report("export", len(entries) / max(len(assets), 1), _display_name(asset))
         offset = offsets[asset.id]
         pose = np.asarray(asset.pose, dtype=np.float64).copy()
         pose[:3, 3] += offset
         name = _display_name(asset)
-        mesh_path = "objects/background.glb" if asset.kind == "background" else f"objects/{asset.id}.glb"
-        mesh = TexturedMesh(name, asset.vertices, asset.faces, asset.uvs, asset.base_color,
-                            asset.metallic_roughness, asset.normals, observed=asset.observed)
-        write_mesh_glb(folder / mesh_path, mesh, extras={"fire3d_id": asset.id}, pngs=pngs)
         body = (background_physics(physics) if asset.kind == "background"
                 else object_physics(welded[asset.id], asset.obb.extents, physics))
         body.glued_to = glued.get(asset.id)
@@ -247,7 +251,6 @@ def write_scene(assets: list[ObjectAsset], out_dir: str | os.PathLike, *, engine
                             observed_share=None if asset.observed is None else round(
                                 observed_share(asset.vertices, asset.faces, asset.observed), 4))
         entries.append(entry)
-        meshes.append(mesh)
         if job is not None:
             job.object_written(entry.to_json(), folder)
     if scene_glb:
