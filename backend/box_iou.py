@@ -53,8 +53,8 @@ def footprint_overlap(a: OBB, b: OBB) -> float:
     return abs(polygon_area(clip_convex(footprint(a), footprint(b))))
 
 
-def box_iou_3d(a: OBB, b: OBB) -> float:
-    """Intersection over union of the volumes of two gravity-aligned boxes."""
+def intersection_volume(a: OBB, b: OBB) -> float:
+    """Volume (m³) shared by two gravity-aligned boxes."""
     z_overlap = (min(a.center[2] + a.extents[2] / 2, b.center[2] + b.extents[2] / 2)
                  - max(a.center[2] - a.extents[2] / 2, b.center[2] - b.extents[2] / 2))
     if z_overlap <= 0:
@@ -62,7 +62,14 @@ def box_iou_3d(a: OBB, b: OBB) -> float:
     reach = (np.hypot(a.extents[0], a.extents[1]) + np.hypot(b.extents[0], b.extents[1])) / 2
     if np.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1]) >= reach:
         return 0.0  # footprints' bounding circles do not meet: nothing to clip (perception asks ~1000 pairs)
-    inter = footprint_overlap(a, b) * z_overlap
+    return footprint_overlap(a, b) * z_overlap
+
+
+def box_iou_3d(a: OBB, b: OBB) -> float:
+    """Intersection over union of the volumes of two gravity-aligned boxes."""
+    inter = intersection_volume(a, b)
+    if inter <= 0:
+        return 0.0
     union = a.volume + b.volume - inter
     return float(inter / union) if union > 0 else 0.0
 

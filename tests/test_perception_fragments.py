@@ -253,3 +253,42 @@ def test_row_of_mugs_on_a_bottom_board_stays_apart():
     mugs = [box_surface([x, 0.0, 0.0], [x + 0.09, 0.08, h], faces="+z +x -x +y -y")
             for x, h in ((0.0, 0.09), (0.11, 0.11), (0.22, 0.13))]
     assert _segments_left(list(enumerate(mugs))) == 3, "the row of mugs came out as fewer objects"
+
+
+def _join(parts, colours):
+    """How many objects :func:`join_interlocked` leaves of ``parts`` (point sets on the floor at z = 0,
+    each with its colour), all kept."""
+    from backend.perception.boxes import fit_yaw_box
+    from backend.perception.config import PerceptionConfig
+    from backend.perception.pipeline import join_interlocked
+
+    points = np.concatenate(parts)
+    colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in zip(parts, colours, strict=True)])
+    members = list(np.split(np.arange(len(points)), np.cumsum([len(p) for p in parts])[:-1]))
+    boxes = [fit_yaw_box(points[m], 0.0) for m in members]
+    kept = join_interlocked(np.arange(len(parts)), [1.0] * len(parts), [None] * len(parts), [0.0] * len(parts),
+                            boxes, members, points, colors, PerceptionConfig())
+    return len(kept)
+
+
+def test_interlocked_pieces_of_one_colour_are_one_object():
+    """Dev scan s0 and s2: a shelf's boards came out apart from its side panel and top, an armchair's back
+    and seat apart from its base and arms; each pair's boxes held half of each other, both pieces of one
+    colour on the floor, each scored 1.0. They are one object. A stool of the table's own colour standing
+    under a side table, and two boxes of one colour side by side, stay two."""
+    wood, blue = [0.5, 0.35, 0.2], [0.2, 0.4, 0.8]
+    boards = np.concatenate([box_surface([-0.38, -0.15, z], [0.3, 0.15, z + 0.02], faces="+z")[0]
+                             for z in (0.1, 0.3, 0.5, 0.7)])
+    side_and_top = np.concatenate([box_surface([0.36, -0.15, 0.0], [0.38, 0.15, 0.96], faces="+x -x")[0],
+                                   box_surface([-0.05, -0.15, 0.94], [0.38, 0.15, 0.96], faces="+z")[0]])
+    assert _join([boards, side_and_top], [wood, wood]) == 1, "the shelf's boards stayed apart from its side"
+
+    top = box_surface([-0.3, -0.3, 0.56], [0.3, 0.3, 0.6], faces="+z +x -x +y -y")[0]
+    legs = [box_surface([x - 0.02, y - 0.02, 0.0], [x + 0.02, y + 0.02, 0.56], faces="+x -x +y -y")[0]
+            for x in (-0.25, 0.25) for y in (-0.25, 0.25)]
+    stool = box_surface([-0.18, -0.18, 0.0], [0.18, 0.18, 0.4], faces="+z +x -x +y -y")[0]
+    assert _join([np.concatenate([top] + legs), stool], [wood, wood]) == 2, "the stool under the table joined it"
+
+    left = box_surface([-0.5, -0.2, 0.0], [0.0, 0.2, 0.4])[0]
+    right = box_surface([0.005, -0.2, 0.0], [0.4, 0.2, 0.5])[0]
+    assert _join([left, right], [blue, blue]) == 2, "two boxes side by side joined"

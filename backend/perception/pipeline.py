@@ -5,6 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from backend.box_iou import intersection_volume
 from backend.capture.observations import FusedCloud, fuse_point_cloud
 from backend.capture.types import Capture
 from backend.errors import Fire3DError
@@ -196,6 +197,47 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
     return out
 
 
+INTERLOCKED_SHARE = 0.4
+"""Share of each box's volume inside the other's from which two kept objects of one colour and one support
+are two pieces of one object (see :func:`join_interlocked`)."""
+SAME_COLOUR = 0.2
+"""RGB distance (0–√3) of two pieces' mean colours under which they share their colour."""
+
+
+def join_interlocked(kept: np.ndarray, scores: list[float], supports: list, bottoms: list[float], boxes: list,
+                     members: list[np.ndarray], points: np.ndarray, colors: np.ndarray,
+                     config: PerceptionConfig) -> np.ndarray:
+    """The kept objects, with each one whose box and a better-scored one's each hold ``INTERLOCKED_SHARE``
+    of the other's volume, of one colour (``SAME_COLOUR``) and resting on the same support, joined into
+    that one (members, a box round both; what rested on it rests on the joined object). Two objects standing
+    apart interlock nowhere; one standing under another (a stool or a chair under a table) holds a small
+    share of the bigger box, a piece of one object bounded by the rest of it a large one: on the dev scan
+    tier a shelf's side panel and top beside its boards (0.58 / 0.46) and an armchair's back and seat
+    over its base and arms (0.55 / 0.76), each scored 1.0 as a second object. No true pair on the dev split
+    interlocked by more than 0.23 / 0.98 (a desk's drawer pedestal under its top, different)."""
+    out: list[int] = []
+    colour = {int(k): colors[members[k]].mean(axis=0) for k in kept}
+    for k in kept:
+        k = int(k)
+        into = next((j for j in out if supports[j] == supports[k]
+                     and np.linalg.norm(colour[j] - colour[k]) < SAME_COLOUR
+                     and intersection_volume(boxes[j], boxes[k])
+                     >= INTERLOCKED_SHARE * max(boxes[j].volume, boxes[k].volume)), None)
+        if into is None:
+            out.append(k)
+            continue
+        members[into] = np.r_[members[into], members[k]]
+        bottoms[into] = min(bottoms[into], bottoms[k])
+        boxes[into] = fit_yaw_box(points[members[into]], bottoms[into], config.box_trim_quantile)
+        colour[into] = colors[members[into]].mean(axis=0)
+        scores[into] = max(scores[into], scores[k])
+        for s, held in enumerate(supports):
+            if held == k:
+                supports[s] = into
+        supports[k] = into
+    return np.array(out, int)
+
+
 def take_in_stems(kept: np.ndarray, supports: list, bottoms: list[float], boxes: list, members: list[np.ndarray],
                   points: np.ndarray, config: PerceptionConfig) -> None:
     """In place: each kept object that rests on a pole left out (a :func:`~backend.perception.boxes.thin_upright`
@@ -302,6 +344,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
+    kept = join_interlocked(kept, scores, supports, bottoms, boxes, members, points, colors, config)
     take_in_stems(kept, supports, bottoms, boxes, members, points, config)
     if free is not None and len(kept):
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
