@@ -255,9 +255,9 @@ def test_row_of_mugs_on_a_bottom_board_stays_apart():
     assert _segments_left(list(enumerate(mugs))) == 3, "the row of mugs came out as fewer objects"
 
 
-def _join(parts, colours):
-    """How many objects :func:`join_interlocked` leaves of ``parts`` (point sets on the floor at z = 0,
-    each with its colour), all kept."""
+def _join(parts, colours, bottoms=None):
+    """How many objects :func:`join_interlocked` leaves of ``parts`` (point sets, each with its colour, on
+    the floor at z = 0 or boxed from ``bottoms``, nothing holding them), all kept."""
     from backend.perception.boxes import fit_yaw_box
     from backend.perception.config import PerceptionConfig
     from backend.perception.pipeline import join_interlocked
@@ -265,9 +265,10 @@ def _join(parts, colours):
     points = np.concatenate(parts)
     colors = np.concatenate([np.tile(c, (len(p), 1)) for p, c in zip(parts, colours, strict=True)])
     members = list(np.split(np.arange(len(points)), np.cumsum([len(p) for p in parts])[:-1]))
-    boxes = [fit_yaw_box(points[m], 0.0) for m in members]
-    kept = join_interlocked(np.arange(len(parts)), [1.0] * len(parts), [None] * len(parts), [0.0] * len(parts),
-                            boxes, members, points, colors, PerceptionConfig())
+    bottoms = bottoms or [0.0] * len(parts)
+    boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, bottoms, strict=True)]
+    kept = join_interlocked(np.arange(len(parts)), [1.0] * len(parts), [None] * len(parts), list(bottoms),
+                            boxes, members, points, colors, 0.0, PerceptionConfig())
     return len(kept)
 
 
@@ -292,3 +293,17 @@ def test_interlocked_pieces_of_one_colour_are_one_object():
     left = box_surface([-0.5, -0.2, 0.0], [0.0, 0.2, 0.4])[0]
     right = box_surface([0.005, -0.2, 0.0], [0.4, 0.2, 0.5])[0]
     assert _join([left, right], [blue, blue]) == 2, "two boxes side by side joined"
+
+
+def test_piece_hanging_inside_an_object_of_its_colour_joins_it():
+    """Dev scan s0: the top of a shelf's side panel, cut off at 0.59 m, hung in the shelf's box and scored
+    0.47 as an object of its own. A piece of the shelf's colour hanging inside it joins it; a red box whose
+    board went unseen, hanging in the same place, stays apart."""
+    wood, red = [0.5, 0.35, 0.2], [0.8, 0.2, 0.2]
+    shelf = np.concatenate([box_surface([-0.38, -0.15, 0.0], [0.38, 0.15, 0.96], faces="+x +y +z")[0]]
+                           + [box_surface([-0.38, -0.15, z], [0.38, 0.15, z + 0.02], faces="+z")[0]
+                              for z in (0.1, 0.3, 0.5, 0.7)])
+    panel = box_surface([-0.38, -0.15, 0.6], [-0.36, 0.15, 0.94], faces="+x -x")[0]
+    assert _join([shelf, panel], [wood, wood], [0.0, 0.6]) == 1, "the panel's top stayed apart from its shelf"
+    box = box_surface([-0.1, -0.1, 0.6], [0.1, 0.1, 0.8])[0]
+    assert _join([shelf, box], [wood, red], [0.0, 0.6]) == 2, "the red box joined the shelf"

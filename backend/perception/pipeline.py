@@ -200,16 +200,20 @@ def lower_pieces_inside(scores: list[float], boxes: list, members: list[np.ndarr
 INTERLOCKED_SHARE = 0.4
 """Share of each box's volume inside the other's from which two kept objects of one colour and one support
 are two pieces of one object (see :func:`join_interlocked`)."""
+HANGING_INSIDE = 0.6
+"""Share of a hanging piece's points inside a kept object's box of its colour from which it is a piece of it."""
 SAME_COLOUR = 0.2
 """RGB distance (0–√3) of two pieces' mean colours under which they share their colour."""
 
 
 def join_interlocked(kept: np.ndarray, scores: list[float], supports: list, bottoms: list[float], boxes: list,
-                     members: list[np.ndarray], points: np.ndarray, colors: np.ndarray,
+                     members: list[np.ndarray], points: np.ndarray, colors: np.ndarray, floor_z: float,
                      config: PerceptionConfig) -> np.ndarray:
     """The kept objects, with each one whose box and a better-scored one's each hold ``INTERLOCKED_SHARE``
     of the other's volume, of one colour (``SAME_COLOUR``) and resting on the same support, joined into
-    that one (members, a box round both; what rested on it rests on the joined object). Two objects standing
+    that one (members, a box round both; what rested on it rests on the joined object); so is a piece of its
+    colour that hangs (nothing holds it, its bottom over ``HIDDEN_UNDERSIDE`` up) with ``HANGING_INSIDE`` of its
+    points inside its box: on the dev scan tier the top of a shelf's side panel, at 0.59 m. Two objects standing
     apart interlock nowhere; one standing under another (a stool or a chair under a table) holds a small
     share of the bigger box, a piece of one object bounded by the rest of it a large one: on the dev scan
     tier a shelf's side panel and top beside its boards (0.58 / 0.46) and an armchair's back and seat
@@ -219,10 +223,12 @@ def join_interlocked(kept: np.ndarray, scores: list[float], supports: list, bott
     colour = {int(k): colors[members[k]].mean(axis=0) for k in kept}
     for k in kept:
         k = int(k)
-        into = next((j for j in out if supports[j] == supports[k]
-                     and np.linalg.norm(colour[j] - colour[k]) < SAME_COLOUR
-                     and intersection_volume(boxes[j], boxes[k])
-                     >= INTERLOCKED_SHARE * max(boxes[j].volume, boxes[k].volume)), None)
+        hangs = supports[k] is None and bottoms[k] - floor_z > HIDDEN_UNDERSIDE
+        into = next((j for j in out if np.linalg.norm(colour[j] - colour[k]) < SAME_COLOUR and (
+            (supports[j] == supports[k] and intersection_volume(boxes[j], boxes[k])
+             >= INTERLOCKED_SHARE * max(boxes[j].volume, boxes[k].volume))
+            or (hangs and np.mean(boxes[j].contains(points[members[k]], margin=config.voxel_size)) >= HANGING_INSIDE))),
+            None)
         if into is None:
             out.append(k)
             continue
@@ -344,7 +350,7 @@ def perceive_cloud(cloud: FusedCloud, config: PerceptionConfig | None = None,
     scores = lower_pieces_inside(scores, boxes, members, points, held_by, config)
     kept = nms_3d(boxes, np.array(scores), config.nms_iou) if boxes else np.zeros(0, int)
     kept = np.array([k for k in kept if scores[k] >= config.min_score], int)
-    kept = join_interlocked(kept, scores, supports, bottoms, boxes, members, points, colors, config)
+    kept = join_interlocked(kept, scores, supports, bottoms, boxes, members, points, colors, structure.floor_z, config)
     take_in_stems(kept, supports, bottoms, boxes, members, points, config)
     if free is not None and len(kept):
         walls = np.array([plane for kind, plane in structure.planes if kind == "wall"]).reshape(-1, 4)
