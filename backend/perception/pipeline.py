@@ -209,16 +209,15 @@ SAME_COLOUR = 0.2
 def join_interlocked(kept: np.ndarray, scores: list[float], supports: list, bottoms: list[float], boxes: list,
                      members: list[np.ndarray], points: np.ndarray, colors: np.ndarray, floor_z: float,
                      config: PerceptionConfig) -> np.ndarray:
-    """The kept objects, with each one whose box and a better-scored one's each hold ``INTERLOCKED_SHARE``
-    of the other's volume, of one colour (``SAME_COLOUR``) and resting on the same support, joined into
-    that one (members, a box round both; what rested on it rests on the joined object); so is a piece of its
-    colour that hangs (nothing holds it, its bottom over ``HIDDEN_UNDERSIDE`` up) with ``HANGING_INSIDE`` of its
-    points inside its box: on the dev scan tier the top of a shelf's side panel, at 0.59 m. Two objects standing
-    apart interlock nowhere; one standing under another (a stool or a chair under a table) holds a small
-    share of the bigger box, a piece of one object bounded by the rest of it a large one: on the dev scan
-    tier a shelf's side panel and top beside its boards (0.58 / 0.46) and an armchair's back and seat
-    over its base and arms (0.55 / 0.76), each scored 1.0 as a second object. No true pair on the dev split
-    interlocked by more than 0.23 / 0.98 (a desk's drawer pedestal under its top, different)."""
+    """The kept objects after joining into a better-scored one each piece of it (its points, a box round
+    both; what rested on the piece rests on the joined object). A piece shares the object's colour
+    (``SAME_COLOUR``) and either rests on the same support with their boxes interlocked, each holding
+    ``INTERLOCKED_SHARE`` of the other's volume (on the dev scan tier a shelf's side panel and top beside its
+    boards, 0.58 / 0.46, and an armchair's back and seat over its base and arms, 0.55 / 0.76, each scored 1.0
+    as an object of its own), or hangs (nothing holds it, its bottom over ``HIDDEN_UNDERSIDE`` up) with
+    ``HANGING_INSIDE`` of its points in the object's box (that shelf's side panel's top, cut off at 0.59 m).
+    An object standing under another (a stool or a chair under a table) holds a small share of the bigger
+    box: no true pair on the dev split interlocked by more than 0.23 / 0.98 (a desk's drawer pedestal)."""
     out: list[int] = []
     colour = {int(k): colors[members[k]].mean(axis=0) for k in kept}
     for k in kept:
