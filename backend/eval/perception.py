@@ -270,8 +270,9 @@ def benchmark_captures(tiers: list[str], seeds: list[int], width: int, height: i
                        cache_dir: Path, split: str = "dev") -> dict[str, list[Path]]:
     """Benchmark captures per tier of one split, generated into ``cache_dir`` once and reused.
 
-    ``seeds`` count from the split's first seed (dev 0, test 1000: synth.designs.SPLITS)."""
-    from backend.eval.synth import generate_scene
+    ``seeds`` count from the split's first seed (dev 0, test 1000: synth.designs.SPLITS). Folder names carry
+    the generator version, so a cache filled by an older generator is regenerated, not reused."""
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
     from backend.eval.synth.designs import SPLITS
 
     first = SPLITS[split].seeds.start
@@ -279,7 +280,7 @@ def benchmark_captures(tiers: list[str], seeds: list[int], width: int, height: i
     for tier in tiers:
         out[tier] = []
         for seed in seeds:
-            path = cache_dir / f"{tier}_s{first + seed}_{width}x{height}_f{frames}"
+            path = cache_dir / f"{tier}_s{first + seed}_{width}x{height}_f{frames}_g{GENERATOR_VERSION}"
             if not (path / "capture.json").is_file():
                 generate_scene(tier, first + seed, path, width=width, height=height, n_frames=frames)
             out[tier].append(path)

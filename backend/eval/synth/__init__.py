@@ -6,7 +6,7 @@ and colour by raycasting or Blender Cycles (render_cycles.py), adds sensor noise
 tier (noise.py), and writes everything atomically (:func:`backend.output.output_folder`).
 
 Tiers: ``sparse`` (few objects, far apart), ``cluttered`` (touching, stacked, items on tables and
-desks, seats pushed in), ``noisy`` (Kinect-like depth noise and pose jitter), ``scan`` (the room
+desks, seats pushed against them), ``noisy`` (Kinect-like depth noise and pose jitter), ``scan`` (the room
 as a fused RGB-D scan renders it: scan_like.py) and ``one_sided`` (a casual sweep or walk-through
 instead of a loop). Designs and seeds are split into dev and test (designs.py).
 """
@@ -15,6 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+GENERATOR_VERSION = 2
+"""Bumped whenever the same (tier, seed) starts giving another room (2: chairs pushed in and small objects
+under tables, desks and benches); cached benchmark rooms carry it in their folder name and ground truth,
+so rooms of an older generator are never scored as if they were this one's."""
 TIER_NAMES = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 RENDERERS = ("raycast", "cycles")
 POSE_NOISE_TRANSLATION_M = 0.005
@@ -135,10 +139,10 @@ def generate_scene(tier: str, seed: int, out_dir, width: int = 320, height: int 
         objects.append({"id": obj.id, "instance_value": k + 2, "category": obj.category, "obb": obj.obb.to_json(),
                         "mesh": rel, "material": obj.material.to_json(), "support": obj.support,
                         "support_z": support_z, "source": obj.source, "watertight": bool(meshes[rel].is_watertight),
-                        "frames_visible": int(seen[k])})
+                        "frames_visible": int(seen[k]), "tucked_under": obj.tucked_under})
     background = trimesh.util.concatenate(list(scene.room.structure().values()))
     meshes["gt/background.ply"] = background
-    extra = {"tier": tier, "seed": seed, "split": split, "renderer": renderer,
+    extra = {"tier": tier, "seed": seed, "split": split, "renderer": renderer, "generator_version": GENERATOR_VERSION,
              "room": {"size": list(scene.room.size), "height": scene.room.height,
                       "has_ceiling": scene.room.has_ceiling,
                       "materials": {n: m.to_json() for n, m in scene.room.materials.items()}},

@@ -34,6 +34,9 @@ class Design:
     """``dev``, ``test`` or ``both``."""
     seat: bool = False
     """Chairs, stools, armchairs, sofas and benches: what gets pushed against tables."""
+    tuck: str = ""
+    """How it goes under a table, desk or bench top: ``pushed_in`` (a seat facing a table or desk, its back
+    stopping at the edge), ``under`` (a small floor object anywhere under the top) or ``""`` (never)."""
 
 
 def _procedural(maker, **kwargs):
@@ -50,29 +53,33 @@ def _real_item(rng, root):
 
 DESIGNS: dict[str, Design] = {d.name: d for d in [
     # Seats: 12 designs, 5 only in test.
-    Design("chair", _procedural(furniture.chair), "floor", 0.10, "both", seat=True),
-    Design("swivel_chair", _procedural(furniture.swivel_chair), "floor", 0.08, "both", seat=True),
-    Design("stool", _procedural(furniture.stool), "floor", 0.05, "dev", seat=True),
+    Design("chair", _procedural(furniture.chair), "floor", 0.10, "both", seat=True, tuck="pushed_in"),
+    Design("swivel_chair", _procedural(furniture.swivel_chair), "floor", 0.08, "both", seat=True,
+           tuck="pushed_in"),
+    Design("stool", _procedural(furniture.stool), "floor", 0.05, "dev", seat=True, tuck="under"),
     Design("armchair", _procedural(furniture.armchair), "floor", 0.05, "both", seat=True),
     Design("sofa", _procedural(furniture.sofa), "floor", 0.04, "both", seat=True),
-    Design("shapenet_chair_a", _shapenet("shapenet_chair_a"), "floor", 0.05, "dev", seat=True),
-    Design("shapenet_chair_b", _shapenet("shapenet_chair_b"), "floor", 0.05, "dev", seat=True),
-    Design("spindle_chair", _procedural(furniture.spindle_chair), "floor", 0.05, "test", seat=True),
-    Design("bar_stool", _procedural(furniture.bar_stool), "floor", 0.05, "test", seat=True),
-    Design("bench", _procedural(furniture.bench), "floor", 0.04, "test", seat=True),
-    Design("shapenet_chair_c", _shapenet("shapenet_chair_c"), "floor", 0.05, "test", seat=True),
-    Design("shapenet_chair_d", _shapenet("shapenet_chair_d"), "floor", 0.05, "test", seat=True),
+    Design("shapenet_chair_a", _shapenet("shapenet_chair_a"), "floor", 0.05, "dev", seat=True, tuck="pushed_in"),
+    Design("shapenet_chair_b", _shapenet("shapenet_chair_b"), "floor", 0.05, "dev", seat=True, tuck="pushed_in"),
+    Design("spindle_chair", _procedural(furniture.spindle_chair), "floor", 0.05, "test", seat=True,
+           tuck="pushed_in"),
+    Design("bar_stool", _procedural(furniture.bar_stool), "floor", 0.05, "test", seat=True, tuck="under"),
+    Design("bench", _procedural(furniture.bench), "floor", 0.04, "test", seat=True, tuck="pushed_in"),
+    Design("shapenet_chair_c", _shapenet("shapenet_chair_c"), "floor", 0.05, "test", seat=True, tuck="pushed_in"),
+    Design("shapenet_chair_d", _shapenet("shapenet_chair_d"), "floor", 0.05, "test", seat=True, tuck="pushed_in"),
     # Tables, storage and clutter on the floor.
     Design("table", _procedural(furniture.table), "floor", 0.12),
     Design("coffee_table", _procedural(furniture.coffee_table), "floor", 0.05),
     Design("desk", _procedural(furniture.desk), "floor", 0.08),
     Design("cabinet", _procedural(furniture.cabinet), "floor", 0.08),
     Design("shelf", _procedural(furniture.shelf), "floor", 0.07),
-    Design("box", _procedural(furniture.box), "floor", 0.12),
+    Design("box", _procedural(furniture.box), "floor", 0.12, tuck="under"),
     Design("lamp", _procedural(furniture.lamp), "floor", 0.04, "dev"),
     Design("arc_lamp", _procedural(furniture.floor_lamp_arc), "floor", 0.04, "test"),
     Design("plant", _procedural(furniture.plant), "floor", 0.04),
-    Design("bag", _procedural(furniture.bag), "floor", 0.04),
+    Design("bag", _procedural(furniture.bag), "floor", 0.04, tuck="under"),
+    Design("pc_tower", _procedural(furniture.pc_tower), "floor", 0.04, tuck="under"),
+    Design("waste_bin", _procedural(furniture.waste_bin), "floor", 0.04, tuck="under"),
     # Items on tables, box lids and shelf boards.
     Design("small_box", _procedural(furniture.box, small=True), "table", 0.3),
     Design("mug", _procedural(furniture.mug), "table", 0.25),
@@ -113,9 +120,13 @@ def split_of_seed(seed: int) -> str:
     raise ValueError(f"seed {seed} is in no split: dev seeds are {SPLITS['dev'].seeds}, test {SPLITS['test'].seeds}")
 
 
-def pick(rng: np.random.Generator, split: str, place: str, root: Path | None, seats_only: bool = False) -> Model:
-    """A random model of the split's designs for ``place``; designs whose meshes are absent are skipped."""
-    names = [n for n in SPLITS[split].designs if DESIGNS[n].place == place and (DESIGNS[n].seat or not seats_only)]
+def pick(rng: np.random.Generator, split: str, place: str, root: Path | None, seats_only: bool = False,
+         tuck: str = "") -> Model:
+    """A random model of the split's designs for ``place``; designs whose meshes are absent are skipped.
+
+    ``seats_only`` keeps the seats; ``tuck`` (``pushed_in``/``under``) only what goes under a top that way."""
+    names = [n for n in SPLITS[split].designs if DESIGNS[n].place == place and (DESIGNS[n].seat or not seats_only)
+             and (not tuck or DESIGNS[n].tuck == tuck)]
     weights = np.array([DESIGNS[n].weight for n in names])
     for _ in range(20):
         name = names[int(rng.choice(len(names), p=weights / weights.sum()))]

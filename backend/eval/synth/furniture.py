@@ -383,6 +383,26 @@ def bag(rng: np.random.Generator) -> Model:
     return Model("bag", parts)
 
 
+def pc_tower(rng: np.random.Generator) -> Model:
+    """A desktop computer case on four low feet, its front (+Y) with a drive bay and a power button."""
+    w, d, h = rng.uniform(0.17, 0.22), rng.uniform(0.38, 0.48), rng.uniform(0.36, 0.46)
+    foot = 0.015
+    parts = [_box([0.03, 0.04, foot], [sx * (w / 2 - 0.025), sy * (d / 2 - 0.04), foot / 2])
+             for sx in (-1, 1) for sy in (-1, 1)]
+    parts.append(_box([w, d, h - foot], [0, 0, foot + (h - foot) / 2]))
+    parts.append(_box([w * 0.7, 0.01, 0.04], [0, d / 2 + 0.005, h * 0.8]))
+    parts.append(_cylinder(0.012, 0.0, 0.01, sections=12))
+    parts[-1].apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))
+    parts[-1].apply_translation([0, d / 2, h * 0.65])
+    return Model("pc_tower", parts)
+
+
+def waste_bin(rng: np.random.Generator) -> Model:
+    """A waste-paper bin: a slightly flared round tub with a rim."""
+    r, h = rng.uniform(0.11, 0.16), rng.uniform(0.26, 0.38)
+    return Model("bin", [_frustum(r * 0.8, r, 0.0, h - 0.02), _cylinder(r + 0.008, h - 0.02, h)])
+
+
 def floor_lamp_arc(rng: np.random.Generator) -> Model:
     """A reading lamp: heavy disc, a thin stem, a thin arm reaching out, a small shade at its end."""
     stem_h = rng.uniform(1.2, 1.5)

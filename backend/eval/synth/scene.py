@@ -3,6 +3,9 @@
 A room is a floor, four walls and sometimes a ceiling (each a closed slab, instance value 1).
 Objects are placed one by one with rejection: their footprints (the yaw box seen from above)
 must not overlap, with a tier-dependent gap, and items on a table or box stay inside its top.
+The exception is what a real room keeps under its tables: a table, desk or bench may get chairs
+pushed in under its top and small floor objects (stools, bins, boxes, PC towers, bags) under it;
+those are checked against its real meshes (sampled surface distances), not its footprint.
 Every object rests exactly on its support: its bottom z equals the floor (0) or the holder's top.
 """
 
@@ -13,6 +16,7 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import trimesh
 
 from backend.eval.synth import designs, furniture
@@ -22,6 +26,14 @@ from backend.geometry import OBB, yaw_rotation
 
 TIERS = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 WALL_THICKNESS = 0.1
+TUCK_HOLDERS = ("table", "desk", "bench")
+"""Categories with open space under their top: chairs are pushed in at tables and desks, small objects go under all."""
+TUCK_GAP = (0.003, 0.02)
+"""Clearance (m) between a tucked object and the furniture over it: at least the first; a pushed-in seat stops
+within the second (pushed until it nearly touches, as a person leaves it)."""
+SAMPLE_SPACING = 0.008
+"""Mean spacing (m) of the surface samples the tuck clearance is measured on (with the occupancy test both
+ways, a part entering the other object more than a few millimetres is caught wherever it enters)."""
 DEFAULT_MESH_ROOT = Path(os.environ.get(
     "FIRE3D_SHARED_DATA", Path(__file__).resolve().parents[3].parent / "shared" / "data")) / "object_meshes"
 """Third-party meshes (ShapeNet-style chairs, real-item scans) that rooms include when the folder is present."""
@@ -45,14 +57,17 @@ class TierLayout:
     """Chance that a new floor object is pushed against an existing one (0–1 cm gap)."""
     area_per_object: float
     """Floor area (m²) the room offers per object; rooms grow (up to 7 m a side) to give it."""
+    p_tuck: float
+    """Chance that a table, desk or bench just placed gets something under its top (then again for a second
+    and a third)."""
 
 
 LAYOUTS = {
-    "sparse": TierLayout(0.35, 0.08, 0.10, 0.15, 0.0, 1.8),
-    "cluttered": TierLayout(0.05, 0.01, 0.02, 0.35, 0.40, 0.8),
-    "noisy": TierLayout(0.15, 0.04, 0.05, 0.25, 0.10, 1.2),
-    "scan": TierLayout(0.15, 0.04, 0.05, 0.25, 0.15, 1.2),
-    "one_sided": TierLayout(0.20, 0.05, 0.05, 0.25, 0.15, 1.3),
+    "sparse": TierLayout(0.35, 0.08, 0.10, 0.15, 0.0, 1.8, 0.7),
+    "cluttered": TierLayout(0.05, 0.01, 0.02, 0.35, 0.40, 0.8, 0.8),
+    "noisy": TierLayout(0.15, 0.04, 0.05, 0.25, 0.10, 1.2, 0.7),
+    "scan": TierLayout(0.15, 0.04, 0.05, 0.25, 0.15, 1.2, 0.7),
+    "one_sided": TierLayout(0.20, 0.05, 0.05, 0.25, 0.15, 1.3, 0.7),
 }
 
 
@@ -72,6 +87,8 @@ class SceneObject:
     can_hold_items: bool = False
     support_z: float | None = None
     """Height of the surface it stands on (None: the floor, or the holder's top)."""
+    tucked_under: str | None = None
+    """The id of the table, desk or bench whose top it stands under (on the floor), if any."""
 
     @cached_property
     def extents(self) -> np.ndarray:
@@ -168,6 +185,57 @@ def _inside(inner: _Rect, outer: _Rect, margin: float) -> bool:
     return bool(np.all(np.abs(local) <= outer.half - margin))
 
 
+class _Surface:
+    """An object's surface for clearance tests: points sampled on it and a distance query, in its object frame."""
+
+    def __init__(self, parts: list[trimesh.Trimesh]):
+        mesh = trimesh.util.concatenate(parts)
+        count = int(np.clip(mesh.area / SAMPLE_SPACING ** 2, 2000, 200_000))
+        self.points = trimesh.sample.sample_surface(mesh, count, seed=0)[0]
+        self.bounds = self.points.min(axis=0) - TUCK_GAP[1], self.points.max(axis=0) + TUCK_GAP[1]
+        self.closed = all(p.is_watertight for p in parts)
+        """Occupancy (inside or not) is defined only when every part is closed (not for the ShapeNet chairs)."""
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                                 o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+
+
+def _clearance(pose_a: np.ndarray, surface_a: _Surface, pose_b: np.ndarray, surface_b: _Surface) -> float:
+    """Least distance (m) between two posed surfaces, up to about TUCK_GAP[1]; 0 when one enters the other.
+
+    Measured both ways (a's samples to b's triangles, b's to a's), so a thin part crossing the other's
+    surface is caught as well as a corner poking into it."""
+    least = np.inf
+    for pose_p, pose_q, surface_p, surface_q in ((pose_a, pose_b, surface_a, surface_b),
+                                                 (pose_b, pose_a, surface_b, surface_a)):
+        to_q = np.linalg.inv(pose_q) @ pose_p
+        points = surface_p.points @ to_q[:3, :3].T + to_q[:3, 3]
+        lo, hi = surface_q.bounds
+        points = points[np.all((points >= lo) & (points <= hi), axis=1)]  # only what is near q matters
+        if not len(points):
+            continue
+        query = o3d.core.Tensor(points.astype(np.float32))
+        if surface_q.closed and surface_q.scene.compute_occupancy(query).numpy().any():
+            return 0.0
+        least = min(least, float(surface_q.scene.compute_distance(query).numpy().min()))
+    return least
+
+
+def _sweep(pose_a: np.ndarray, surface_a: _Surface, pose_b: np.ndarray, surface_b: _Surface,
+           direction: np.ndarray) -> float:
+    """How far (m) ``a`` moves along the world ``direction`` (unit) before its surface meets ``b``'s (inf: never).
+
+    Rays from a's samples along the direction onto b, and from b's samples against it onto a."""
+    least = np.inf
+    for pose_p, pose_q, surface_p, surface_q, towards in ((pose_a, pose_b, surface_a, surface_b, direction),
+                                                          (pose_b, pose_a, surface_b, surface_a, -direction)):
+        to_q = np.linalg.inv(pose_q) @ pose_p
+        points = surface_p.points @ to_q[:3, :3].T + to_q[:3, 3]
+        rays = np.hstack([points, np.broadcast_to(pose_q[:3, :3].T @ towards, points.shape)]).astype(np.float32)
+        least = min(least, float(surface_q.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().min()))
+    return least
+
+
 def _pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = yaw_rotation(yaw)
@@ -185,6 +253,8 @@ class _Layout:
         """An exact object count asked for: shelf items stop there (a drawn count lets them come on top)."""
         self.objects: list[SceneObject] = []
         self.counts: dict[str, int] = {}
+        self.surfaces: dict[str, _Surface] = {}
+        """Sampled surfaces of the tables, desks and benches, by id, for the clearance tests of what goes under them."""
         half = np.array(room.size) / 2
         self.room_rect = _Rect(np.zeros(2), np.eye(2), half)
 
@@ -210,6 +280,111 @@ class _Layout:
             return False
         return not any(_overlap(rect, _footprint(o), gap) for o in self.objects if o.support == "floor")
 
+    def _tuck_ok(self, candidate: SceneObject, holder: SceneObject) -> bool:
+        """Inside the room and clear of every floor object's footprint but the holder's (checked on its meshes)."""
+        rect = _footprint(candidate)
+        if not _inside(rect, self.room_rect, self.cfg.wall_gap):
+            return False
+        return not any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects
+                       if o.support == "floor" and o is not holder)
+
+    def _surface(self, obj: SceneObject) -> _Surface:
+        if obj.id not in self.surfaces:
+            self.surfaces[obj.id] = _Surface(obj.parts)
+        return self.surfaces[obj.id]
+
+    def tuck_under(self, holder: SceneObject) -> None:
+        """Maybe put something under a table, desk or bench just placed (then maybe more, up to three)."""
+        for _ in range(3):
+            if self.rng.random() >= self.cfg.p_tuck:
+                return
+            if self.max_objects is not None and len(self.objects) >= self.max_objects:
+                return
+            pushed = holder.category in ("table", "desk") and self.rng.random() < 0.6
+            for _ in range(3):  # another model when this one does not fit (a stool too tall for a bench)
+                model = furniture.centered(designs.pick(self.rng, self.split, "floor", self.mesh_root,
+                                                        tuck="pushed_in" if pushed else "under"))
+                if (self._push_in if pushed else self._slip_under)(holder, model):
+                    break
+
+    def _push_in(self, holder: SceneObject, model: Model) -> bool:
+        """A seat facing the holder, pushed in under its top until it nearly touches (its back at the edge)."""
+        surface = _Surface(model.parts)
+        for _ in range(6):
+            axis = 1 if self.rng.random() < 0.8 else 0  # mostly at a long side (normal along the short axis)
+            candidate = self._pushed_in_at(holder, model, surface, axis, 1.0 if self.rng.random() < 0.5 else -1.0)
+            if candidate is not None:
+                candidate.tucked_under = holder.id
+                self._accept(candidate)
+                return True
+        return False
+
+    def _pushed_in_at(self, holder: SceneObject, model: Model, surface: _Surface, axis: int,
+                      sign: float) -> SceneObject | None:
+        """The seat pushed in from one side of the holder (normal along its footprint's ``axis``), or None."""
+        rect, surface_holder = _footprint(holder), self._surface(holder)
+        normal, tangent = rect.axes[:, axis] * sign, rect.axes[:, 1 - axis]
+        yaw = float(np.arctan2(-normal[1], -normal[0]) - np.pi / 2 + self.rng.normal(0, 0.03))
+        probe = _footprint(self._new_object(model, _pose(0, 0, 0, yaw), "floor"))
+        half_n = np.abs(probe.axes.T @ normal) @ probe.half  # its half sizes along the holder's axes
+        half_t = np.abs(probe.axes.T @ tangent) @ probe.half
+        start = rect.half[axis] + half_n + 0.02  # 2 cm clear of the top's edge
+
+        def at(depth: float, slide: float) -> np.ndarray:
+            xy = rect.center + normal * (start - depth) + tangent * slide
+            return _pose(xy[0], xy[1], 0.0, yaw)
+
+        # Of a few places along the side, the one where it goes in furthest (between the legs, into a
+        # desk's knee space) by a sweep of its samples; that can miss an edge meeting an edge, so the
+        # push is then checked on the real meshes every 2 cm and the contact found to 2 mm. It goes in up
+        # to a random depth (its far edge never past the top's edge), or stops 3–17 mm short of touching.
+        target = 0.02 + 2 * half_n * self.rng.uniform(0.6, 1.0)
+        slides = max(rect.half[1 - axis] - half_t, 0.0) * self.rng.uniform(-1, 1, 4)
+        push = -np.r_[normal, 0.0]
+        reach, slide = max((_sweep(at(0.0, x), surface, holder.pose, surface_holder, push), x) for x in slides)
+
+        def clear(depth: float) -> bool:
+            return _clearance(at(depth, slide), surface, holder.pose, surface_holder) >= TUCK_GAP[0]
+
+        free, blocked = 0.0, (reach if reach < target else None)
+        for step in np.arange(0.02, min(reach, target), 0.02):
+            if not clear(step):
+                blocked = step
+                break
+            free = step
+        while blocked is not None and blocked - free > 0.002:
+            mid = (free + blocked) / 2
+            free, blocked = (mid, blocked) if clear(mid) else (free, mid)
+        stopped = blocked is not None
+        depth = free - self.rng.uniform(0.0, 0.012) if stopped else target
+        if depth - 0.02 < min(0.10, half_n):  # it must get well under the top, not stop at its edge
+            return None
+        candidate = self._new_object(model, at(depth, slide), "floor")
+        gap = _clearance(candidate.pose, surface, holder.pose, surface_holder)
+        if (stopped and gap > TUCK_GAP[1]) or gap < TUCK_GAP[0] or not self._tuck_ok(candidate, holder):
+            return None
+        return candidate
+
+    def _slip_under(self, holder: SceneObject, model: Model) -> bool:
+        """A small floor object with its centre under the holder's top, clear of its legs and underside."""
+        top, surface_holder = _footprint(holder), self._surface(holder)
+        surface = _Surface(model.parts)
+        for _ in range(25):
+            if self.rng.random() < 0.6:  # mostly square to the holder
+                yaw = holder.yaw + float(self.rng.integers(4)) * np.pi / 2 + self.rng.normal(0, 0.05)
+            else:
+                yaw = float(self.rng.uniform(-np.pi, np.pi))
+            xy = top.center + top.axes @ (self.rng.uniform(-1, 1, 2) * top.half)
+            candidate = self._new_object(model, _pose(xy[0], xy[1], 0.0, yaw), "floor")
+            if not self._tuck_ok(candidate, holder):
+                continue
+            if _clearance(candidate.pose, surface, holder.pose, surface_holder) < TUCK_GAP[0]:
+                continue
+            candidate.tucked_under = holder.id
+            self._accept(candidate)
+            return True
+        return False
+
     def _floor_model(self) -> Model:
         return designs.pick(self.rng, self.split, "floor", self.mesh_root)
 
@@ -223,6 +398,8 @@ class _Layout:
                 self._accept(cand)
                 if cand.category == "shelf":
                     self.fill_shelf(cand)
+                if cand.category in TUCK_HOLDERS:
+                    self.tuck_under(cand)
                 return True
         return False
 
@@ -243,7 +420,7 @@ class _Layout:
         return designs.pick(self.rng, self.split, "table", self.mesh_root)
 
     def place_on_holder(self) -> bool:
-        holders = [o for o in self.objects if o.can_hold_items and o.support == "floor"]
+        holders = [o for o in self.objects if o.can_hold_items and o.support == "floor" and o.tucked_under is None]
         if not holders:
             return False
         holder = holders[int(self.rng.integers(len(holders)))]
@@ -259,6 +436,9 @@ class _Layout:
                 continue
             if any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects
                    if o.support == holder.id and o.support_z is None):
+                continue
+            if any(_overlap(rect, _footprint(o), self.cfg.item_gap) for o in self.objects
+                   if o.tucked_under == holder.id and o.top_z > holder.top_z):  # a pushed-in chair's back
                 continue
             self._accept(cand)
             return True
