@@ -130,6 +130,34 @@ def test_cluttered_scenes_have_touching_objects_and_items_on_tables():
     assert min(closest) < 0.011  # pushed together: 0–1 cm gap
 
 
+def test_rooms_have_a_chair_pushed_in_and_a_stool_under_a_table_touching_nothing():
+    """Real rooms keep chairs pushed in under tables and stools under them (a perception rule once dropped
+    exactly those): the generated rooms must have them, on the floor, clear of the table's real meshes, the
+    chair's seat under the top and its back outside the top's footprint."""
+    scene = build_scene("cluttered", 1, n_objects=5)
+    by_id = {o.id: o for o in scene.objects}
+    tucked = {o.category: o for o in scene.objects if o.tucked_under}
+    assert {"chair", "stool"} <= set(tucked), [(o.id, o.tucked_under) for o in scene.objects]
+    for obj in (tucked["chair"], tucked["stool"]):
+        table, mesh = by_id[obj.tucked_under], obj.world_mesh()
+        assert table.category in ("table", "desk")
+        assert obj.support == "floor" and abs(mesh.vertices[:, 2].min()) < 1e-9  # rests on the floor
+        # Under the top: what lies inside the table's footprint is below the top's underside.
+        top = max(table.parts, key=lambda part: part.bounds[1][2])
+        underside = table.pose[2, 3] + top.bounds[0][2]
+        local = table.obb.to_local(mesh.vertices)
+        inside_by = np.min(table.obb.extents[:2] / 2 - np.abs(local[:, :2]), axis=1)  # > 0: inside the footprint
+        assert inside_by.max() > 0.1 and mesh.vertices[inside_by > 0, 2].max() < underside
+        # Neither enters the other, measured on the real meshes both ways.
+        table_mesh = table.world_mesh()
+        for a, b in ((mesh, table_mesh), (table_mesh, mesh)):
+            samples, _ = trimesh.sample.sample_surface(a, 4000, seed=1)
+            assert not any(part.contains(samples).any() for part in b.split(only_watertight=True))
+        _, distance, _ = trimesh.proximity.closest_point(table_mesh, trimesh.sample.sample_surface(mesh, 4000,
+                                                                                                  seed=2)[0])
+        assert distance.min() > 0.002
+
+
 @pytest.mark.parametrize("n", [0, 1, 2, 4, 8, 16])
 def test_exact_object_count_on_request(n):
     scene = build_scene("cluttered", 11, n_objects=n)
