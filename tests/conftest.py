@@ -39,7 +39,7 @@ def small_capture(tmp_path_factory) -> Path:
     """A small sparse benchmark room with ground truth: 4 objects, 24 frames of 160×120."""
     from backend.eval.synth import generate_scene
 
-    return generate_scene("sparse", 1, tmp_path_factory.mktemp("cap") / "sparse1", width=160, height=120,
+    return generate_scene("sparse", 9, tmp_path_factory.mktemp("cap") / "sparse9", width=160, height=120,
                           n_frames=24, n_objects=4)
 
 

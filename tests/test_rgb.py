@@ -173,7 +173,7 @@ def test_textured_room_as_rgb_only_gets_metric_poses_and_depth(tmp_path):
     # small: seconds, not minutes. Not the loop tiers' 40 key views: their frames are up to 1.5 m and
     # 150° apart (where objects block the loop the camera falls back to the room centre), a photo set
     # no user shoots, which SfM rightly cannot chain into one model.
-    room = generate_scene("one_sided", 8, tmp_path / "room", 192, 144, 40, textured=True)
+    room = generate_scene("one_sided", 12, tmp_path / "room", 192, 144, 40, textured=True)
     truth = read_capture(room)
     eyes = np.array([f.T_world_cam[:3, 3] for f in truth.frames])
     assert np.linalg.norm(np.diff(eyes, axis=0), axis=1).max() < 0.3 and np.ptp(eyes[:, :2], axis=0).max() > 2.0

@@ -521,12 +521,12 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
         while not layout.place_on_floor(gap, desk_or_table):
             gap *= 0.5
         table = layout.objects[-1]
-        for _ in range(50):
-            if layout.place_on_holder():
+        for _ in range(50):  # (what went under the table may already make up an exact count)
+            if len(layout.objects) >= n or layout.place_on_holder():
                 break
         if n >= 3:
             for _ in range(50):
-                if layout.place_touching(table):
+                if len(layout.objects) >= n or layout.place_touching(table):
                     break
     failures = 0
     while len(layout.objects) < n:
