@@ -112,13 +112,13 @@ def beats(learned: dict, geometric: dict) -> dict[str, bool]:
 
 def compare(args) -> int:
     from backend.eval.perception import parse_seeds
-    from backend.eval.synth import generate_scene
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
 
     seeds = parse_seeds(args.seeds)
     cache = Path(args.cache)
     paths = []
     for seed in seeds:
-        path = cache / f"{args.tier}_{seed}_{args.width}x{args.height}_{args.frames}"
+        path = cache / f"{args.tier}_{seed}_{args.width}x{args.height}_{args.frames}_g{GENERATOR_VERSION}"
         if not (path / "capture.json").exists():
             generate_scene(args.tier, seed, path, width=args.width, height=args.height, n_frames=args.frames)
         paths.append(path)

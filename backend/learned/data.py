@@ -86,17 +86,15 @@ def target_field(mesh, material: dict, pose: np.ndarray, grid: CubeGrid, truncat
     return field.reshape(CHANNELS, R, R, R)
 
 
-def room_path(cache: Path, tier: str, seed: int) -> Path:
-    return Path(cache) / f"{tier}_{seed}"
-
-
 def generate_room(cache: Path, tier: str, seed: int, config: LearnedConfig) -> Path:
-    """The generated capture of (tier, seed), made once."""
-    from backend.eval.synth import generate_scene
+    """The generated capture of (tier, seed), made once (the folder name tells rooms of other image sizes,
+    frame counts and generator versions apart)."""
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
 
-    path = room_path(cache, tier, seed)
+    width, height = config.image_size
+    objects = f"_n{config.scene_objects}" if config.scene_objects else ""
+    path = Path(cache) / f"{tier}_{seed}_{width}x{height}_f{config.frames}{objects}_g{GENERATOR_VERSION}"
     if not (path / "capture.json").exists():
-        width, height = config.image_size
         generate_scene(tier, seed, path, width=width, height=height, n_frames=config.frames,
                        n_objects=config.scene_objects)
     return path
