@@ -68,6 +68,28 @@ def decomposing_processes() -> list[int]:
     return found
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def terminal_signals() -> None:
+    """``preexec_fn`` for a child the test signals: the stop signals as a terminal leaves them, even when the
+    suite itself runs under ``nohup … &`` (which ignores SIGHUP and SIGINT, and children inherit that)."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_DFL)
+
+
+@pytest.fixture(autouse=True)
+def ctrl_c_handled():
+    """Python's own Ctrl-C handler in this process, as from a terminal: a suite started in the background
+    (``nohup … &``) inherits SIGINT ignored, and the in-process Ctrl-C tests would then send it to nobody."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        yield
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    else:
+        yield
+
+
 def swallowing_a_ctrl_c(function):
     """``function`` as a library that catches BaseException around its work makes it: a Ctrl-C while it
     runs is lost (trimesh does this around its imports)."""

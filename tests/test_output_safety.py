@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import swallowing_a_ctrl_c
+from conftest import swallowing_a_ctrl_c, terminal_signals
 
 from backend.capture.types import Capture, Frame
 from backend.capture.writer import write_capture
@@ -114,7 +114,7 @@ def test_a_signal_during_reconstruct_leaves_no_partial_folder(tmp_path, signum):
     capture = capture_folder(tmp_path / "cap", frames=20, size=(64, 48))
     process = subprocess.Popen([sys.executable, "-m", "backend", "reconstruct", str(capture), "-o",
                                 str(tmp_path / "scene")], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=terminal_signals)
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(".scene.partial-*")):  # the job has started writing
         assert process.poll() is None and time.monotonic() < deadline, process.stderr.read().decode()

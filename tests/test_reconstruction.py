@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import trimesh
-from conftest import GT_SMALL, decomposing_processes
+from conftest import GT_SMALL, decomposing_processes, terminal_signals
 
 from backend.config import load_config
 from backend.errors import Cancelled
@@ -162,7 +162,7 @@ def test_ctrl_c_leaves_no_partial_output(small_capture, tmp_path, repo_root):
     out = tmp_path / "scene"
     proc = subprocess.Popen([sys.executable, "-m", "backend", "reconstruct", str(small_capture), "-o", str(out),
                              "--gt-perception", "--texture-size", "512"],
-                            cwd=repo_root, stderr=subprocess.PIPE, text=True)
+                            cwd=repo_root, stderr=subprocess.PIPE, text=True, preexec_fn=terminal_signals)
     # Interrupt once the job is past perception and working on the objects.
     for line in proc.stderr:
         if "reconstruction:" in line or "meshing:" in line:

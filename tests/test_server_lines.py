@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import terminal_signals
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,8 +32,14 @@ class ServerProcess:
         self._stderr = tempfile.TemporaryFile()
         self.process = subprocess.Popen([sys.executable, "-m", "backend.server"], cwd=REPO, stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, stderr=self._stderr,
-                                        preexec_fn=lambda: [signal.signal(s, signal.SIG_IGN) for s in ignored])
+                                        preexec_fn=lambda: self._signals(ignored))
         self._buffer = b""
+
+    @staticmethod
+    def _signals(ignored: tuple[int, ...]) -> None:  # in the child, before exec: a terminal's, less ``ignored``
+        terminal_signals()
+        for signum in ignored:
+            signal.signal(signum, signal.SIG_IGN)
 
     def stderr(self) -> str:
         self._stderr.seek(0)
