@@ -518,9 +518,10 @@ def build_scene(tier: str, seed: int, n_objects: int | None = None,
     if tier in ("cluttered", "scan") and n >= 2:
         # Every cluttered room has the hard cases: a table with an item on it and a chair pushed against it.
         desk_or_table = furniture.desk(rng) if rng.random() < 0.4 else furniture.table(rng)
+        first = len(layout.objects)
         while not layout.place_on_floor(gap, desk_or_table):
             gap *= 0.5
-        table = layout.objects[-1]
+        table = layout.objects[first]  # not the last: what was tucked under it comes after it
         for _ in range(50):  # (what went under the table may already make up an exact count)
             if len(layout.objects) >= n or layout.place_on_holder():
                 break
