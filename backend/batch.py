@@ -16,6 +16,7 @@ cluster; the cluster's nodes must see the clips and ``OUT_ROOT`` at the same pat
 filesystem) and have the backend environment.
 """
 
+import glob
 import json
 import multiprocessing
 import os
@@ -110,7 +111,7 @@ def _object_count(scene_json: Path) -> int | None:
 
 def _remove_partials(out_root: Path, name: str) -> None:
     """Remove the ``.NAME.partial-*`` folders a killed reconstruction of clip ``name`` left."""
-    for stale in out_root.glob(f".{name}.partial-*"):
+    for stale in out_root.glob(f".{glob.escape(name)}.partial-*"):  # a name may hold [ ] * ?
         shutil.rmtree(stale, ignore_errors=True)
 
 

@@ -7,6 +7,7 @@ be the local workers' byte for byte (apart from the timings in scene.json).
 """
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -91,6 +92,7 @@ def test_a_ctrl_c_the_batch_parent_swallows_still_stops_the_batch(clips, tmp_pat
     assert sorted(p.name for p in out.iterdir()) == [SUMMARY_NAME]  # no scene, no partial folder
 
 
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
 def test_a_batch_stopped_while_a_worker_lies_dead_leaves_no_partial_folder(clips, tmp_path):
     """A worker killed outright (SIGKILL, the OOM killer) cannot remove its partial scene; when the
     batch stops before it notices the death, the batch removes it."""

@@ -26,14 +26,14 @@ def main(argv: list[str] | None = None) -> int:
 
     from backend.batch import Clip, run_batch, scene_files
     from backend.config import load_config
-    from backend.eval.synth import generate_scene
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
     from backend.settings import to_dict
 
     work = Path(args.output)
     width, height = (int(v) for v in args.size.split("x"))
     clips = []
     for seed in range(args.clips):
-        folder = work / "clips" / f"room_{seed:02d}"
+        folder = work / f"clips_g{GENERATOR_VERSION}" / f"room_{seed:02d}"
         if not (folder / "capture.json").is_file():
             generate_scene("sparse", seed, folder, width=width, height=height, n_frames=args.frames, n_objects=3)
         clips.append(Clip(folder.name, folder))

@@ -228,14 +228,14 @@ def run(args: argparse.Namespace) -> int:
     if not (args.suite or args.scaling):
         raise Fire3DError("give --capture and --scene, or --suite, or --scaling (see --help).")
 
-    from backend.eval.synth import generate_scene
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
 
     work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(prefix="fire3d-eval-"))
     work.mkdir(parents=True, exist_ok=True)
     if args.scaling:
         rows = []
         for n in [int(x) for x in args.scaling.split(",")]:
-            cap = work / f"scaling_{args.tier}_n{n}"
+            cap = work / f"scaling_{args.tier}_n{n}_g{GENERATOR_VERSION}"
             if not (cap / "capture.json").is_file():
                 generate_scene(args.tier, 0, cap, args.width, args.height, args.frames, n_objects=n)
             out = work / f"scaling_{args.tier}_n{n}_scene"

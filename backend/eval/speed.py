@@ -159,17 +159,17 @@ def open3d_pipeline(capture_path: Path, capture_config, out_dir: Path, voxel_siz
 
 def _captures(work: Path, include_real: bool) -> list[tuple[str, Path, int]]:
     """(name, capture folder, frames to read: 0 = all) of every capture of the run, generated once."""
-    from backend.eval.synth import generate_scene
+    from backend.eval.synth import GENERATOR_VERSION, generate_scene
 
     work.mkdir(parents=True, exist_ok=True)
     out = []
-    demo = work / "demo_cluttered_s1"
+    demo = work / f"demo_cluttered_s1_g{GENERATOR_VERSION}"  # the version: an older generator's rooms are redone
     if not (demo / "capture.json").is_file():
         print(f"generating the demo room into {demo} ...", flush=True)
         generate_scene("cluttered", 1, demo)
     out.append(("demo room (320x240)", demo, 0))
     for n in (4, 40):
-        room = work / f"room_n{n}_640x480"
+        room = work / f"room_n{n}_640x480_g{GENERATOR_VERSION}"
         if not (room / "capture.json").is_file():
             print(f"generating a {n}-object room into {room} ...", flush=True)
             generate_scene("cluttered", 0, room, width=640, height=480, n_frames=60, n_objects=n)

@@ -1,10 +1,11 @@
-"""Collision shapes that do not fight: convex pieces for objects whose convex hull overlaps a neighbour.
+"""Collision shapes that do not fight: convex pieces for objects whose convex hull holds a neighbour.
 
 A rigid-body solver (Blender's Bullet, UsdPhysics, pybullet) collides a dynamic object through
 its convex hull. For a desk with a chair tucked under it, a shelf holding items or a table over a
 stool, that hull fills the space the neighbour stands in, and the solver throws the two apart at
-the first frame. Those objects, and only those, get a convex decomposition instead, each piece
-written as its own GLB.
+the first frame. Those objects, and only those (:func:`overlapping_concave`: the hull holds the
+neighbour's surface deeper than the rest pass pushes apart), get a convex decomposition instead,
+each piece written as its own GLB.
 
 ``convex_pieces`` (the default) runs V-HACD through pybullet in child processes
 (``backend.export.vhacd_child``, :class:`VhacdWorkers`), one per core the job may use, each taking the next object
@@ -12,10 +13,10 @@ when it is done: V-HACD holds the interpreter while it works, and a child can be
 the job is cancelled.
 ``voxel_pieces`` is our own decomposition (``physics.decomposition: voxel``): the solid is
 voxelised, cut along its box axes where its cross-section changes most, and each piece is the hull
-of the object's own surface points in it, so no piece reaches beyond the surface. On the demo room's
-four objects that need pieces it took 0.16-0.37 s each against V-HACD's 0.75-1.2 s, with pieces of
-1.1-1.35 times the object's volume against 1.3-2.2; but in Blender it kept 74 of 100 rigid bodies of
-9 benchmark rooms still against V-HACD's 78, so V-HACD stays the default until it does as well.
+of the object's own surface points in it, so no piece reaches beyond the surface. It takes about half
+V-HACD's CPU, but its pieces' roofs slope where the surface under them rises, and an item on such a
+roof tilts (a test-split room kept 8 of 9 rigid bodies still against V-HACD's 9), so V-HACD stays the
+default.
 """
 
 import contextlib

@@ -223,7 +223,7 @@ def join_interlocked(kept: np.ndarray, scores: list[float], supports: list, bott
     for k in kept:
         k = int(k)
         hangs = supports[k] is None and bottoms[k] - floor_z > HIDDEN_UNDERSIDE
-        into = next((j for j in out if np.linalg.norm(colour[j] - colour[k]) < SAME_COLOUR and (
+        into = next((j for j in out if supports[j] != k and np.linalg.norm(colour[j] - colour[k]) < SAME_COLOUR and (
             (supports[j] == supports[k] and intersection_volume(boxes[j], boxes[k])
              >= INTERLOCKED_SHARE * max(boxes[j].volume, boxes[k].volume))
             or (hangs and np.mean(boxes[j].contains(points[members[k]], margin=config.voxel_size)) >= HANGING_INSIDE))),
