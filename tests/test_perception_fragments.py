@@ -255,9 +255,9 @@ def test_row_of_mugs_on_a_bottom_board_stays_apart():
     assert _segments_left(list(enumerate(mugs))) == 3, "the row of mugs came out as fewer objects"
 
 
-def _join(parts, colours, bottoms=None):
+def _join(parts, colours, bottoms=None, supports=None):
     """How many objects :func:`join_interlocked` leaves of ``parts`` (point sets, each with its colour, on
-    the floor at z = 0 or boxed from ``bottoms``, nothing holding them), all kept."""
+    the floor at z = 0 or boxed from ``bottoms``, held by ``supports`` or by nothing), all kept."""
     from backend.perception.boxes import fit_yaw_box
     from backend.perception.config import PerceptionConfig
     from backend.perception.pipeline import join_interlocked
@@ -267,7 +267,7 @@ def _join(parts, colours, bottoms=None):
     members = list(np.split(np.arange(len(points)), np.cumsum([len(p) for p in parts])[:-1]))
     bottoms = bottoms or [0.0] * len(parts)
     boxes = [fit_yaw_box(points[m], bottom) for m, bottom in zip(members, bottoms, strict=True)]
-    kept = join_interlocked(np.arange(len(parts)), [1.0] * len(parts), [None] * len(parts), list(bottoms),
+    kept = join_interlocked(np.arange(len(parts)), [1.0] * len(parts), supports or [None] * len(parts), list(bottoms),
                             boxes, members, points, colors, 0.0, PerceptionConfig())
     return len(kept)
 
@@ -307,3 +307,12 @@ def test_piece_hanging_inside_an_object_of_its_colour_joins_it():
     assert _join([shelf, panel], [wood, wood], [0.0, 0.6]) == 1, "the panel's top stayed apart from its shelf"
     box = box_surface([-0.1, -0.1, 0.6], [0.1, 0.1, 0.8])[0]
     assert _join([shelf, box], [wood, red], [0.0, 0.6]) == 2, "the red box joined the shelf"
+
+
+def test_a_hanging_board_never_joins_the_box_resting_on_it():
+    """A wall board of a box's colour, 1.2 m up, lies inside the box's box (its top is the box's bottom):
+    joined into the box, the box would rest on itself."""
+    wood = [0.5, 0.35, 0.2]
+    box = box_surface([-0.15, -0.15, 1.2], [0.15, 0.15, 1.4])[0]
+    board = box_surface([-0.15, -0.15, 1.18], [0.15, 0.15, 1.2], faces="+z")[0]
+    assert _join([box, board], [wood, wood], [1.2, 1.18], supports=[1, None]) == 2
