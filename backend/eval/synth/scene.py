@@ -22,7 +22,7 @@ import trimesh
 from backend.eval.synth import designs, furniture
 from backend.eval.synth.furniture import Model
 from backend.eval.synth.textures import Material, random_object_material, random_room_materials
-from backend.geometry import OBB, yaw_rotation
+from backend.geometry import OBB, transform_points, yaw_rotation
 
 TIERS = ("sparse", "cluttered", "noisy", "scan", "one_sided")
 WALL_THICKNESS = 0.1
@@ -208,8 +208,7 @@ def _clearance(pose_a: np.ndarray, surface_a: _Surface, pose_b: np.ndarray, surf
     least = np.inf
     for pose_p, pose_q, surface_p, surface_q in ((pose_a, pose_b, surface_a, surface_b),
                                                  (pose_b, pose_a, surface_b, surface_a)):
-        to_q = np.linalg.inv(pose_q) @ pose_p
-        points = surface_p.points @ to_q[:3, :3].T + to_q[:3, 3]
+        points = transform_points(np.linalg.inv(pose_q) @ pose_p, surface_p.points)
         lo, hi = surface_q.bounds
         points = points[np.all((points >= lo) & (points <= hi), axis=1)]  # only what is near q matters
         if not len(points):
@@ -229,8 +228,7 @@ def _sweep(pose_a: np.ndarray, surface_a: _Surface, pose_b: np.ndarray, surface_
     least = np.inf
     for pose_p, pose_q, surface_p, surface_q, towards in ((pose_a, pose_b, surface_a, surface_b, direction),
                                                           (pose_b, pose_a, surface_b, surface_a, -direction)):
-        to_q = np.linalg.inv(pose_q) @ pose_p
-        points = surface_p.points @ to_q[:3, :3].T + to_q[:3, 3]
+        points = transform_points(np.linalg.inv(pose_q) @ pose_p, surface_p.points)
         rays = np.hstack([points, np.broadcast_to(pose_q[:3, :3].T @ towards, points.shape)]).astype(np.float32)
         least = min(least, float(surface_q.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().min()))
     return least
